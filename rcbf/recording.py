@@ -1,0 +1,460 @@
+"""Trajectory to Rerun: columnar scalar series, the servo in 3D, a default blueprint, atomic .rrd files."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from rcbf.trajectory import Trajectory
+
+TIMELINE = "sim_time"
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "srv02.xml"
+SHAFT_JOINT = "load_shaft"
+
+# (entity path below the prefix, Trajectory field, legend label, unit).
+SERIES: tuple[tuple[str, str, str, str], ...] = (
+    ("/signals/reference", "r", "reference r", "rad"),
+    ("/signals/output", "y", "output y (measured angle)", "rad"),
+    ("/signals/error", "e", "tracking error e = r - y", "rad"),
+    ("/signals/u_nom", "u_nom", "nominal voltage u_nom", "V"),
+    ("/signals/u", "u", "applied voltage u", "V"),
+    ("/signals/disturbance", "d", "disturbance d", "V"),
+    ("/signals/u_rc", "u_rc", "RC correction u_rc", "rad"),
+    ("/signals/theta", "theta", "true angle theta", "rad"),
+    ("/signals/omega", "omega", "true velocity omega", "rad/s"),
+    ("/cbf/h_upper", "h_upper", "barrier h_upper = theta_max - theta", "rad"),
+    ("/cbf/h_lower", "h_lower", "barrier h_lower = theta + theta_max", "rad"),
+    ("/cbf/u_lower", "u_lower", "CBF lower bound on u", "V"),
+    ("/cbf/u_upper", "u_upper", "CBF upper bound on u", "V"),
+    ("/cbf/active_upper", "active_upper", "upper bound active", "0/1"),
+    ("/cbf/active_lower", "active_lower", "lower bound active", "0/1"),
+    ("/cbf/qp_status", "qp_status", "QP status (0 ok, 1 fallback, -1 none)", ""),
+    ("/cbf/qp_infeasible", "qp_infeasible", "QP infeasible", "0/1"),
+    ("/cbf/qp_time_s", "qp_time_s", "QP solve time", "s"),
+)
+# Series drawn as steps rather than interpolated lines (discrete values).
+_STEP_SERIES = {"active_upper", "active_lower", "qp_status", "qp_infeasible"}
+# Series whose samples may be +-inf (no CBF, or an unbounded side): only finite samples are logged.
+_FINITE_ONLY = {"u_lower", "u_upper"}
+
+
+def _norm_prefix(prefix: str) -> str:
+    """'' -> '', 'pd' -> '/pd', '/mujoco/rc/' -> '/mujoco/rc'."""
+    prefix = prefix.strip("/")
+    return f"/{prefix}" if prefix else ""
+
+
+def _label(prefix: str, traj: Trajectory) -> str:
+    return prefix.strip("/") or str(traj.meta.get("controller", "run"))
+
+
+def record_trajectory(
+    rec: rr.RecordingStream,
+    traj: Trajectory,
+    prefix: str = "",
+    model_path: str | None = None,
+    max_3d_frames: int = 2000,
+) -> None:
+    """Log one run to ``rec`` under ``prefix``, on the ``sim_time`` timeline (s).
+
+    Every per-step array of :data:`SERIES` is sent in one ``rr.send_columns`` call as ``rr.Scalars``, one sample
+    per control step, at ``{prefix}{path}``. The CBF bounds ``u_lower``/``u_upper`` are logged only at the
+    steps where they are finite (an infinite bound means "no constraint" and would flatten the plot); an
+    all-infinite bound (no CBF) is not logged at all. Booleans are logged as 0.0/1.0.
+
+    The servo is drawn under ``{prefix}/servo`` from the MJCF: each body with visible geoms is an entity with a
+    ``Transform3D`` per 3D frame (at most ``max_3d_frames``, evenly decimated control steps), the geoms are
+    static children, and ``{prefix}/servo/safe_set`` shows the limits +-theta_max about the load shaft.
+
+    Parameters
+    ----------
+    rec : rerun.RecordingStream
+        Stream to log to (an explicit stream; no global Rerun state is used).
+    traj : Trajectory
+        The run.
+    prefix : str
+        Entity-path prefix, e.g. ``"/rc-cbf"``; ``""`` logs at the root.
+    model_path : str, optional
+        MJCF with a hinge named ``load_shaft``; default ``models/srv02.xml`` of the repository. When the default
+        is absent the 3D part is skipped with a warning; an explicit path that is absent raises.
+    max_3d_frames : int
+        Upper bound on the number of 3D poses logged (>= 1).
+
+    Raises
+    ------
+    FileNotFoundError
+        If an explicit ``model_path`` does not exist.
+    ValueError
+        If the model has no hinge joint ``load_shaft`` or ``max_3d_frames`` < 1.
+    """
+    prefix = _norm_prefix(prefix)
+    if max_3d_frames < 1:
+        raise ValueError(f"max_3d_frames must be >= 1 (got {max_3d_frames})")
+    t = np.asarray(traj.t, dtype=float)
+    label = _label(prefix, traj)
+    arrays = traj.arrays()
+    for sub, name, legend, unit in SERIES:
+        values = np.asarray(arrays[name], dtype=float)
+        times = t
+        if name in _FINITE_ONLY:
+            keep = np.isfinite(values)
+            if not keep.any():
+                continue
+            times, values = t[keep], values[keep]
+        entity = f"{prefix}{sub}"
+        style = rr.SeriesLines(
+            names=f"{label}: {legend}" + (f" [{unit}]" if unit else ""),
+            interpolation_mode="StepAfter" if name in _STEP_SERIES else None,
+        )
+        rec.log(entity, style, static=True)
+        rr.send_columns(
+            entity,
+            indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+            columns=rr.Scalars.columns(scalars=values),
+            recording=rec,
+        )
+    if traj.meta:
+        text = "\n".join(f"- **{k}**: {v}" for k, v in traj.meta.items())
+        rec.log(f"{prefix}/run_info", rr.TextDocument(text, media_type="text/markdown"), static=True)
+    if model_path is None:
+        if not DEFAULT_MODEL.exists():
+            warnings.warn(f"{DEFAULT_MODEL} not found: the 3D servo is not recorded", stacklevel=2)
+            return
+        model_path = str(DEFAULT_MODEL)
+    elif not Path(model_path).exists():
+        raise FileNotFoundError(f"MJCF model not found: {model_path}")
+    _record_servo(rec, traj, prefix, str(model_path), max_3d_frames)
+
+
+def _safe_name(name: str, fallback: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_\-]", "_", name) if name else fallback
+
+
+def _rgba_u8(model: mujoco.MjModel, g: int) -> np.ndarray:
+    rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
+    return np.clip(np.round(np.asarray(rgba) * 255), 0, 255).astype(np.uint8)
+
+
+def _geom_archetype(model: mujoco.MjModel, g: int) -> rr.AsComponents | None:
+    """The Rerun primitive of geom ``g`` in the geom frame, or None for types that are not drawn."""
+    size = np.asarray(model.geom_size[g], dtype=float)
+    color = _rgba_u8(model, g)
+    kind = model.geom_type[g]
+    G = mujoco.mjtGeom
+    if kind == G.mjGEOM_BOX:
+        return rr.Boxes3D(half_sizes=[size], colors=[color], fill_mode="solid")
+    if kind == G.mjGEOM_CYLINDER:  # size = (radius, half length), axis z, centred
+        return rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], colors=[color], fill_mode="solid")
+    if kind == G.mjGEOM_CAPSULE:  # Rerun capsules run from the origin along +z: shift down by the half length
+        return rr.Capsules3D(
+            lengths=[2 * size[1]], radii=[size[0]], translations=[[0, 0, -size[1]]], colors=[color]
+        )
+    if kind == G.mjGEOM_SPHERE:
+        return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], colors=[color], fill_mode="solid")
+    if kind == G.mjGEOM_ELLIPSOID:
+        return rr.Ellipsoids3D(half_sizes=[size], colors=[color], fill_mode="solid")
+    if kind == G.mjGEOM_PLANE and size[0] > 0 and size[1] > 0:  # finite plane as a thin slab
+        return rr.Boxes3D(half_sizes=[[size[0], size[1], 1e-4]], colors=[color], fill_mode="solid")
+    if kind == G.mjGEOM_MESH and model.geom_dataid[g] >= 0:
+        m = model.geom_dataid[g]
+        va, vn = model.mesh_vertadr[m], model.mesh_vertnum[m]
+        fa, fn = model.mesh_faceadr[m], model.mesh_facenum[m]
+        return rr.Mesh3D(
+            vertex_positions=model.mesh_vert[va : va + vn],
+            triangle_indices=model.mesh_face[fa : fa + fn],
+            albedo_factor=color,
+        )
+    return None
+
+
+def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation of vector ``v`` about unit ``axis`` by ``angle`` rad."""
+    c, s = math.cos(angle), math.sin(angle)
+    return v * c + np.cross(axis, v) * s + axis * np.dot(axis, v) * (1 - c)
+
+
+def _subtree(model: mujoco.MjModel, root: int) -> list[int]:
+    out = []
+    for b in range(model.nbody):
+        a = b
+        while a != 0 and a != root:
+            a = model.body_parentid[a]
+        if a == root:
+            out.append(b)
+    return out
+
+
+def _log_safe_set(
+    rec: rr.RecordingStream, model: mujoco.MjModel, data: mujoco.MjData, jid: int, prefix: str, theta_max: float
+) -> None:
+    """Static rays at +-theta_max and the allowed arc between them, about the load shaft at theta = 0."""
+    axis = np.asarray(data.xaxis[jid], dtype=float)
+    anchor = np.asarray(data.xanchor[jid], dtype=float)
+    bodies = set(_subtree(model, int(model.jnt_bodyid[jid])))
+    best, radius, axial = None, 0.0, 0.0
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] not in bodies:
+            continue
+        rel = data.geom_xpos[g] - anchor
+        along = float(np.dot(rel, axis))
+        perp = rel - along * axis
+        dist = float(np.linalg.norm(perp))
+        radius = max(radius, dist + float(model.geom_rbound[g]))
+        axial = max(axial, along)
+        if best is None or dist > best[0]:
+            best = (dist, perp)
+    if best is not None and best[0] > 1e-9:
+        ref = best[1] / best[0]
+    else:  # load symmetric about the shaft: use the body x axis (or y) projected off the shaft axis
+        frame = data.xmat[model.jnt_bodyid[jid]].reshape(3, 3)
+        ref = frame[:, 0] - np.dot(frame[:, 0], axis) * axis
+        if np.linalg.norm(ref) < 1e-9:
+            ref = frame[:, 1] - np.dot(frame[:, 1], axis) * axis
+        ref = ref / np.linalg.norm(ref)
+    radius = 1.15 * radius if radius > 0 else 0.05
+    centre = anchor + (axial + 0.002) * axis
+    arc = [centre + radius * _rotate(ref, axis, a) for a in np.linspace(-theta_max, theta_max, 64)]
+    lim_hi = [centre, centre + 1.1 * radius * _rotate(ref, axis, theta_max)]
+    lim_lo = [centre, centre + 1.1 * radius * _rotate(ref, axis, -theta_max)]
+    deg = math.degrees(theta_max)
+    rec.log(
+        f"{prefix}/servo/safe_set",
+        rr.LineStrips3D(
+            [arc, lim_hi, lim_lo],
+            colors=[[60, 180, 75], [230, 25, 75], [230, 25, 75]],
+            radii=[0.0015 * radius / 0.05] * 3,
+            labels=["safe set |theta| <= theta_max", f"+theta_max = {deg:.1f} deg", f"-theta_max = {-deg:.1f} deg"],
+            show_labels=False,
+        ),
+        static=True,
+    )
+
+
+def _record_servo(rec: rr.RecordingStream, traj: Trajectory, prefix: str, model_path: str, max_3d_frames: int) -> None:
+    model = mujoco.MjModel.from_xml_path(model_path)
+    data = mujoco.MjData(model)
+    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, SHAFT_JOINT)
+    if jid < 0 or model.jnt_type[jid] != mujoco.mjtJoint.mjJNT_HINGE:
+        raise ValueError(f"{model_path}: no hinge joint named {SHAFT_JOINT!r}")
+    qadr = int(model.jnt_qposadr[jid])
+    root = f"{prefix}/servo"
+
+    # Static geometry: one entity per body with drawable geoms, the geoms as children in their body frame.
+    drawn: dict[int, str] = {}
+    for g in range(model.ngeom):
+        if model.geom_group[g] >= 3 or (model.geom_rgba[g][3] == 0 and model.geom_matid[g] < 0):
+            continue  # MuJoCo hides groups >= 3 by default (collision-only geoms)
+        arche = _geom_archetype(model, g)
+        if arche is None:
+            continue
+        b = int(model.geom_bodyid[g])
+        if b not in drawn:
+            bname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or ""
+            drawn[b] = f"{root}/{_safe_name(bname, f'body{b}')}"
+        gname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        entity = f"{drawn[b]}/{_safe_name(gname, f'geom{g}')}"
+        q = model.geom_quat[g]
+        rec.log(
+            entity,
+            rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])),
+            static=True,
+        )
+        rec.log(entity, arche, static=True)
+
+    # Poses: theta at evenly decimated control steps, forward kinematics only (no dynamics).
+    n = traj.n_steps
+    stride = max(1, math.ceil(n / max_3d_frames))
+    idx = np.arange(0, n, stride)
+    theta = np.asarray(traj.theta, dtype=float)[idx]
+    bodies = sorted(drawn)
+    pos = np.empty((len(bodies), idx.size, 3))
+    quat = np.empty((len(bodies), idx.size, 4))
+    for k, th in enumerate(theta):
+        data.qpos[qadr] = th
+        mujoco.mj_kinematics(model, data)
+        pos[:, k] = data.xpos[bodies]
+        quat[:, k] = data.xquat[bodies][:, [1, 2, 3, 0]]  # MuJoCo wxyz -> Rerun xyzw
+    times = np.asarray(traj.t, dtype=float)[idx]
+    for i, b in enumerate(bodies):
+        if idx.size and np.ptp(pos[i], axis=0).max() < 1e-12 and np.ptp(quat[i], axis=0).max() < 1e-12:
+            rec.log(drawn[b], rr.Transform3D(translation=pos[i, 0], quaternion=rr.Quaternion(xyzw=quat[i, 0])), static=True)
+            continue
+        rr.send_columns(
+            drawn[b],
+            indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+            columns=rr.Transform3D.columns(translation=pos[i], quaternion=quat[i]),
+            recording=rec,
+        )
+
+    theta_max = traj.meta.get("theta_max_rad")
+    if theta_max is not None and math.isfinite(float(theta_max)):
+        data.qpos[:] = model.qpos0
+        mujoco.mj_kinematics(model, data)
+        _log_safe_set(rec, model, data, jid, prefix, float(theta_max))
+
+
+def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
+    """Layout: the servo in 3D beside output vs reference, error, voltages and barrier values.
+
+    Parameters
+    ----------
+    prefixes : sequence of str
+        The run prefixes (as passed to :func:`record_trajectory`); every plot overlays all runs.
+    """
+    ps = [_norm_prefix(p) for p in prefixes] or [""]
+
+    def paths(*subs: str) -> list[str]:
+        return [f"{p}{s}" for p in ps for s in subs]
+
+    servo = [
+        rrb.Spatial3DView(name=" ".join(filter(None, ["Servo", p.strip("/"), "with limits ±θmax"])), origin=f"{p}/servo")
+        for p in ps
+    ]
+    left = servo[0] if len(servo) == 1 else rrb.Tabs(*servo)
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(
+            name="Output angle y vs reference r [rad]", contents=paths("/signals/reference", "/signals/output")
+        ),
+        rrb.TimeSeriesView(name="Tracking error e = r − y [rad]", contents=paths("/signals/error")),
+        rrb.TimeSeriesView(
+            name="Voltages: nominal u_nom, applied u, CBF bounds [V]",
+            contents=paths("/signals/u_nom", "/signals/u", "/cbf/u_lower", "/cbf/u_upper"),
+        ),
+        rrb.Tabs(
+            rrb.TimeSeriesView(
+                name="Barrier values h (safe while ≥ 0) [rad]", contents=paths("/cbf/h_upper", "/cbf/h_lower")
+            ),
+            rrb.TimeSeriesView(
+                name="Safety filter: active bounds, QP status",
+                contents=paths("/cbf/active_upper", "/cbf/active_lower", "/cbf/qp_status", "/cbf/qp_infeasible"),
+            ),
+            rrb.TimeSeriesView(name="QP solve time [s]", contents=paths("/cbf/qp_time_s")),
+            rrb.TimeSeriesView(
+                name="Disturbance d [V] and RC correction u_rc [rad]",
+                contents=paths("/signals/disturbance", "/signals/u_rc"),
+            ),
+        ),
+    )
+    return rrb.Blueprint(rrb.Horizontal(left, plots, column_shares=[2, 3]), collapse_panels=True)
+
+
+def _check_unique(runs: Sequence[tuple[str, Trajectory]]) -> list[str]:
+    prefixes = [_norm_prefix(p) for p, _ in runs]
+    if len(set(prefixes)) != len(prefixes):
+        raise ValueError(f"run prefixes must be distinct (got {prefixes})")
+    return prefixes
+
+
+def save_recording(
+    path: str | os.PathLike,
+    runs: Sequence[tuple[str, Trajectory]],
+    application_id: str = "rcbf",
+    model_path: str | None = None,
+    max_3d_frames: int = 2000,
+) -> None:
+    """Write every run, each under its prefix, to one .rrd at ``path`` with :func:`default_blueprint`.
+
+    The file is written under a temporary name in the same folder and renamed onto ``path`` only once complete,
+    so ``path`` never holds a partial recording.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Target .rrd file.
+    runs : sequence of (prefix, Trajectory)
+        E.g. ``[("/pd", traj_pd), ("/rc-cbf", traj_rc_cbf)]``; prefixes must be distinct.
+    application_id : str
+        Rerun application id.
+    model_path : str, optional
+        MJCF for the 3D servo (see :func:`record_trajectory`).
+    max_3d_frames : int
+        Upper bound on 3D poses per run.
+
+    Raises
+    ------
+    OSError
+        If ``path`` is a directory or its folder does not exist or is not writable; raised before any
+        recording work, and nothing is left behind.
+    """
+    prefixes = _check_unique(runs)
+    target = Path(os.fspath(path)).absolute()
+    if target.is_dir():
+        raise IsADirectoryError(f"--rerun path is a directory: {target}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)  # OSError if unwritable
+    os.close(fd)
+    rec = None
+    try:
+        rec = rr.RecordingStream(application_id)
+        rec.save(tmp, default_blueprint=default_blueprint(prefixes))
+        for prefix, traj in zip(prefixes, (t for _, t in runs), strict=True):
+            record_trajectory(rec, traj, prefix, model_path, max_3d_frames)
+        rec.flush()
+        rec.disconnect()
+        rec = None
+        os.replace(tmp, target)
+    except BaseException:
+        if rec is not None:
+            try:
+                rec.disconnect()
+            except Exception:  # noqa: BLE001 - the original error matters more
+                pass
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def spawn_viewer(
+    runs: Sequence[tuple[str, Trajectory]],
+    application_id: str = "rcbf",
+    model_path: str | None = None,
+    max_3d_frames: int = 2000,
+) -> None:
+    """Spawn a Rerun Viewer and stream every run to it, each under its prefix (interactive use only)."""
+    prefixes = _check_unique(runs)
+    rec = rr.RecordingStream(application_id)
+    rec.spawn(default_blueprint=default_blueprint(prefixes))
+    for prefix, (_, traj) in zip(prefixes, runs, strict=True):
+        record_trajectory(rec, traj, prefix, model_path, max_3d_frames)
+    rec.flush()
+
+
+def read_back_series(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Scalar series of a .rrd by entity path, as (sim_time in s, values), sorted by time.
+
+    Reads the first recording store with ``rerun.chunk.RrdReader(path).store()`` and keeps the chunks that
+    carry ``Scalars:scalars`` on the ``sim_time`` timeline.
+    """
+    from rerun.chunk import RrdReader
+
+    store = RrdReader(os.fspath(path)).store()
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for chunk in store.stream().filter(components="Scalars:scalars", has_timeline=TIMELINE):
+        batch = chunk.to_record_batch()
+        t_ns = batch.column(TIMELINE).cast("int64").to_numpy(zero_copy_only=False)
+        lists = batch.column("Scalars:scalars")
+        values = lists.flatten().to_numpy(zero_copy_only=False).astype(float)
+        if values.size != t_ns.size:
+            raise ValueError(f"{chunk.entity_path}: expected one scalar per row")
+        parts.setdefault(chunk.entity_path, []).append((t_ns, values))
+    out = {}
+    for entity, chunks in parts.items():
+        t_ns = np.concatenate([c[0] for c in chunks])
+        values = np.concatenate([c[1] for c in chunks])
+        order = np.argsort(t_ns, kind="stable")
+        out[entity] = (t_ns[order] * 1e-9, values[order])
+    return out
+
+
+def read_back(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Scalar values of a .rrd by entity path (e.g. ``"/rc-cbf/signals/output"``), sorted by ``sim_time``."""
+    return {entity: values for entity, (_, values) in read_back_series(path).items()}
