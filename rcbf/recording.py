@@ -67,13 +67,13 @@ def record_trajectory(
 ) -> None:
     """Log one run to ``rec`` under ``prefix``, on the ``sim_time`` timeline (s).
 
-    Every per-step array of :data:`SERIES` is sent in one ``rr.send_columns`` call as ``rr.Scalars``, one sample
-    per control step, at ``{prefix}{path}``. The CBF bounds ``u_lower``/``u_upper`` are logged only at the
-    steps where they are finite (an infinite bound means "no constraint" and would flatten the plot); an
+    Every per-step array of :data:`SERIES` is sent in one ``rr.send_columns`` call as ``rr.Scalars``, one
+    sample per control step, at ``{prefix}{path}``. The CBF bounds ``u_lower``/``u_upper`` are logged only at
+    the steps where they are finite (an infinite bound means "no constraint" and would flatten the plot); an
     all-infinite bound (no CBF) is not logged at all. Booleans are logged as 0.0/1.0.
 
-    The servo is drawn under ``{prefix}/servo`` from the MJCF: each body with visible geoms is an entity with a
-    ``Transform3D`` per 3D frame (at most ``max_3d_frames``, evenly decimated control steps), the geoms are
+    The servo is drawn under ``{prefix}/servo`` from the MJCF: each body with visible geoms is an entity with
+    a ``Transform3D`` per 3D frame (at most ``max_3d_frames``, evenly decimated control steps), the geoms are
     static children, and ``{prefix}/servo/safe_set`` shows the limits +-theta_max about the load shaft.
 
     Parameters
@@ -85,8 +85,8 @@ def record_trajectory(
     prefix : str
         Entity-path prefix, e.g. ``"/rc-cbf"``; ``""`` logs at the root.
     model_path : str, optional
-        MJCF with a hinge named ``load_shaft``; default ``models/srv02.xml`` of the repository. When the default
-        is absent the 3D part is skipped with a warning; an explicit path that is absent raises.
+        MJCF with a hinge named ``load_shaft``; default ``models/srv02.xml`` of the repository. When the
+        default is absent the 3D part is skipped with a warning; an explicit path that is absent raises.
     max_3d_frames : int
         Upper bound on the number of 3D poses logged (>= 1).
 
@@ -195,7 +195,12 @@ def _subtree(model: mujoco.MjModel, root: int) -> list[int]:
 
 
 def _log_safe_set(
-    rec: rr.RecordingStream, model: mujoco.MjModel, data: mujoco.MjData, jid: int, prefix: str, theta_max: float
+    rec: rr.RecordingStream,
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    jid: int,
+    prefix: str,
+    theta_max: float,
 ) -> None:
     """Static rays at +-theta_max and the allowed arc between them, about the load shaft at theta = 0."""
     axis = np.asarray(data.xaxis[jid], dtype=float)
@@ -233,14 +238,20 @@ def _log_safe_set(
             [arc, lim_hi, lim_lo],
             colors=[[60, 180, 75], [230, 25, 75], [230, 25, 75]],
             radii=[0.0015 * radius / 0.05] * 3,
-            labels=["safe set |theta| <= theta_max", f"+theta_max = {deg:.1f} deg", f"-theta_max = {-deg:.1f} deg"],
+            labels=[
+                "safe set |theta| <= theta_max",
+                f"+theta_max = {deg:.1f} deg",
+                f"-theta_max = {-deg:.1f} deg",
+            ],
             show_labels=False,
         ),
         static=True,
     )
 
 
-def _record_servo(rec: rr.RecordingStream, traj: Trajectory, prefix: str, model_path: str, max_3d_frames: int) -> None:
+def _record_servo(
+    rec: rr.RecordingStream, traj: Trajectory, prefix: str, model_path: str, max_3d_frames: int
+) -> None:
     model = mujoco.MjModel.from_xml_path(model_path)
     data = mujoco.MjData(model)
     jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, SHAFT_JOINT)
@@ -266,7 +277,9 @@ def _record_servo(rec: rr.RecordingStream, traj: Trajectory, prefix: str, model_
         q = model.geom_quat[g]
         rec.log(
             entity,
-            rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])),
+            rr.Transform3D(
+                translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])
+            ),
             static=True,
         )
         rec.log(entity, arche, static=True)
@@ -287,7 +300,11 @@ def _record_servo(rec: rr.RecordingStream, traj: Trajectory, prefix: str, model_
     times = np.asarray(traj.t, dtype=float)[idx]
     for i, b in enumerate(bodies):
         if idx.size and np.ptp(pos[i], axis=0).max() < 1e-12 and np.ptp(quat[i], axis=0).max() < 1e-12:
-            rec.log(drawn[b], rr.Transform3D(translation=pos[i, 0], quaternion=rr.Quaternion(xyzw=quat[i, 0])), static=True)
+            rec.log(
+                drawn[b],
+                rr.Transform3D(translation=pos[i, 0], quaternion=rr.Quaternion(xyzw=quat[i, 0])),
+                static=True,
+            )
             continue
         rr.send_columns(
             drawn[b],
@@ -317,13 +334,16 @@ def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
         return [f"{p}{s}" for p in ps for s in subs]
 
     servo = [
-        rrb.Spatial3DView(name=" ".join(filter(None, ["Servo", p.strip("/"), "with limits ±θmax"])), origin=f"{p}/servo")
+        rrb.Spatial3DView(
+            name=" ".join(filter(None, ["Servo", p.strip("/"), "with limits ±θmax"])), origin=f"{p}/servo"
+        )
         for p in ps
     ]
     left = servo[0] if len(servo) == 1 else rrb.Tabs(*servo)
     plots = rrb.Vertical(
         rrb.TimeSeriesView(
-            name="Output angle y vs reference r [rad]", contents=paths("/signals/reference", "/signals/output")
+            name="Output angle y vs reference r [rad]",
+            contents=paths("/signals/reference", "/signals/output"),
         ),
         rrb.TimeSeriesView(name="Tracking error e = r − y [rad]", contents=paths("/signals/error")),
         rrb.TimeSeriesView(
@@ -336,7 +356,9 @@ def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
             ),
             rrb.TimeSeriesView(
                 name="Safety filter: active bounds, QP status",
-                contents=paths("/cbf/active_upper", "/cbf/active_lower", "/cbf/qp_status", "/cbf/qp_infeasible"),
+                contents=paths(
+                    "/cbf/active_upper", "/cbf/active_lower", "/cbf/qp_status", "/cbf/qp_infeasible"
+                ),
             ),
             rrb.TimeSeriesView(name="QP solve time [s]", contents=paths("/cbf/qp_time_s")),
             rrb.TimeSeriesView(
@@ -364,8 +386,8 @@ def save_recording(
 ) -> None:
     """Write every run, each under its prefix, to one .rrd at ``path`` with :func:`default_blueprint`.
 
-    The file is written under a temporary name in the same folder and renamed onto ``path`` only once complete,
-    so ``path`` never holds a partial recording.
+    The file is written under a temporary name in the same folder and renamed onto ``path`` only once
+    complete, so ``path`` never holds a partial recording.
 
     Parameters
     ----------
@@ -390,7 +412,9 @@ def save_recording(
     target = Path(os.fspath(path)).absolute()
     if target.is_dir():
         raise IsADirectoryError(f"--rerun path is a directory: {target}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)  # OSError if unwritable
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{target.name}.", suffix=".part", dir=target.parent
+    )  # OSError if unwritable
     os.close(fd)
     rec = None
     try:

@@ -1,0 +1,281 @@
+"""Recordings written through an explicit Rerun stream, read back with the Rerun SDK, compared to arrays."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from rcbf import recording
+from rcbf.recording import SERIES, read_back, read_back_series, record_trajectory, save_recording
+from rcbf.trajectory import Trajectory
+
+# A servo-like MJCF of our own, so these tests do not depend on models/srv02.xml: a base box, a motor
+# cylinder, and a load (bar box, disc cylinder, sphere, capsule, ellipsoid) on the hinge "load_shaft" (z).
+MJCF = """
+<mujoco model="mini_servo">
+  <worldbody>
+    <body name="base" pos="0 0 0">
+      <geom name="housing" type="box" size="0.05 0.04 0.03" rgba="0.3 0.3 0.35 1"/>
+      <geom name="motor" type="cylinder" size="0.015 0.03" pos="0.03 0 -0.04" rgba="0.6 0.6 0.6 1"/>
+      <body name="load" pos="0 0 0.04">
+        <joint name="load_shaft" type="hinge" axis="0 0 1"/>
+        <geom name="disc" type="cylinder" size="0.05 0.003" rgba="0.8 0.5 0.1 1"/>
+        <geom name="bar" type="box" size="0.076 0.006 0.003" pos="0.0575 0 0.006" rgba="0.2 0.4 0.8 1"/>
+        <geom name="tip" type="sphere" size="0.006" pos="0.13 0 0.006"/>
+        <geom name="pin" type="capsule" size="0.003 0.01" pos="0 0 0.01"/>
+        <geom name="nut" type="ellipsoid" size="0.01 0.008 0.004" pos="-0.01 0 0.01"/>
+        <geom name="hidden" type="box" size="0.2 0.2 0.2" group="3"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+TS = 0.005
+THETA_MAX = 1.14
+
+
+@pytest.fixture
+def model_path(tmp_path: Path) -> str:
+    p = tmp_path / "mini_servo.xml"
+    p.write_text(MJCF)
+    return str(p)
+
+
+def synthetic(n: int = 801, cbf: bool = True, seed: int = 0, controller: str = "rc-cbf") -> Trajectory:
+    """A trajectory with distinct, known values in every column (no simulation)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * TS
+    r = 1.134 * np.sin(math.pi * t)
+    theta = r - 0.05 * np.cos(3 * t)
+    y = theta + 1e-3 * rng.standard_normal(n)
+    u_nom = 5.0 * np.sin(2 * t) + rng.standard_normal(n)
+    if cbf:
+        u_upper = 3.0 + np.cos(t)
+        u_lower = -3.0 - np.sin(t)
+        u_upper[::7] = np.inf  # an unbounded side at some steps
+        u_lower[::5] = -np.inf
+    else:
+        u_upper = np.full(n, np.inf)
+        u_lower = np.full(n, -np.inf)
+    u = np.clip(u_nom, u_lower, u_upper)
+    return Trajectory(
+        t=t,
+        r=r,
+        y=y,
+        e=r - y,
+        u_nom=u_nom,
+        u=u,
+        theta=theta,
+        omega=np.gradient(theta, TS),
+        d=0.25 * np.sin(math.pi * t) + 0.25 * np.sin(2 * math.pi * t),
+        u_rc=0.01 * rng.standard_normal(n),
+        u_lower=u_lower,
+        u_upper=u_upper,
+        h_upper=THETA_MAX - theta,
+        h_lower=theta + THETA_MAX,
+        active_upper=u < u_nom,
+        active_lower=u > u_nom,
+        qp_status=np.where(rng.random(n) < 0.1, 1, 0) if cbf else np.full(n, -1),
+        qp_infeasible=rng.random(n) < 0.05,
+        qp_time_s=rng.random(n) * 2e-5 if cbf else np.zeros(n),
+        meta={
+            "controller": controller,
+            "backend": "linear",
+            "reference": "sine",
+            "amplitude_rad": 1.134,
+            "period_s": 2.0,
+            "ts": TS,
+            "theta_max_rad": THETA_MAX,
+            "disturbance": "paper",
+        },
+    )
+
+
+def record_to(path: Path, runs: list[tuple[str, Trajectory]], model_path: str, **kw) -> None:
+    """Record through an explicit stream (no rr.init) to ``path``."""
+    rec = rr.RecordingStream("rcbf-test")
+    rec.save(str(path))
+    for prefix, traj in runs:
+        record_trajectory(rec, traj, prefix, model_path=model_path, **kw)
+    rec.flush()
+    rec.disconnect()
+
+
+@pytest.mark.parametrize("prefix", ["", "/rc-cbf", "/mujoco/rc"])
+def test_series_equal_trajectory(tmp_path: Path, model_path: str, prefix: str) -> None:
+    traj = synthetic()
+    path = tmp_path / "run.rrd"
+    record_to(path, [(prefix, traj)], model_path)
+    series = read_back_series(path)
+    arrays = traj.arrays()
+    for sub, name, _, _ in SERIES:
+        entity = f"{prefix}{sub}"
+        assert entity in series, entity
+        t, v = series[entity]
+        expected = np.asarray(arrays[name], dtype=float)
+        keep = np.isfinite(expected)  # infinite CBF bounds are not logged (documented)
+        # sim_time is stored as integer nanoseconds: times agree to 1 ns; values are float64, exactly.
+        np.testing.assert_allclose(t, traj.t[keep], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(v, expected[keep])
+
+
+def test_paper_entity_paths_exact(tmp_path: Path, model_path: str) -> None:
+    path = tmp_path / "run.rrd"
+    record_to(path, [("", synthetic())], model_path)
+    names = set(read_back(path))
+    required = {
+        "/signals/reference",
+        "/signals/output",
+        "/signals/error",
+        "/signals/u_nom",
+        "/signals/u",
+        "/signals/disturbance",
+        "/signals/u_rc",
+        "/cbf/h_upper",
+        "/cbf/h_lower",
+        "/cbf/u_lower",
+        "/cbf/u_upper",
+        "/cbf/active_upper",
+        "/cbf/active_lower",
+        "/cbf/qp_time_s",
+        "/cbf/qp_status",
+    }
+    assert required <= names
+
+
+def test_no_cbf_bounds_not_logged(tmp_path: Path, model_path: str) -> None:
+    path = tmp_path / "pd.rrd"
+    traj = synthetic(cbf=False, controller="pd")
+    record_to(path, [("/pd", traj)], model_path)
+    got = read_back(path)
+    assert "/pd/cbf/u_lower" not in got and "/pd/cbf/u_upper" not in got
+    np.testing.assert_array_equal(got["/pd/cbf/qp_status"], np.full(traj.n_steps, -1.0))
+
+
+def test_servo_geometry_and_poses(tmp_path: Path, model_path: str) -> None:
+    n, max_frames = 801, 100
+    traj = synthetic(n=n)
+    path = tmp_path / "run.rrd"
+    record_to(path, [("/rc", traj)], model_path, max_3d_frames=max_frames)
+    store = RrdReader(str(path)).store()
+    entities = {line.split()[0] for line in store.summary().splitlines()}
+    for geom in ("housing", "motor", "disc", "bar", "tip", "pin", "nut"):
+        assert any(e.startswith("/rc/servo/") and e.endswith(f"/{geom}") for e in entities), geom
+    assert not any(e.endswith("/hidden") for e in entities)  # group 3 is not drawn
+    assert "/rc/servo/safe_set" in entities
+    # The load's pose is temporal: at most max_frames rows, the rotation about z equals theta at those steps.
+    chunks = [c for c in store.stream().filter(content="/rc/servo/load", has_timeline="sim_time")]
+    assert chunks
+    batch = chunks[0].to_record_batch()
+    q = np.array([row[0] for row in batch.column("Transform3D:quaternion").to_pylist()])  # xyzw
+    assert 1 <= len(q) <= max_frames
+    stride = math.ceil(n / max_frames)
+    theta = traj.theta[::stride][: len(q)]
+    # A rotation by theta about +z is (0, 0, sin(theta/2), cos(theta/2)) in xyzw.
+    np.testing.assert_allclose(q[:, 2], np.sin(theta / 2), atol=1e-6)
+    np.testing.assert_allclose(q[:, 3], np.cos(theta / 2), atol=1e-6)
+    # The base does not move: logged once, static.
+    base = [c for c in store.stream().filter(content="/rc/servo/base")]
+    assert base and all(c.is_static for c in base)
+
+
+def test_missing_joint_raises(tmp_path: Path) -> None:
+    p = tmp_path / "nojoint.xml"
+    p.write_text(MJCF.replace('name="load_shaft"', 'name="other"'))
+    rec = rr.RecordingStream("rcbf-test")
+    rec.memory_recording()
+    with pytest.raises(ValueError, match="load_shaft"):
+        record_trajectory(rec, synthetic(n=10), "", model_path=str(p))
+
+
+def test_save_recording_multiple_runs(tmp_path: Path, model_path: str) -> None:
+    runs = [
+        ("/pd", synthetic(seed=1, cbf=False)),
+        ("/rc-cbf", synthetic(seed=2)),
+        ("/mujoco/rc", synthetic(seed=3)),
+    ]
+    path = tmp_path / "all.rrd"
+    save_recording(str(path), runs, model_path=model_path)
+    got = read_back(path)
+    for prefix, traj in runs:
+        np.testing.assert_array_equal(got[f"{prefix}/signals/output"], traj.y)
+        np.testing.assert_array_equal(got[f"{prefix}/signals/u"], traj.u)
+    assert [p.name for p in tmp_path.iterdir() if p.suffix != ".xml"] == ["all.rrd"]  # no temporary left
+    assert RrdReader(str(path)).blueprints()  # the default blueprint is stored beside the data
+
+
+def test_save_overwrites_existing(tmp_path: Path, model_path: str) -> None:
+    path = tmp_path / "run.rrd"
+    path.write_bytes(b"old")
+    traj = synthetic(n=50)
+    save_recording(path, [("/a", traj)], model_path=model_path)
+    np.testing.assert_array_equal(read_back(path)["/a/signals/reference"], traj.r)
+
+
+@pytest.mark.parametrize("kind", ["missing_folder", "is_directory"])
+def test_unwritable_path_raises_and_leaves_nothing(
+    tmp_path: Path, model_path: str, kind: str, monkeypatch
+) -> None:
+    # Tests run as root, so permissions cannot make a folder unwritable: use a missing folder or a directory.
+    target = tmp_path / "no" / "such" / "run.rrd" if kind == "missing_folder" else tmp_path / "adir"
+    if kind == "is_directory":
+        target.mkdir()
+    calls = []
+    monkeypatch.setattr(recording, "record_trajectory", lambda *a, **k: calls.append(a))
+    before = sorted(tmp_path.rglob("*"))
+    with pytest.raises(OSError):
+        save_recording(str(target), [("/a", synthetic(n=10))], model_path=model_path)
+    assert calls == []  # raised before any recording work
+    assert sorted(tmp_path.rglob("*")) == before
+    if kind == "is_directory":
+        assert list(target.iterdir()) == []
+
+
+def test_no_partial_file_at_target_during_write(tmp_path: Path, model_path: str, monkeypatch) -> None:
+    target = tmp_path / "run.rrd"
+    seen: list[tuple[bool, list[str]]] = []
+    real = recording.record_trajectory
+
+    def spy(rec, traj, prefix, *a, **k):
+        real(rec, traj, prefix, *a, **k)
+        rec.flush()
+        seen.append((target.exists(), sorted(p.name for p in tmp_path.iterdir())))
+
+    monkeypatch.setattr(recording, "record_trajectory", spy)
+    save_recording(target, [("/a", synthetic(n=50)), ("/b", synthetic(n=50))], model_path=model_path)
+    assert len(seen) == 2
+    for exists, names in seen:
+        assert not exists
+        assert any(n.startswith(".run.rrd.") and n.endswith(".part") for n in names)
+    assert target.exists()
+
+
+def test_failure_midway_leaves_nothing(tmp_path: Path, model_path: str, monkeypatch) -> None:
+    target = tmp_path / "run.rrd"
+
+    def boom(*a, **k):
+        raise RuntimeError("simulated failure")
+
+    monkeypatch.setattr(recording, "record_trajectory", boom)
+    with pytest.raises(RuntimeError):
+        save_recording(target, [("/a", synthetic(n=10))], model_path=model_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mini_servo.xml"]
+
+
+def test_duplicate_prefixes_rejected(tmp_path: Path, model_path: str) -> None:
+    with pytest.raises(ValueError, match="distinct"):
+        save_recording(
+            tmp_path / "x.rrd", [("/a", synthetic(n=5)), ("a", synthetic(n=5))], model_path=model_path
+        )
+    assert list(tmp_path.glob("*.rrd*")) == []
+
+
+def test_default_blueprint_builds() -> None:
+    bp = recording.default_blueprint(["/pd", "/rc-cbf"])
+    assert bp is not None
