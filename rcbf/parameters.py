@@ -1,4 +1,4 @@
-"""SRV02 datasheet constants -> the numbers of the MuJoCo model `models/srv02.xml`, with every formula in view.
+"""SRV02 datasheet constants -> the numbers of the MuJoCo model `models/srv02.xml`, every formula in view.
 
 Lumped model (Quanser SRV02 manual; DESIGN.md), high-gear configuration, referred to the load shaft:
 
@@ -8,16 +8,17 @@ Lumped model (Quanser SRV02 manual; DESIGN.md), high-gear configuration, referre
     Jeq   = eta_g Kg^2 Jm + Jgears + Jload      inertia                    kg m^2
     K     = Am / Bv,  tau = Jeq / Bv
 
-With the datasheet values this gives K ~ 1.53 rad/(V s), tau ~ 0.0254 s (:func:`datasheet_nominal`). The paper's
-frequency-response identification gave K = 1.74, tau = 0.0268 (:func:`derive_params` retunes to those):
+With the datasheet values this gives K ~ 1.53 rad/(V s), tau ~ 0.0254 s (:func:`datasheet_nominal`). The
+paper's frequency-response identification gave K = 1.74, tau = 0.0268; :func:`derive_params` retunes to those:
 
-* Motor and gear constants (Rm, kt, km, eta_m, eta_g, Kg) are kept at the datasheet values, so Am and B_emf are kept.
-* Beq is retuned: Beq = Am/K - B_emf (about 4.8e-3 against the 0.015 "measured on one unit" of the manual; the
-  manual gives no tolerance for it, and it is the least certain number of the table).
-* Jeq = tau Bv (about 1.98e-3 kg m^2). The reflected rotor + tachometer inertia alone, eta_g Kg^2 (Jrotor + Jtach),
-  is about 2.03e-3 and already exceeds it, so the load and gear geometry (which the manual gives as masses and radii)
-  are kept and the motor-side inertias Jrotor and Jtach are scaled by one common factor `rotor_inertia_scale`
-  (about 0.92 with the disc) so that rotor-reflected + gears + load = Jeq. The manual quotes +-10 % on both.
+* Motor and gear constants (Rm, kt, km, eta_m, eta_g, Kg) keep their datasheet values, so Am and B_emf do too.
+* Beq is retuned: Beq = Am/K - B_emf (about 4.8e-3 against the 0.015 "measured on one unit" of the manual;
+  the manual gives no tolerance for it, and it is the least certain number of the table).
+* Jeq = tau Bv (about 1.98e-3 kg m^2). The reflected rotor + tachometer inertia alone, eta_g Kg^2 (Jrotor +
+  Jtach), is about 2.03e-3 and already exceeds it, so the load and gear geometry (masses and radii in the
+  manual) are kept and the motor-side inertias Jrotor and Jtach are scaled by one common factor
+  `rotor_inertia_scale` (about 0.92 with the disc) so that rotor-reflected + gears + load = Jeq. The manual
+  quotes +-10 % on both.
 
 Gears in the high-gear train: the 24-tooth pinion sits on the internal gearbox's output (motor side of the 5:1
 external stage) and turns at Kge times the load speed, so it enters as reflected inertia Kge^2 J24 (the load
@@ -30,9 +31,10 @@ G K_m (V - K_m G qdot) / R. Choosing K_m = km, G = Kg and the effective resistan
     R' = Rm km / (eta_g eta_m kt)
 
 gives G K_m / R' = eta_g eta_m kt Kg / Rm = Am (torque per volt) and G^2 K_m^2 / R' = Am km Kg = B_emf
-(back-emf damping), so the efficiencies fold exactly into R'. The rotor inertia is the actuator's `armature`, which
-MuJoCo reflects by G^2; the gearbox efficiency that Quanser's Jeq applies to it is folded in as eta_g Jm. An
-inductance L keeps its electrical time constant L/Rm when given to MuJoCo as `timeconst` (L' = R' L / Rm).
+(back-emf damping), so the efficiencies fold exactly into R'. The rotor inertia is the actuator's `armature`,
+which MuJoCo reflects by G^2; the gearbox efficiency that Quanser's Jeq applies to it is folded in as
+eta_g Jm. An inductance L keeps its electrical time constant L/Rm when given to MuJoCo as `timeconst`
+(L' = R' L / Rm).
 """
 
 from __future__ import annotations
@@ -68,9 +70,9 @@ KG = KGI * KGE_HIGH  # total gear ratio, 70
 M24_KG, R24_M = 0.005, 6.35e-3  # 24-tooth motor pinion
 M72_KG, R72_M = 0.030, 0.019  # 72-tooth gear (on the load shaft in high gear, meshes with the pot gear)
 M120_KG, R120_M = 0.083, 0.032  # 120-tooth load gear
-# --- DESIGN.md data table (lab workbook) ----------------------------------------------------------------------
+# --- DESIGN.md data table (lab workbook) ---------------------------------------------------------------
 BAR_PIVOT_OFFSET_M = 0.0575  # bar pivot distance from the bar's centre
-# --- Not in the manual: geometry for looks only, or an assumption named as such --------------------------------
+# --- Not in the manual: geometry for looks only, or an assumption named as such -------------------------
 BAR_WIDTH_M = 0.0254  # assumption (1 inch wide); enters the bar inertia m (L^2 + w^2) / 12
 DISC_HALF_THICKNESS_M = 0.003  # a cylinder's inertia about its axis does not depend on its thickness
 GEAR_HALF_THICKNESS_M = 0.003
@@ -85,7 +87,7 @@ def disc_inertia(mass_kg: float, radius_m: float) -> float:
 
 
 def load_inertia(load: str) -> float:
-    """Load inertia about the load shaft in kg m^2 for ``disc``, ``bar`` (box about an off-centre pivot) or ``none``."""
+    """Load inertia about the shaft in kg m^2: ``disc``, ``bar`` (box on an off-centre pivot) or ``none``."""
     if load == "disc":
         return disc_inertia(M_DISC_KG, R_DISC_M)
     if load == "bar":
@@ -107,7 +109,11 @@ def emf_damping() -> float:
 
 def gear_inertia() -> float:
     """Gear-train inertia about the load shaft: J120 + J72 + Kge^2 J24, in kg m^2."""
-    return disc_inertia(M120_KG, R120_M) + disc_inertia(M72_KG, R72_M) + KGE_HIGH**2 * disc_inertia(M24_KG, R24_M)
+    return (
+        disc_inertia(M120_KG, R120_M)
+        + disc_inertia(M72_KG, R72_M)
+        + KGE_HIGH**2 * disc_inertia(M24_KG, R24_M)
+    )
 
 
 def datasheet_nominal(load: str = "disc") -> tuple[float, float]:
@@ -241,8 +247,8 @@ def params_dict(params: SRV02Params) -> dict[str, float | str]:
     return asdict(params)
 
 
-# --- MJCF writer ---------------------------------------------------------------------------------------------
-# Static frame geometry is for looks only (static bodies do not enter the dynamics); sizes are rough estimates.
+# --- MJCF writer -------------------------------------------------------------------------------------------
+# Static frame geometry is for looks only (static bodies do not enter the dynamics); sizes are estimates.
 BASE_HALF_M = (0.075, 0.05, 0.004)  # base plate half-extents
 FRAME_HEIGHT_M = 0.09  # top plate height above the base
 MOTOR_HALF_LENGTH_M, MOTOR_RADIUS_M = 0.03, 0.0185  # motor can, hanging below the top plate
@@ -255,16 +261,30 @@ def _num(*values: float) -> str:
 
 
 def load_geoms(params: SRV02Params, load: str | None = None) -> list[dict[str, str]]:
-    """MJCF attributes of the geoms of the load body for `load` (default: ``params.load``); empty for ``none``."""
+    """MJCF attributes of the load body's geoms for `load` (default ``params.load``); empty for ``none``."""
     load = params.load if load is None else load
     if load == "disc":
-        return [dict(name="disc", type="cylinder", size=_num(params.r_disc, DISC_HALF_THICKNESS_M),
-                     pos=_num(0, 0, DISC_HALF_THICKNESS_M), mass=_num(params.m_disc), rgba="0.2 0.2 0.2 1")]
+        return [
+            dict(
+                name="disc",
+                type="cylinder",
+                size=_num(params.r_disc, DISC_HALF_THICKNESS_M),
+                pos=_num(0, 0, DISC_HALF_THICKNESS_M),
+                mass=_num(params.m_disc),
+                rgba="0.2 0.2 0.2 1",
+            )
+        ]
     if load == "bar":
-        return [dict(name="bar", type="box",
-                     size=_num(params.l_bar / 2, params.w_bar / 2, DISC_HALF_THICKNESS_M),
-                     pos=_num(params.bar_offset, 0, DISC_HALF_THICKNESS_M), mass=_num(params.m_bar),
-                     rgba="0.7 0.7 0.75 1")]
+        return [
+            dict(
+                name="bar",
+                type="box",
+                size=_num(params.l_bar / 2, params.w_bar / 2, DISC_HALF_THICKNESS_M),
+                pos=_num(params.bar_offset, 0, DISC_HALF_THICKNESS_M),
+                mass=_num(params.m_bar),
+                rgba="0.7 0.7 0.75 1",
+            )
+        ]
     if load == "none":
         return []
     raise ValueError(f"load must be one of {', '.join(LOADS)} (got {load!r})")
@@ -274,64 +294,146 @@ def model_xml(params: SRV02Params | None = None) -> str:
     """The SRV02 MJCF for `params` (default: :func:`derive_params`) as a string.
 
     Bodies: ``base`` (frame), ``motor`` (can and 24-tooth pinion, static), ``gearbox`` (housing, static),
-    ``gear_output`` (hinge ``load_shaft`` about z, 120- and 72-tooth gears, output shaft) and ``load`` (welded to
-    ``gear_output`` with no joint, so the nominal join is rigid and exact). Actuator ``motor``: dcmotor, volts in.
+    ``gear_output`` (hinge ``load_shaft`` about z, 120- and 72-tooth gears, output shaft) and ``load`` (welded
+    to ``gear_output``, no joint: the nominal join is rigid and exact). Actuator ``motor``: dcmotor in V.
     """
     p = params or derive_params()
     root = ET.Element("mujoco", model="srv02")
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     # The load shaft is vertical: gravity has no moment about z, so theta does not feel it.
-    ET.SubElement(root, "option", timestep=_num(p.timestep_s), integrator=p.integrator, gravity="0 0 -9.81")
+    option = ET.SubElement(
+        root, "option", timestep=_num(p.timestep_s), integrator=p.integrator, gravity="0 0 -9.81"
+    )
+    ET.SubElement(option, "flag", contact="disable")  # nothing touches: skip collision detection (speed)
     default = ET.SubElement(root, "default")
     ET.SubElement(default, "geom", contype="0", conaffinity="0")
     world = ET.SubElement(root, "worldbody")
     ET.SubElement(world, "light", name="sun", pos="0 0 1", dir="0 0 -1")
     base = ET.SubElement(world, "body", name="base")
-    ET.SubElement(base, "geom", name="base_plate", type="box", size=_num(*BASE_HALF_M),
-                  pos=_num(0, 0, BASE_HALF_M[2]), rgba="0.15 0.15 0.6 1")
-    ET.SubElement(base, "geom", name="top_plate", type="box", size=_num(*BASE_HALF_M),
-                  pos=_num(0, 0, FRAME_HEIGHT_M), rgba="0.15 0.15 0.6 1")
+    ET.SubElement(
+        base,
+        "geom",
+        name="base_plate",
+        type="box",
+        size=_num(*BASE_HALF_M),
+        pos=_num(0, 0, BASE_HALF_M[2]),
+        rgba="0.15 0.15 0.6 1",
+    )
+    ET.SubElement(
+        base,
+        "geom",
+        name="top_plate",
+        type="box",
+        size=_num(*BASE_HALF_M),
+        pos=_num(0, 0, FRAME_HEIGHT_M),
+        rgba="0.15 0.15 0.6 1",
+    )
     for side in (-1, 1):
-        ET.SubElement(base, "geom", name=f"post_{'lr'[side > 0]}", type="cylinder",
-                      size=_num(BASE_HALF_M[2], FRAME_HEIGHT_M / 2),
-                      pos=_num(side * (BASE_HALF_M[0] - BASE_HALF_M[2]), 0, FRAME_HEIGHT_M / 2),
-                      rgba="0.7 0.7 0.7 1")
-    motor_x = -(R24_M + R120_M)  # motor shaft sits one pinion-to-load-gear centre distance from the load shaft
+        ET.SubElement(
+            base,
+            "geom",
+            name=f"post_{'lr'[side > 0]}",
+            type="cylinder",
+            size=_num(BASE_HALF_M[2], FRAME_HEIGHT_M / 2),
+            pos=_num(side * (BASE_HALF_M[0] - BASE_HALF_M[2]), 0, FRAME_HEIGHT_M / 2),
+            rgba="0.7 0.7 0.7 1",
+        )
+    motor_x = -(
+        R24_M + R120_M
+    )  # motor shaft sits one pinion-to-load-gear centre distance from the load shaft
     top = FRAME_HEIGHT_M + BASE_HALF_M[2]
     motor = ET.SubElement(base, "body", name="motor", pos=_num(motor_x, 0, FRAME_HEIGHT_M - BASE_HALF_M[2]))
-    ET.SubElement(motor, "geom", name="motor_can", type="cylinder",
-                  size=_num(MOTOR_RADIUS_M, MOTOR_HALF_LENGTH_M),
-                  pos=_num(0, 0, -2 * GEARBOX_HALF_LENGTH_M - MOTOR_HALF_LENGTH_M), rgba="0.6 0.6 0.6 1")
+    ET.SubElement(
+        motor,
+        "geom",
+        name="motor_can",
+        type="cylinder",
+        size=_num(MOTOR_RADIUS_M, MOTOR_HALF_LENGTH_M),
+        pos=_num(0, 0, -2 * GEARBOX_HALF_LENGTH_M - MOTOR_HALF_LENGTH_M),
+        rgba="0.6 0.6 0.6 1",
+    )
     gearbox = ET.SubElement(motor, "body", name="gearbox")
-    ET.SubElement(gearbox, "geom", name="gearbox_housing", type="cylinder",
-                  size=_num(MOTOR_RADIUS_M, GEARBOX_HALF_LENGTH_M), pos=_num(0, 0, -GEARBOX_HALF_LENGTH_M),
-                  rgba="0.5 0.5 0.5 1")
-    # The pinion turns at Kge x the load speed: its inertia is the load joint's armature, so its geom is massless.
-    ET.SubElement(gearbox, "geom", name="gear24", type="cylinder", size=_num(R24_M, GEAR_HALF_THICKNESS_M),
-                  pos=_num(0, 0, BASE_HALF_M[2] + GEAR_HALF_THICKNESS_M), mass="0.0", rgba="0.8 0.7 0.3 1")
+    ET.SubElement(
+        gearbox,
+        "geom",
+        name="gearbox_housing",
+        type="cylinder",
+        size=_num(MOTOR_RADIUS_M, GEARBOX_HALF_LENGTH_M),
+        pos=_num(0, 0, -GEARBOX_HALF_LENGTH_M),
+        rgba="0.5 0.5 0.5 1",
+    )
+    # The pinion turns at Kge x the load speed: its inertia is the load joint's armature, its geom massless.
+    ET.SubElement(
+        gearbox,
+        "geom",
+        name="gear24",
+        type="cylinder",
+        size=_num(R24_M, GEAR_HALF_THICKNESS_M),
+        pos=_num(0, 0, BASE_HALF_M[2] + GEAR_HALF_THICKNESS_M),
+        mass="0.0",
+        rgba="0.8 0.7 0.3 1",
+    )
     output = ET.SubElement(base, "body", name="gear_output", pos=_num(0, 0, top))
-    ET.SubElement(output, "joint", name="load_shaft", type="hinge", axis="0 0 1", damping=_num(p.damping),
-                  armature=_num(p.joint_armature))
-    ET.SubElement(output, "geom", name="gear120", type="cylinder", size=_num(p.r120, GEAR_HALF_THICKNESS_M),
-                  pos=_num(0, 0, GEAR_HALF_THICKNESS_M), mass=_num(p.m120), rgba="0.8 0.7 0.3 1")
-    ET.SubElement(output, "geom", name="gear72", type="cylinder", size=_num(p.r72, GEAR_HALF_THICKNESS_M),
-                  pos=_num(0, 0, 3 * GEAR_HALF_THICKNESS_M), mass=_num(p.m72), rgba="0.8 0.7 0.3 1")
-    ET.SubElement(output, "geom", name="output_shaft", type="cylinder",
-                  size=_num(SHAFT_RADIUS_M, SHAFT_HALF_LENGTH_M), pos=_num(0, 0, SHAFT_HALF_LENGTH_M),
-                  mass="0.0", rgba="0.9 0.9 0.9 1")
+    ET.SubElement(
+        output,
+        "joint",
+        name="load_shaft",
+        type="hinge",
+        axis="0 0 1",
+        damping=_num(p.damping),
+        armature=_num(p.joint_armature),
+    )
+    ET.SubElement(
+        output,
+        "geom",
+        name="gear120",
+        type="cylinder",
+        size=_num(p.r120, GEAR_HALF_THICKNESS_M),
+        pos=_num(0, 0, GEAR_HALF_THICKNESS_M),
+        mass=_num(p.m120),
+        rgba="0.8 0.7 0.3 1",
+    )
+    ET.SubElement(
+        output,
+        "geom",
+        name="gear72",
+        type="cylinder",
+        size=_num(p.r72, GEAR_HALF_THICKNESS_M),
+        pos=_num(0, 0, 3 * GEAR_HALF_THICKNESS_M),
+        mass=_num(p.m72),
+        rgba="0.8 0.7 0.3 1",
+    )
+    ET.SubElement(
+        output,
+        "geom",
+        name="output_shaft",
+        type="cylinder",
+        size=_num(SHAFT_RADIUS_M, SHAFT_HALF_LENGTH_M),
+        pos=_num(0, 0, SHAFT_HALF_LENGTH_M),
+        mass="0.0",
+        rgba="0.9 0.9 0.9 1",
+    )
     load = ET.SubElement(output, "body", name="load", pos=_num(0, 0, 2 * SHAFT_HALF_LENGTH_M))
     for attrs in load_geoms(p):
         ET.SubElement(load, "geom", attrs)
     actuators = ET.SubElement(root, "actuator")
-    ET.SubElement(actuators, "dcmotor", name="motor", joint="load_shaft", gear=_num(p.gear),
-                  motorconst=_num(p.motorconst, p.motorconst), resistance=_num(p.resistance_ohm),
-                  inductance=_num(0, p.inductance_timeconst_s), armature=_num(p.actuator_armature),
-                  ctrllimited="false")
+    ET.SubElement(
+        actuators,
+        "dcmotor",
+        name="motor",
+        joint="load_shaft",
+        gear=_num(p.gear),
+        motorconst=_num(p.motorconst, p.motorconst),
+        resistance=_num(p.resistance_ohm),
+        inductance=_num(0, p.inductance_timeconst_s),
+        armature=_num(p.actuator_armature),
+        ctrllimited="false",
+    )
     sensors = ET.SubElement(root, "sensor")
     ET.SubElement(sensors, "jointpos", name="theta", joint="load_shaft")
     ET.SubElement(sensors, "jointvel", name="omega", joint="load_shaft")
     ET.indent(root)
-    header = "<!-- Generated by rcbf.parameters.write_model from SRV02 datasheet values; do not edit by hand. -->\n"
+    header = "<!-- Generated by rcbf.parameters.write_model from SRV02 datasheet values; do not edit. -->\n"
     return header + ET.tostring(root, encoding="unicode") + "\n"
 
 
@@ -374,7 +476,9 @@ def _same_numbers(e: str | None, a: str | None) -> bool:
         ve, va = [float(x) for x in e.split()], [float(x) for x in a.split()]
     except ValueError:
         return False
-    return len(ve) == len(va) and all(math.isclose(x, y, rel_tol=1e-12, abs_tol=1e-15) for x, y in zip(ve, va))
+    return len(ve) == len(va) and all(
+        math.isclose(x, y, rel_tol=1e-12, abs_tol=1e-15) for x, y in zip(ve, va, strict=True)
+    )
 
 
 __all__ = [

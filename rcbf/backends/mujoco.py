@@ -1,0 +1,186 @@
+"""The MuJoCo multibody SRV02 as a backend: the MJCF stepped at a fine timestep under the control ZOH."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import mujoco
+
+from rcbf.backends.base import Measurement
+from rcbf.config import PAPER_TS, ConfigError
+
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "srv02.xml"
+INTEGRATORS = ("RK4", "Euler", "implicit", "implicitfast")
+LOADS = ("nominal", "disc", "bar", "none")
+# Each effect's neutral value: at it the model is left exactly as the XML has it (bit-for-bit identical runs).
+EFFECT_NEUTRAL: Mapping[str, object] = MappingProxyType(
+    {
+        "inductance_H": 0.0,
+        "coulomb_Nm": 0.0,
+        "cogging_Nm": 0.0,
+        "load": "nominal",
+    }
+)
+UNIMPLEMENTED_EFFECTS = ("backlash_rad", "gear_stiffness_Nm_per_rad")
+
+
+@dataclass(frozen=True)
+class MujocoConfig:
+    """How to build and step the MuJoCo SRV02.
+
+    Parameters
+    ----------
+    model_path : Path
+        The MJCF file; default the repository's ``models/srv02.xml``.
+    physics_dt_s : float
+        Physics timestep in s; overrides the XML's. The control period must be a whole number of them.
+    ts : float
+        Control period in s (the ZOH hold time of one `step`).
+    integrator : str
+        MuJoCo integrator: ``RK4`` (default; matches the exact ZOH model), ``Euler``, ``implicit``,
+        ``implicitfast``.
+    effects : Mapping[str, object]
+        Unmodelled-dynamics hooks, each neutral by default (see `EFFECT_NEUTRAL`):
+        ``inductance_H`` armature inductance in H (electrical time constant L/Rm kept);
+        ``coulomb_Nm`` Coulomb friction on the load shaft in N m (MuJoCo `frictionloss`);
+        ``cogging_Nm`` cogging torque amplitude at the motor shaft in N m, ``cogging_poles`` cycles per motor
+        turn (default 4);
+        ``load`` ``nominal`` (as in the XML), ``disc``, ``bar`` or ``none``.
+    """
+
+    model_path: Path = DEFAULT_MODEL_PATH
+    physics_dt_s: float = 1e-4
+    ts: float = PAPER_TS
+    integrator: str = "RK4"
+    effects: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "model_path", Path(self.model_path))
+        object.__setattr__(self, "effects", MappingProxyType(dict(self.effects)))
+        if not (math.isfinite(self.physics_dt_s) and self.physics_dt_s > 0):
+            raise ConfigError(f"--physics-dt must be a finite number > 0 s (got {self.physics_dt_s!r})")
+        if not (math.isfinite(self.ts) and self.ts > 0):
+            raise ConfigError(f"--ts must be a finite number > 0 s (got {self.ts!r})")
+        ratio = self.ts / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ConfigError(
+                f"--physics-dt must divide the control period --ts {self.ts:g} s into whole steps "
+                f"(ts/dt = {ratio:.6g})"
+            )
+        if self.integrator not in INTEGRATORS:
+            raise ConfigError(
+                f"--integrator must be one of {', '.join(INTEGRATORS)} (got {self.integrator!r})"
+            )
+        allowed = (*EFFECT_NEUTRAL, "cogging_poles")
+        for name, value in self.effects.items():
+            if name in UNIMPLEMENTED_EFFECTS:
+                raise ConfigError(f"--effect {name} is not implemented on the mujoco backend yet")
+            if name not in allowed:
+                raise ConfigError(f"--effect must be one of {', '.join(allowed)} (got {name!r})")
+            if name == "load":
+                if value not in LOADS:
+                    raise ConfigError(f"--effect load must be one of {', '.join(LOADS)} (got {value!r})")
+            elif not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"--effect {name} must be a finite number >= 0 (got {value!r})")
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics steps per control period, ts / physics_dt_s."""
+        return round(self.ts / self.physics_dt_s)
+
+
+def _load_spec(path: Path) -> mujoco.MjSpec:
+    if not path.is_file():
+        raise ConfigError(f"MuJoCo model {path}: file not found")
+    try:
+        return mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # mujoco raises ValueError with a multi-line message
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"MuJoCo model {path}: cannot parse ({first})") from None
+
+
+def _apply_effects(spec: mujoco.MjSpec, effects: Mapping[str, object]) -> None:
+    """Edit `spec` for each non-neutral effect; neutral effects leave it untouched."""
+    from rcbf import parameters as P  # the load geometry and R' come from the derivation
+
+    params = P.derive_params()
+    active = {k: v for k, v in effects.items() if k in EFFECT_NEUTRAL and v != EFFECT_NEUTRAL[k]}
+    if "inductance_H" in active or "cogging_Nm" in active:
+        # Re-set the dcmotor block with the same R' and km; inductance as a time constant keeps L/Rm physical.
+        spec.actuator("motor").set_to_dcmotor(
+            motorconst=[params.motorconst, params.motorconst],
+            resistance=params.resistance_ohm,
+            inductance=[0.0, float(active.get("inductance_H", 0.0)) / P.RM_OHM],
+            cogging=[float(active.get("cogging_Nm", 0.0)), float(effects.get("cogging_poles", 4)), 0.0],
+        )
+    if "coulomb_Nm" in active:
+        spec.joint("load_shaft").frictionloss = float(active["coulomb_Nm"])
+    if "load" in active:
+        body = spec.body("load")
+        for geom in list(body.geoms):
+            spec.delete(geom)
+        for attrs in P.load_geoms(params, str(active["load"])):
+            geom = body.add_geom()
+            geom.name = attrs["name"]
+            geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{attrs['type'].upper()}")
+            size = [float(x) for x in attrs["size"].split()]
+            geom.size = size + [0.0] * (3 - len(size))
+            geom.pos = [float(x) for x in attrs["pos"].split()]
+            geom.mass = float(attrs["mass"])
+            geom.contype = 0
+            geom.conaffinity = 0
+
+
+class MujocoBackend:
+    """The SRV02 MJCF stepped `n_substeps` physics steps per held control period.
+
+    Parameters
+    ----------
+    config : MujocoConfig
+        Model file, physics timestep, control period, integrator and effects.
+    """
+
+    name = "mujoco"
+
+    def __init__(self, config: MujocoConfig | None = None) -> None:
+        self.config = config or MujocoConfig()
+        self.ts = self.config.ts
+        spec = _load_spec(self.config.model_path)
+        try:
+            _apply_effects(spec, self.config.effects)
+            self.model = spec.compile()
+        except ConfigError:
+            raise
+        except Exception as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ConfigError(f"MuJoCo model {self.config.model_path}: cannot compile ({first})") from None
+        self.model.opt.timestep = self.config.physics_dt_s
+        self.model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{self.config.integrator.upper()}")
+        try:
+            joint = self.model.joint("load_shaft")
+            self._actuator = self.model.actuator("motor").id
+        except KeyError as exc:
+            raise ConfigError(f"MuJoCo model {self.config.model_path}: needs {exc.args[0]}") from None
+        self._qpos = int(joint.qposadr[0])
+        self._qvel = int(joint.dofadr[0])
+        self.data = mujoco.MjData(self.model)
+        self.n_substeps = self.config.n_substeps
+
+    def reset(self) -> Measurement:
+        """Put the servo at rest at theta = 0 and return the measurement at t = 0."""
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        return self._measure()
+
+    def step(self, voltage_V: float) -> Measurement:
+        """Hold `voltage_V` (V) on the motor for one control period and return the next measurement."""
+        self.data.ctrl[self._actuator] = voltage_V
+        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+        return self._measure()
+
+    def _measure(self) -> Measurement:
+        return Measurement(float(self.data.qpos[self._qpos]), float(self.data.qvel[self._qvel]))
