@@ -194,50 +194,63 @@ def _subtree(model: mujoco.MjModel, root: int) -> list[int]:
     return out
 
 
-def _log_safe_set(
-    rec: rr.RecordingStream,
-    model: mujoco.MjModel,
-    data: mujoco.MjData,
-    jid: int,
-    prefix: str,
-    theta_max: float,
-) -> None:
-    """Static rays at +-theta_max and the allowed arc between them, about the load shaft at theta = 0."""
+def _shaft_frame(
+    model: mujoco.MjModel, data: mujoco.MjData, jid: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Where to draw about the shaft at the current pose: (centre, unit axis, theta = 0 direction, radius).
+
+    The theta = 0 direction points from the shaft to the load geom farthest from it (an SRV02 bar load); for
+    a load symmetric about the shaft (a disc) it is the joint body's x axis projected off the shaft axis.
+    """
     axis = np.asarray(data.xaxis[jid], dtype=float)
     anchor = np.asarray(data.xanchor[jid], dtype=float)
     bodies = set(_subtree(model, int(model.jnt_bodyid[jid])))
     best, radius, axial = None, 0.0, 0.0
     for g in range(model.ngeom):
-        if model.geom_bodyid[g] not in bodies:
+        if model.geom_bodyid[g] not in bodies or model.geom_group[g] >= 3:
             continue
         rel = data.geom_xpos[g] - anchor
         along = float(np.dot(rel, axis))
         perp = rel - along * axis
         dist = float(np.linalg.norm(perp))
         radius = max(radius, dist + float(model.geom_rbound[g]))
-        axial = max(axial, along)
+        # Top of the geom along the shaft, from its local bounding box (centre, half sizes in the geom frame).
+        axis_local = data.geom_xmat[g].reshape(3, 3).T @ axis
+        aabb = model.geom_aabb[g]
+        top = float(axis_local @ aabb[:3] + np.abs(axis_local) @ aabb[3:])
+        axial = max(axial, along + top)
         if best is None or dist > best[0]:
             best = (dist, perp)
     if best is not None and best[0] > 1e-9:
         ref = best[1] / best[0]
-    else:  # load symmetric about the shaft: use the body x axis (or y) projected off the shaft axis
+    else:
         frame = data.xmat[model.jnt_bodyid[jid]].reshape(3, 3)
         ref = frame[:, 0] - np.dot(frame[:, 0], axis) * axis
         if np.linalg.norm(ref) < 1e-9:
             ref = frame[:, 1] - np.dot(frame[:, 1], axis) * axis
         ref = ref / np.linalg.norm(ref)
     radius = 1.15 * radius if radius > 0 else 0.05
-    centre = anchor + (axial + 0.002) * axis
+    return anchor + (axial + 0.002) * axis, axis, ref, radius
+
+
+def _log_safe_set(
+    rec: rr.RecordingStream,
+    entity: str,
+    frame: tuple[np.ndarray, np.ndarray, np.ndarray, float],
+    theta_max: float,
+) -> None:
+    """Static world-frame rays at +-theta_max and the allowed arc between them, about the load shaft."""
+    centre, axis, ref, radius = frame
     arc = [centre + radius * _rotate(ref, axis, a) for a in np.linspace(-theta_max, theta_max, 64)]
     lim_hi = [centre, centre + 1.1 * radius * _rotate(ref, axis, theta_max)]
     lim_lo = [centre, centre + 1.1 * radius * _rotate(ref, axis, -theta_max)]
     deg = math.degrees(theta_max)
     rec.log(
-        f"{prefix}/servo/safe_set",
+        entity,
         rr.LineStrips3D(
             [arc, lim_hi, lim_lo],
             colors=[[60, 180, 75], [230, 25, 75], [230, 25, 75]],
-            radii=[0.0015 * radius / 0.05] * 3,
+            radii=[0.02 * radius] * 3,
             labels=[
                 "safe set |theta| <= theta_max",
                 f"+theta_max = {deg:.1f} deg",
@@ -247,6 +260,36 @@ def _log_safe_set(
         ),
         static=True,
     )
+
+
+def _log_pointer(
+    rec: rr.RecordingStream,
+    entity: str,
+    body_xpos: np.ndarray,
+    body_xmat: np.ndarray,
+    frame: tuple[np.ndarray, np.ndarray, np.ndarray, float],
+) -> None:
+    """A static arrow in the load body's frame along its theta = 0 direction: it turns with the shaft."""
+    centre, _, ref, radius = frame
+    rot = body_xmat.reshape(3, 3)
+    origin = rot.T @ (centre - body_xpos)
+    rec.log(
+        entity,
+        rr.Arrows3D(
+            origins=[origin],
+            vectors=[rot.T @ (radius * ref)],
+            colors=[[255, 225, 25]],
+            radii=[0.02 * radius],
+            labels=["theta"],
+            show_labels=False,
+        ),
+        static=True,
+    )
+
+
+def _body_entity(model: mujoco.MjModel, b: int, root: str) -> str:
+    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or ""
+    return f"{root}/{_safe_name(name, f'body{b}')}"
 
 
 def _record_servo(
@@ -259,9 +302,10 @@ def _record_servo(
         raise ValueError(f"{model_path}: no hinge joint named {SHAFT_JOINT!r}")
     qadr = int(model.jnt_qposadr[jid])
     root = f"{prefix}/servo"
+    shaft_body = int(model.jnt_bodyid[jid])
 
     # Static geometry: one entity per body with drawable geoms, the geoms as children in their body frame.
-    drawn: dict[int, str] = {}
+    drawn: dict[int, str] = {shaft_body: _body_entity(model, shaft_body, root)}
     for g in range(model.ngeom):
         if model.geom_group[g] >= 3 or (model.geom_rgba[g][3] == 0 and model.geom_matid[g] < 0):
             continue  # MuJoCo hides groups >= 3 by default (collision-only geoms)
@@ -270,8 +314,7 @@ def _record_servo(
             continue
         b = int(model.geom_bodyid[g])
         if b not in drawn:
-            bname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or ""
-            drawn[b] = f"{root}/{_safe_name(bname, f'body{b}')}"
+            drawn[b] = _body_entity(model, b, root)
         gname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
         entity = f"{drawn[b]}/{_safe_name(gname, f'geom{g}')}"
         q = model.geom_quat[g]
@@ -283,6 +326,14 @@ def _record_servo(
             static=True,
         )
         rec.log(entity, arche, static=True)
+
+    # The safe set (world frame) and a pointer on the load, both from the pose at qpos0 (theta = 0).
+    mujoco.mj_kinematics(model, data)
+    frame = _shaft_frame(model, data, jid)
+    _log_pointer(rec, f"{drawn[shaft_body]}/pointer", data.xpos[shaft_body], data.xmat[shaft_body], frame)
+    theta_max = traj.meta.get("theta_max_rad")
+    if theta_max is not None and math.isfinite(float(theta_max)):
+        _log_safe_set(rec, f"{root}/safe_set", frame, float(theta_max))
 
     # Poses: theta at evenly decimated control steps, forward kinematics only (no dynamics).
     n = traj.n_steps
@@ -312,12 +363,6 @@ def _record_servo(
             columns=rr.Transform3D.columns(translation=pos[i], quaternion=quat[i]),
             recording=rec,
         )
-
-    theta_max = traj.meta.get("theta_max_rad")
-    if theta_max is not None and math.isfinite(float(theta_max)):
-        data.qpos[:] = model.qpos0
-        mujoco.mj_kinematics(model, data)
-        _log_safe_set(rec, model, data, jid, prefix, float(theta_max))
 
 
 def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:

@@ -168,7 +168,14 @@ def test_servo_geometry_and_poses(tmp_path: Path, model_path: str) -> None:
     for geom in ("housing", "motor", "disc", "bar", "tip", "pin", "nut"):
         assert any(e.startswith("/rc/servo/") and e.endswith(f"/{geom}") for e in entities), geom
     assert not any(e.endswith("/hidden") for e in entities)  # group 3 is not drawn
-    assert "/rc/servo/safe_set" in entities
+    assert "/rc/servo/load/pointer" in entities  # turns with the load, so a symmetric disc shows theta too
+    # The limit rays (strips 1, 2) make the angle 2 theta_max about the shaft (z); the arc (strip 0) spans it.
+    safe = store.stream().filter(content="/rc/servo/safe_set").to_chunks()[0].to_record_batch()
+    arc, hi, lo = (np.asarray(s) for s in safe.column("LineStrips3D:strips").to_pylist()[0])
+    ang = [math.atan2(*(p[-1] - p[0])[[1, 0]]) for p in (hi, lo)]
+    assert math.isclose((ang[0] - ang[1]) % (2 * math.pi), 2 * THETA_MAX, abs_tol=1e-6)
+    arc_ang = np.arctan2(arc[:, 1] - hi[0][1], arc[:, 0] - hi[0][0])
+    np.testing.assert_allclose(arc_ang[[0, -1]], [ang[1], ang[0]], atol=1e-6)
     # The load's pose is temporal: at most max_frames rows, the rotation about z equals theta at those steps.
     chunks = [c for c in store.stream().filter(content="/rc/servo/load", has_timeline="sim_time")]
     assert chunks
