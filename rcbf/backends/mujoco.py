@@ -93,14 +93,19 @@ class MujocoConfig:
         return round(self.ts / self.physics_dt_s)
 
 
+def _one_line(exc: Exception) -> str:
+    """MuJoCo's multi-line error text joined into one line."""
+    text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    return text or type(exc).__name__
+
+
 def _load_spec(path: Path) -> mujoco.MjSpec:
     if not path.is_file():
         raise ConfigError(f"MuJoCo model {path}: file not found")
     try:
         return mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # mujoco raises ValueError with a multi-line message
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ConfigError(f"MuJoCo model {path}: cannot parse ({first})") from None
+        raise ConfigError(f"MuJoCo model {path}: cannot parse ({_one_line(exc)})") from None
 
 
 def _apply_effects(spec: mujoco.MjSpec, effects: Mapping[str, object]) -> None:
@@ -156,15 +161,18 @@ class MujocoBackend:
         except ConfigError:
             raise
         except Exception as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ConfigError(f"MuJoCo model {self.config.model_path}: cannot compile ({first})") from None
+            raise ConfigError(
+                f"MuJoCo model {self.config.model_path}: cannot compile ({_one_line(exc)})"
+            ) from None
         self.model.opt.timestep = self.config.physics_dt_s
         self.model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{self.config.integrator.upper()}")
         try:
             joint = self.model.joint("load_shaft")
             self._actuator = self.model.actuator("motor").id
-        except KeyError as exc:
-            raise ConfigError(f"MuJoCo model {self.config.model_path}: needs {exc.args[0]}") from None
+        except KeyError:
+            raise ConfigError(
+                f"MuJoCo model {self.config.model_path}: needs a joint 'load_shaft' and an actuator 'motor'"
+            ) from None
         self._qpos = int(joint.qposadr[0])
         self._qvel = int(joint.dofadr[0])
         self.data = mujoco.MjData(self.model)

@@ -1,0 +1,99 @@
+"""The MuJoCo SRV02 backend against the exact ZOH discretisation of K/(s(tau s + 1))."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+import scipy.linalg
+
+from rcbf.backends.mujoco import MujocoBackend, MujocoConfig
+from rcbf.config import PAPER_K, PAPER_TAU, PAPER_TS, ConfigError
+
+
+def exact_zoh(u: np.ndarray, K: float = PAPER_K, tau: float = PAPER_TAU, ts: float = PAPER_TS) -> np.ndarray:
+    """States [theta, omega] after each held input, from the matrix exponential of the augmented system."""
+    A = np.array([[0.0, 1.0], [0.0, -1.0 / tau]])
+    B = np.array([[0.0], [K / tau]])
+    M = scipy.linalg.expm(np.block([[A, B], [np.zeros((1, 3))]]) * ts)
+    Ad, Bd = M[:2, :2], M[:2, 2]
+    x, out = np.zeros(2), []
+    for uk in u:
+        x = Ad @ x + Bd * uk
+        out.append(x)
+    return np.array(out)
+
+
+def run(backend: MujocoBackend, u: np.ndarray) -> np.ndarray:
+    backend.reset()
+    return np.array([backend.step(float(uk)) for uk in u])
+
+
+VOLTS = np.random.default_rng(7).uniform(-10.0, 10.0, 200)  # 1 s of random held voltages, +-10 V
+
+
+def test_model_compiles_with_named_motor_and_load_shaft() -> None:
+    b = MujocoBackend()
+    assert b.model.actuator("motor").id >= 0
+    assert b.model.joint("load_shaft").type[0] == mujoco.mjtJoint.mjJNT_HINGE
+    assert b.model.opt.timestep == 1e-4 and b.n_substeps == 50
+    assert b.reset() == (0.0, 0.0)
+
+
+def test_open_loop_matches_exact_zoh() -> None:
+    # RK4 at 0.1 ms has local error O(dt^5): about 1e-12 rad here, so 1e-9 rad leaves wide room.
+    got = run(MujocoBackend(), VOLTS)
+    want = exact_zoh(VOLTS)
+    assert np.max(np.abs(got[:, 0] - want[:, 0])) < 1e-9
+    assert np.max(np.abs(got[:, 1] - want[:, 1])) < 1e-7
+
+
+def test_config_sets_the_physics_timestep() -> None:
+    b = MujocoBackend(MujocoConfig(physics_dt_s=5e-4))
+    assert b.model.opt.timestep == 5e-4 and b.n_substeps == 10
+
+
+def test_neutral_effects_are_bit_for_bit_identical() -> None:
+    neutral = {"inductance_H": 0.0, "coulomb_Nm": 0.0, "cogging_Nm": 0.0, "load": "nominal"}
+    a = run(MujocoBackend(), VOLTS[:50])
+    b = run(MujocoBackend(MujocoConfig(effects=neutral)), VOLTS[:50])
+    assert np.array_equal(a, b)
+
+
+def test_load_effect_changes_the_inertia() -> None:
+    from rcbf import parameters as P
+
+    b = MujocoBackend(MujocoConfig(effects={"load": "bar"}))
+    mujoco.mj_forward(b.model, b.data)
+    want = P.derive_params().Jeq - P.load_inertia("disc") + P.load_inertia("bar")
+    assert b.data.M[0] == pytest.approx(want, rel=1e-12)
+
+
+def test_inductance_effect_adds_a_current_state() -> None:
+    b = MujocoBackend(MujocoConfig(effects={"inductance_H": 0.18e-3}))
+    assert b.model.na == 1
+
+
+def test_control_period_not_whole_physics_steps_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="--physics-dt"):
+        MujocoConfig(physics_dt_s=3e-4)
+
+
+@pytest.mark.parametrize("content", [None, "<mujoco><worldbody><body></mujoco>", "not xml at all"])
+def test_missing_or_malformed_model_is_a_one_line_config_error(tmp_path, content) -> None:
+    path = tmp_path / "srv02.xml"
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(ConfigError) as info:
+        MujocoBackend(MujocoConfig(model_path=path))
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message
+
+
+def test_model_without_load_shaft_is_a_config_error(tmp_path) -> None:
+    path = tmp_path / "other.xml"
+    path.write_text(
+        '<mujoco><worldbody><body><joint name="j"/><geom size="0.1"/></body></worldbody></mujoco>'
+    )
+    with pytest.raises(ConfigError, match="load_shaft|motor"):
+        MujocoBackend(MujocoConfig(model_path=path))
