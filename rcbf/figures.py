@@ -173,11 +173,8 @@ def plot_outputs(runs: Mapping[str, Trajectory], path: str | os.PathLike, title:
         for k in keys:
             ax.plot(runs[k].t, runs[k].y, color=_color(k), lw=1.1, label=f"{_label(k)} output y")
         if theta_max is not None:
-            for sign in (1, -1):
-                ax.axhline(sign * theta_max, color="gray", ls=":", lw=1.2)
-            ax.text(
-                ref.t[0], theta_max, f" ±θmax = ±{theta_max:g} rad", va="bottom", color="gray", fontsize=8
-            )
+            ax.axhline(theta_max, color="gray", ls=":", lw=1.2, label=f"±θmax = ±{theta_max:g} rad")
+            ax.axhline(-theta_max, color="gray", ls=":", lw=1.2)
         ax.set_ylabel("angle [rad]")
         ax.set_title(name, loc="left", fontsize=10)
         ax.legend(loc="lower right", fontsize=8)
@@ -226,7 +223,7 @@ def plot_controls(runs: Mapping[str, Trajectory], path: str | os.PathLike, title
                 tr.t, tr.u_nom, color=_color(k), lw=0.8, ls="--", alpha=0.7, label=f"{_label(k)} u_nom"
             )
     ax_full.set_title("full run", loc="left", fontsize=10)
-    ax_zoom.set_title(f"steady state: last two periods ({t_zoom:g}-{t_end:g} s)", loc="left", fontsize=10)
+    ax_zoom.set_title(f"steady state: last two periods ({t_zoom:.1f}-{t_end:.1f} s)", loc="left", fontsize=10)
     ax_zoom.set_xlim(t_zoom, t_end)
     zoom_vals = [
         np.asarray(getattr(runs[k], name))[runs[k].t >= t_zoom]
