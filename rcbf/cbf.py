@@ -194,6 +194,10 @@ class SafetyFilter:
         status = STATUS_SOLVED
         if not ok:
             u, status = u_proj, STATUS_FALLBACK
+        else:
+            # A verified answer may sit up to eps_abs outside a hard input bound; the amplifier cannot exceed
+            # it, so clamp (a change of at most VERIFY_TOL_V).
+            u = min(max(u, cbf.u_min_V), cbf.u_max_V)
         # Active: the nominal input was outside the bound and u sits on it (within the check tolerance).
         active_upper = u_nom > hi and abs(u - hi) <= VERIFY_TOL_V
         active_lower = u_nom < lo and abs(u - lo) <= VERIFY_TOL_V

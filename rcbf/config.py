@@ -36,6 +36,8 @@ PAPER_PERIOD = 2.0  # s, reference period Tr
 PAPER_AMPLITUDE = 1.134  # rad (65 deg), reference amplitude
 PAPER_LAMBDA = 65.0  # 1/s, CBF poles p1 = p2 = lambda
 PAPER_THETA_MAX = 1.14  # rad, position limit
+# Not stated in the paper; chosen by the reproduction search (bench/reproduction_search.py, README).
+PAPER_DURATION = 20.0  # s
 
 
 @dataclass(frozen=True)
@@ -184,7 +186,7 @@ class Scenario:
     amplitude_rad: float = PAPER_AMPLITUDE
     disturbance: str = "none"
     injection: str = "input"
-    duration_s: float = 20.0
+    duration_s: float = PAPER_DURATION
     ramp_fraction: float = 0.25
     csv_path: str = ""
 

@@ -118,8 +118,13 @@ def _fmt(values: list[complex]) -> str:
     return ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" if abs(v.imag) > 1e-12 else f"{v.real:.4g}" for v in values)
 
 
-def design_rc(plant: PlantParams, ctrl: ControllerParams) -> RCDesign:
+def design_rc(
+    plant: PlantParams, ctrl: ControllerParams, P: ct.TransferFunction | None = None
+) -> RCDesign:
     """Run Table 1, steps 1-7: P(z), C(z), Ps(z) (eq. 11), L = 1/Ps (eq. 13) with nL, N, Q.
+
+    ``P`` overrides the discrete plant (default: the ZOH of K/(s(tau s+1)) from ``plant``), e.g. for a plant
+    identified from MuJoCo.
 
     Raises
     ------
@@ -129,7 +134,7 @@ def design_rc(plant: PlantParams, ctrl: ControllerParams) -> RCDesign:
     validate_q(ctrl.q)
     n_period = ctrl.n_period
     n_q = len(ctrl.q) - 1
-    P = plant_tf_discrete(plant, ctrl.ts)
+    P = plant_tf_discrete(plant, ctrl.ts) if P is None else P
     C = pd_controller(ctrl)
     Ps = ct.minreal(ct.feedback(C * P, 1), tol=1e-10, verbose=False)
     bad_poles = _roots_outside(Ps.poles())

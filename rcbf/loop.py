@@ -22,6 +22,9 @@ class Sensor:
     def measure(self, m: Measurement, k: int) -> tuple[float, float]:
         return m.theta_rad, m.omega_rad_s
 
+    def record_input(self, voltage_V: float) -> None:
+        """The voltage the plant received this step (for observers); ignored by the ideal sensor."""
+
 
 class Actuator:
     """Turns the filtered command into the voltage the plant receives. Ideal by default."""
@@ -112,6 +115,7 @@ def run(
             else:
                 u_cmd = u_nom
             u = actuator.apply(u_cmd)
+            sensor.record_input(u)
             y_a[k], e_a[k], un_a[k], u_a[k], rc_a[k] = y, e, u_nom, u, u_rc
             th_a[k], om_a[k] = meas.theta_rad, meas.omega_rad_s
             meas = backend.step(u + (0.0 if out_inject else dk))

@@ -1,0 +1,7 @@
+"""`python -m rcbf`: the same entry point as the `rcbf` console script."""
+
+import sys
+
+from rcbf.cli import main
+
+sys.exit(main())

@@ -1,0 +1,11 @@
+"""Shared fixtures: the paper's design, built once."""
+
+import pytest
+
+from rcbf.config import ControllerParams, PlantParams
+from rcbf.design import design_rc
+
+
+@pytest.fixture(scope="session")
+def paper_design():
+    return design_rc(PlantParams(), ControllerParams())
