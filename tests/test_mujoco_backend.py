@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from rcbf.backends.mujoco import MujocoBackend, MujocoConfig
+from rcbf.backends.mujoco import EFFECT_NEUTRAL, MESH_JOINT, MujocoBackend, MujocoConfig
 from rcbf.config import PAPER_K, PAPER_TAU, PAPER_TS, ConfigError
 
 
@@ -54,7 +54,8 @@ def test_config_sets_the_physics_timestep() -> None:
 
 
 def test_neutral_effects_are_bit_for_bit_identical() -> None:
-    neutral = {"inductance_H": 0.0, "coulomb_Nm": 0.0, "cogging_Nm": 0.0, "load": "nominal"}
+    neutral = dict(EFFECT_NEUTRAL)
+    assert set(neutral) >= {"inductance_H", "coulomb_Nm", "backlash_rad", "gear_stiffness_Nm_per_rad", "load"}
     a = run(MujocoBackend(), VOLTS[:50])
     b = run(MujocoBackend(MujocoConfig(effects=neutral)), VOLTS[:50])
     assert np.array_equal(a, b)
@@ -67,6 +68,24 @@ def test_load_effect_changes_the_inertia() -> None:
     mujoco.mj_forward(b.model, b.data)
     want = P.derive_params().Jeq - P.load_inertia("disc") + P.load_inertia("bar")
     assert b.data.M[0] == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize(("K_scale", "tau_scale"), [(1.12, 1.0), (1.0, 1.1), (0.9, 0.9)])
+def test_K_and_tau_scales_match_the_scaled_exact_zoh(K_scale: float, tau_scale: float) -> None:
+    effects = {"K_scale": K_scale, "tau_scale": tau_scale}
+    got = run(MujocoBackend(MujocoConfig(effects=effects)), VOLTS[:100])
+    want = exact_zoh(VOLTS[:100], K=PAPER_K * K_scale, tau=PAPER_TAU * tau_scale)
+    # Same RK4 error budget as the nominal comparison.
+    assert np.max(np.abs(got[:, 0] - want[:, 0])) < 1e-9
+
+
+def test_compliance_adds_a_mesh_joint_and_still_tracks_at_low_frequency() -> None:
+    b = MujocoBackend(MujocoConfig(effects={"backlash_rad": 0.004, "gear_stiffness_Nm_per_rad": 20.0}))
+    assert b.model.nq == 2 and b.model.joint(MESH_JOINT).limited[0]
+    got = run(b, np.full(100, 1.0))
+    want = exact_zoh(np.full(100, 1.0))
+    # 0.5 s at 1 V: the load (2.5 % of Jeq) hangs on a 100 Hz spring; the shaft angle stays within 1 %.
+    assert abs(got[-1, 0] - want[-1, 0]) < 0.01 * want[-1, 0]
 
 
 def test_inductance_effect_adds_a_current_state() -> None:

@@ -22,10 +22,15 @@ EFFECT_NEUTRAL: Mapping[str, object] = MappingProxyType(
         "inductance_H": 0.0,
         "coulomb_Nm": 0.0,
         "cogging_Nm": 0.0,
+        "backlash_rad": 0.0,
+        "gear_stiffness_Nm_per_rad": math.inf,
+        "K_scale": 1.0,
+        "tau_scale": 1.0,
         "load": "nominal",
     }
 )
-UNIMPLEMENTED_EFFECTS = ("backlash_rad", "gear_stiffness_Nm_per_rad")
+EFFECT_OPTIONS = ("cogging_poles",)  # settings of an effect, not effects themselves
+MESH_JOINT = "gear_mesh"  # the compliance/backlash hinge between gear_output and load, when added
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,10 @@ class MujocoConfig:
         ``coulomb_Nm`` Coulomb friction on the load shaft in N m (MuJoCo `frictionloss`);
         ``cogging_Nm`` cogging torque amplitude at the motor shaft in N m, ``cogging_poles`` cycles per motor
         turn (default 4);
+        ``backlash_rad`` total play in rad and ``gear_stiffness_Nm_per_rad`` mesh stiffness in N m/rad of a
+        hinge ``gear_mesh`` added between ``gear_output`` and ``load`` (theta stays the gear output's angle);
+        ``K_scale`` factor on the voltage reaching the motor (K scaled, tau kept);
+        ``tau_scale`` factor on tau at unchanged K (the rotor inertia absorbs the change);
         ``load`` ``nominal`` (as in the XML), ``disc``, ``bar`` or ``none``.
     """
 
@@ -75,17 +84,30 @@ class MujocoConfig:
             raise ConfigError(
                 f"--integrator must be one of {', '.join(INTEGRATORS)} (got {self.integrator!r})"
             )
-        allowed = (*EFFECT_NEUTRAL, "cogging_poles")
+        allowed = (*EFFECT_NEUTRAL, *EFFECT_OPTIONS)
         for name, value in self.effects.items():
-            if name in UNIMPLEMENTED_EFFECTS:
-                raise ConfigError(f"--effect {name} is not implemented on the mujoco backend yet")
             if name not in allowed:
                 raise ConfigError(f"--effect must be one of {', '.join(allowed)} (got {name!r})")
             if name == "load":
                 if value not in LOADS:
                     raise ConfigError(f"--effect load must be one of {', '.join(LOADS)} (got {value!r})")
-            elif not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"--effect {name} must be a finite number >= 0 (got {value!r})")
+                continue
+            ok = isinstance(value, (int, float)) and not math.isnan(value)
+            if name == "gear_stiffness_Nm_per_rad":
+                ok, allowed_range = ok and value > 0, "> 0 (inf: rigid)"
+            elif name in ("K_scale", "tau_scale", "cogging_poles"):
+                ok, allowed_range = ok and math.isfinite(value) and value > 0, "a finite number > 0"
+            else:
+                ok, allowed_range = ok and math.isfinite(value) and value >= 0, "a finite number >= 0"
+            if not ok:
+                raise ConfigError(f"--effect {name} must be {allowed_range} (got {value!r})")
+        compliant = self.effect("backlash_rad") > 0 or math.isfinite(self.effect("gear_stiffness_Nm_per_rad"))
+        if compliant and self.effect("load") == "none":
+            raise ConfigError("--effect backlash_rad / gear_stiffness_Nm_per_rad need a load (not load=none)")
+
+    def effect(self, name: str) -> object:
+        """The value of effect `name`, its neutral value when not given."""
+        return self.effects.get(name, EFFECT_NEUTRAL[name])
 
     @property
     def n_substeps(self) -> int:
@@ -108,36 +130,62 @@ def _load_spec(path: Path) -> mujoco.MjSpec:
         raise ConfigError(f"MuJoCo model {path}: cannot parse ({_one_line(exc)})") from None
 
 
-def _apply_effects(spec: mujoco.MjSpec, effects: Mapping[str, object]) -> None:
-    """Edit `spec` for each non-neutral effect; neutral effects leave it untouched."""
-    from rcbf import parameters as P  # the load geometry and R' come from the derivation
+def _apply_effects(spec: mujoco.MjSpec, config: MujocoConfig) -> None:
+    """Edit `spec` for each non-neutral effect of `config`; neutral effects leave it untouched."""
+    from rcbf import parameters as P  # the load geometry, R' and Jeq come from the derivation
 
     params = P.derive_params()
-    active = {k: v for k, v in effects.items() if k in EFFECT_NEUTRAL and v != EFFECT_NEUTRAL[k]}
+    active = {k: v for k, v in config.effects.items() if k in EFFECT_NEUTRAL and v != EFFECT_NEUTRAL[k]}
     if "inductance_H" in active or "cogging_Nm" in active:
         # Re-set the dcmotor block with the same R' and km; inductance as a time constant keeps L/Rm physical.
         spec.actuator("motor").set_to_dcmotor(
             motorconst=[params.motorconst, params.motorconst],
             resistance=params.resistance_ohm,
             inductance=[0.0, float(active.get("inductance_H", 0.0)) / P.RM_OHM],
-            cogging=[float(active.get("cogging_Nm", 0.0)), float(effects.get("cogging_poles", 4)), 0.0],
+            cogging=[
+                float(active.get("cogging_Nm", 0.0)),
+                float(config.effects.get("cogging_poles", 4)),
+                0.0,
+            ],
         )
     if "coulomb_Nm" in active:
         spec.joint("load_shaft").frictionloss = float(active["coulomb_Nm"])
+    if "tau_scale" in active:
+        # tau -> tau_scale tau at unchanged K: the rotor inertia takes the change (tau_scale - 1) Jeq.
+        motor = spec.actuator("motor")
+        motor.armature = motor.armature + (float(active["tau_scale"]) - 1) * params.Jeq / params.gear**2
+        if motor.armature <= 0:
+            least = 1 - params.actuator_armature * params.gear**2 / params.Jeq
+            raise ConfigError(f"--effect tau_scale must be > {least:.3g} (got {active['tau_scale']!r})")
     if "load" in active:
-        body = spec.body("load")
-        for geom in list(body.geoms):
-            spec.delete(geom)
-        for attrs in P.load_geoms(params, str(active["load"])):
-            geom = body.add_geom()
-            geom.name = attrs["name"]
-            geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{attrs['type'].upper()}")
-            size = [float(x) for x in attrs["size"].split()]
-            geom.size = size + [0.0] * (3 - len(size))
-            geom.pos = [float(x) for x in attrs["pos"].split()]
-            geom.mass = float(attrs["mass"])
-            geom.contype = 0
-            geom.conaffinity = 0
+        _replace_load(spec, P.load_geoms(params, str(active["load"])))
+    if "backlash_rad" in active or "gear_stiffness_Nm_per_rad" in active:
+        mesh = spec.body("load").add_joint()
+        mesh.name, mesh.type, mesh.axis = MESH_JOINT, mujoco.mjtJoint.mjJNT_HINGE, [0.0, 0.0, 1.0]
+        stiffness = float(config.effect("gear_stiffness_Nm_per_rad"))
+        mesh.stiffness = [stiffness, 0.0, 0.0] if math.isfinite(stiffness) else [0.0, 0.0, 0.0]
+        play = float(config.effect("backlash_rad"))
+        if play > 0:  # total play, centred; the tooth contact is a stiff joint limit (time constant 4 dt)
+            mesh.limited, mesh.range = mujoco.mjtLimited.mjLIMITED_TRUE, [-play / 2, play / 2]
+            mesh.solref_limit = [4 * config.physics_dt_s, 1.0]
+        elif not math.isfinite(stiffness):
+            raise ConfigError("--effect gear_stiffness_Nm_per_rad must be finite, or give backlash_rad > 0")
+
+
+def _replace_load(spec: mujoco.MjSpec, geoms: list[dict[str, str]]) -> None:
+    body = spec.body("load")
+    for geom in list(body.geoms):
+        spec.delete(geom)
+    for attrs in geoms:
+        geom = body.add_geom()
+        geom.name = attrs["name"]
+        geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{attrs['type'].upper()}")
+        size = [float(x) for x in attrs["size"].split()]
+        geom.size = size + [0.0] * (3 - len(size))
+        geom.pos = [float(x) for x in attrs["pos"].split()]
+        geom.mass = float(attrs["mass"])
+        geom.contype = 0
+        geom.conaffinity = 0
 
 
 class MujocoBackend:
@@ -156,7 +204,7 @@ class MujocoBackend:
         self.ts = self.config.ts
         spec = _load_spec(self.config.model_path)
         try:
-            _apply_effects(spec, self.config.effects)
+            _apply_effects(spec, self.config)
             self.model = spec.compile()
         except ConfigError:
             raise
@@ -177,6 +225,7 @@ class MujocoBackend:
         self._qvel = int(joint.dofadr[0])
         self.data = mujoco.MjData(self.model)
         self.n_substeps = self.config.n_substeps
+        self._K_scale = float(self.config.effect("K_scale"))
 
     def reset(self) -> Measurement:
         """Put the servo at rest at theta = 0 and return the measurement at t = 0."""
@@ -186,7 +235,8 @@ class MujocoBackend:
 
     def step(self, voltage_V: float) -> Measurement:
         """Hold `voltage_V` (V) on the motor for one control period and return the next measurement."""
-        self.data.ctrl[self._actuator] = voltage_V
+        # K_scale scales the voltage reaching the windings (a gain error, tau kept); 1.0 is bit-exact.
+        self.data.ctrl[self._actuator] = voltage_V * self._K_scale
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
         return self._measure()
 
