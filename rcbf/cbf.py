@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import proxsuite
@@ -85,8 +86,7 @@ def position_barriers(model: StateSpace, cbf: CBFParams) -> tuple[BarrierConstra
     return upper, lower
 
 
-@dataclass(frozen=True)
-class FilterResult:
+class FilterResult(NamedTuple):
     """What the safety filter did at one step.
 
     Attributes
@@ -132,6 +132,7 @@ class SafetyFilter:
         for b in self.barriers:
             if b.g == 0:
                 raise ValueError("barrier input coefficient is zero")
+        self._coef = [(float(b.m[0]), float(b.m[1]), b.c, b.g) for b in self.barriers]
         self._has_box = math.isfinite(cbf.u_min_V) or math.isfinite(cbf.u_max_V)
         n_in = len(self.barriers) + (1 if self._has_box else 0)
         # Row i: sign(g_i) u >= -(m_i x + c_i)/|g_i|.
@@ -159,9 +160,9 @@ class SafetyFilter:
     def bounds(self, theta: float, omega: float) -> tuple[float, float]:
         """The CBF interval [lo, hi] for u at the state (theta, omega)."""
         lo, hi = -math.inf, math.inf
-        for b in self.barriers:
-            rhs = -(b.m[0] * theta + b.m[1] * omega + b.c) / b.g
-            if b.g > 0:
+        for m0, m1, c, g in self._coef:
+            rhs = -(m0 * theta + m1 * omega + c) / g
+            if g > 0:
                 lo = max(lo, rhs)
             else:
                 hi = min(hi, rhs)
@@ -174,8 +175,8 @@ class SafetyFilter:
         u_proj, feasible = project(u_nom, lo, hi, cbf.u_min_V, cbf.u_max_V)
         if not feasible:
             return FilterResult(u_proj, lo, hi, False, False, STATUS_INFEASIBLE, 0.0)
-        for i, b in enumerate(self.barriers):
-            self._l[i] = -(b.m[0] * theta + b.m[1] * omega + b.c) / abs(b.g)
+        for i, (m0, m1, c, g) in enumerate(self._coef):
+            self._l[i] = -(m0 * theta + m1 * omega + c) / abs(g)
         self._g[0] = -u_nom
         qp = self._qp
         t0 = time.perf_counter()

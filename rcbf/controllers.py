@@ -50,6 +50,8 @@ class PluginRC:
         a0 = float(design.L_den[0])
         self._b = [float(c) / a0 for c in design.L_num]
         self._a = [float(c) / a0 for c in design.L_den[1:]]
+        if len(self._b) != len(self._a) + 1:
+            raise ValueError("z^-nL L(z) must have equal numerator and denominator orders")
         self._size = self._N + len(design.q) + self._n_L + 1
         self.learning = True
         self.reset()
@@ -58,20 +60,16 @@ class PluginRC:
         self._k = 0
         self._w = [0.0] * self._size
         self._v = [0.0] * self._size
-        self._e_hist = [0.0] * len(self._b)
-        self._v_hist = [0.0] * len(self._a)
+        self._state = [0.0] * len(self._a)
 
     def _filter_L(self, e: float) -> float:
-        eh = self._e_hist
-        eh.insert(0, e)
-        eh.pop()
-        vh = self._v_hist
-        v = sum(b * x for b, x in zip(self._b, eh, strict=True)) - sum(
-            a * x for a, x in zip(self._a, vh, strict=True)
-        )
-        if vh:
-            vh.insert(0, v)
-            vh.pop()
+        """v = z^-nL L(z) e in transposed direct form II (state s, one multiply-add per coefficient)."""
+        b, a, st = self._b, self._a, self._state
+        v = b[0] * e + st[0]
+        n = len(st)
+        for i in range(n - 1):
+            st[i] = st[i + 1] + b[i + 1] * e - a[i] * v
+        st[n - 1] = b[n] * e - a[n - 1] * v
         return v
 
     def step(self, e: float) -> float:

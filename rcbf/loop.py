@@ -73,23 +73,18 @@ def run(
     ts = backend.ts
     sensor = sensor or Sensor()
     actuator = actuator or Actuator()
-    cols = {
-        name: np.zeros(n)
-        for name in ("y", "e", "u_nom", "u", "theta", "omega", "u_rc", "u_lower", "u_upper", "qp_time_s")
-    }
-    active_upper = np.zeros(n, dtype=bool)
-    active_lower = np.zeros(n, dtype=bool)
-    qp_status = np.full(n, STATUS_NONE, dtype=np.int8)
-    qp_infeasible = np.zeros(n, dtype=bool)
-    y_a, e_a, un_a, u_a = cols["y"], cols["e"], cols["u_nom"], cols["u"]
-    th_a, om_a, rc_a = cols["theta"], cols["omega"], cols["u_rc"]
-    lo_a, hi_a, qt_a = cols["u_lower"], cols["u_upper"], cols["qp_time_s"]
-    if safety is None:
-        lo_a.fill(-math.inf)
-        hi_a.fill(math.inf)
+    # Per-step values go to plain lists (cheaper than numpy element writes) and become arrays at the end.
+    names = ("y", "e", "u_nom", "u", "theta", "omega", "u_rc", "u_lower", "u_upper", "qp_time_s",
+             "active_upper", "active_lower", "qp_status")
+    rows: dict[str, list] = {name: [] for name in names}
+    y_l, e_l, un_l, u_l = rows["y"], rows["e"], rows["u_nom"], rows["u"]
+    th_l, om_l, rc_l = rows["theta"], rows["omega"], rows["u_rc"]
+    lo_l, hi_l, qt_l = rows["u_lower"], rows["u_upper"], rows["qp_time_s"]
+    au_l, al_l, st_l = rows["active_upper"], rows["active_lower"], rows["qp_status"]
     r_list, d_list = r.tolist(), d.tolist()
     out_inject = injection == "output"
     every = max(1, n // 100)
+    inf = math.inf
 
     meas = backend.reset()
     nominal.reset()
@@ -107,34 +102,50 @@ def run(
             if safety is not None:
                 res = safety.filter(u_nom, y, omega_used)
                 u_cmd = res.u
-                lo_a[k], hi_a[k] = res.u_lower, res.u_upper
-                active_upper[k], active_lower[k] = res.active_upper, res.active_lower
-                qp_status[k] = res.status
-                qp_infeasible[k] = res.status == STATUS_INFEASIBLE
-                qt_a[k] = res.qp_time_s
+                lo_l.append(res.u_lower)
+                hi_l.append(res.u_upper)
+                au_l.append(res.active_upper)
+                al_l.append(res.active_lower)
+                st_l.append(res.status)
+                qt_l.append(res.qp_time_s)
             else:
                 u_cmd = u_nom
+                lo_l.append(-inf)
+                hi_l.append(inf)
+                au_l.append(False)
+                al_l.append(False)
+                st_l.append(STATUS_NONE)
+                qt_l.append(0.0)
             u = actuator.apply(u_cmd)
             sensor.record_input(u)
-            y_a[k], e_a[k], un_a[k], u_a[k], rc_a[k] = y, e, u_nom, u, u_rc
-            th_a[k], om_a[k] = meas.theta_rad, meas.omega_rad_s
+            y_l.append(y)
+            e_l.append(e)
+            un_l.append(u_nom)
+            u_l.append(u)
+            rc_l.append(u_rc)
+            th_l.append(meas.theta_rad)
+            om_l.append(meas.omega_rad_s)
             meas = backend.step(u + (0.0 if out_inject else dk))
             done = k + 1
             if progress is not None and done % every == 0:
                 progress(done, n)
     except KeyboardInterrupt:
         meta = dict(meta or {}, interrupted=True)
+    # A step interrupted half-way may have appended to some lists only: keep the `done` complete rows.
+    cols = {name: np.asarray(rows[name][:done], dtype=float) for name in names[:10]}
+    status = np.asarray(st_l[:done], dtype=np.int8)
+    theta = cols["theta"]
     traj = Trajectory(
-        t=np.arange(n) * ts,
-        r=np.asarray(r, dtype=float),
-        d=np.asarray(d, dtype=float),
-        h_upper=theta_max_rad - cols["theta"],
-        h_lower=cols["theta"] + theta_max_rad,
-        active_upper=active_upper,
-        active_lower=active_lower,
-        qp_status=qp_status,
-        qp_infeasible=qp_infeasible,
+        t=np.arange(done) * ts,
+        r=np.asarray(r[:done], dtype=float),
+        d=np.asarray(d[:done], dtype=float),
+        h_upper=theta_max_rad - theta,
+        h_lower=theta + theta_max_rad,
+        active_upper=np.asarray(au_l[:done], dtype=bool),
+        active_lower=np.asarray(al_l[:done], dtype=bool),
+        qp_status=status,
+        qp_infeasible=status == STATUS_INFEASIBLE,
         meta=dict(meta or {}),
         **cols,
     )
-    return traj if done == n else traj.truncated(done)
+    return traj

@@ -1,0 +1,94 @@
+"""The command-line contract: flags, trace columns, JSON keys, one-line errors with exit status 2."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rcbf.cli import main
+from rcbf.trajectory import read_trace_csv
+
+CONTRACT = ["--controller", "rc-cbf", "--backend", "linear", "--reference", "cosine", "--amplitude", "1.134",
+            "--period", "2", "--disturbance", "paper", "--duration", "2", "--lambda", "65", "--theta-max", "1.14"]
+JSON_KEYS = {"max_error_deg", "rms_ess_deg", "overshoot_pct", "t_ss_s", "max_violation_rad", "qp_infeasible"}
+
+
+def test_run_trace_and_json(tmp_path, capsys):
+    trace = tmp_path / "t.csv"
+    assert main(["run", *CONTRACT, "--trace", str(trace), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert JSON_KEYS <= out.keys()
+    cols = read_trace_csv(trace)
+    assert {"t", "r", "y", "e", "u_nom", "u"} <= cols.keys()
+    assert cols["t"].shape == (400,)
+    np.testing.assert_allclose(cols["e"], cols["r"] - cols["y"], atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "argv, names",
+    [
+        (["run", "--tau", "-1"], "--tau"),
+        (["run", "--K", "0"], "--K"),
+        (["run", "--controller", "lqr"], "--controller"),
+        (["run", "--backend", "gazebo"], "--backend"),
+        (["run", "--reference", "chirp"], "--reference"),
+        (["run", "--disturbance", "wind"], "--disturbance"),
+        (["run", "--amplitude", "abc"], "--amplitude"),
+        (["run", "--duration", "0"], "--duration"),
+        (["run", "--lambda", "-3"], "--lambda"),
+        (["run", "--theta-max", "0"], "--theta-max"),
+        (["run", "--period", "2.0025"], "--period"),
+        (["run", "--ts", "nan"], "--ts"),
+        (["run", "--kp", "-1"], "--kp"),
+        (["run", "--injection", "torque"], "--injection"),
+        (["run", "--reference", "csv"], "--reference-file"),
+        (["run", "--reference", "csv", "--reference-file", "/nonexistent.csv"], "--reference-file"),
+        (["run", "--effect", "warp=3"], "--effect"),
+        (["run", "--effect", "encoder_cpr=1.5"], "encoder_cpr"),
+        (["run", "--effect", "backlash_rad=0.01"], "backlash_rad"),
+        (["run", "--physics-dt", "0.0003", "--backend", "mujoco"], "--physics-dt"),
+        (["paper", "--backend", "gazebo"], "--backend"),
+        (["run", "--bogus"], "--bogus"),
+    ],
+)
+def test_bad_input_one_line_exit_2_no_file(tmp_path, capsys, argv, names):
+    trace = tmp_path / "bad.csv"
+    code = main([*argv, "--trace", str(trace)] if argv[0] == "run" else argv)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1, err
+    assert names in err
+    assert "Traceback" not in err
+    assert not trace.exists()
+
+
+def test_unwritable_trace_path(tmp_path, capsys):
+    target = tmp_path / "no-such-dir" / "t.csv"
+    assert main(["run", "--duration", "1", "--trace", str(target)]) == 2
+    assert "--trace" in capsys.readouterr().err
+    assert not target.exists()
+
+
+def test_console_script_subprocess(tmp_path):
+    trace = tmp_path / "t.csv"
+    proc = subprocess.run(
+        [sys.executable, "-m", "rcbf", "run", *CONTRACT, "--trace", str(trace), "--json"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert JSON_KEYS <= json.loads(proc.stdout).keys()
+    bad = subprocess.run([sys.executable, "-m", "rcbf", "run", "--tau", "-1"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--tau" in bad.stderr
+
+
+def test_paper_json_shape(tmp_path, capsys):
+    md = tmp_path / "tables.md"
+    assert main(["paper", "--json", "--markdown", str(md)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for case in ("no_disturbance", "disturbance"):
+        for c in ("rc", "rc-cbf", "pd", "pd-cbf"):
+            assert JSON_KEYS <= data["linear"][case][c].keys()
+    text = md.read_text()
+    assert "Table 2" in text and "Table 3" in text and "51.1365" in text  # the paper's printed value beside ours
