@@ -179,6 +179,8 @@ class Scenario:
         For ``trapezoid``: fraction of the half period spent ramping.
     csv_path : str
         For ``csv``: a file of one period of samples (one column, or columns t,r).
+    disturbance_gain : float
+        Multiplies the disturbance (1 = the paper's d(t)).
     """
 
     controller: str = "rc-cbf"
@@ -189,6 +191,7 @@ class Scenario:
     duration_s: float = PAPER_DURATION
     ramp_fraction: float = 0.25
     csv_path: str = ""
+    disturbance_gain: float = 1.0
 
     def __post_init__(self) -> None:
         _require(
@@ -212,6 +215,10 @@ class Scenario:
             f"--amplitude must be a finite number > 0 rad (got {self.amplitude_rad!r})",
         )
         _finite_positive("--duration", self.duration_s)
+        _require(
+            math.isfinite(self.disturbance_gain) and self.disturbance_gain >= 0,
+            f"disturbance gain must be a finite number >= 0 (got {self.disturbance_gain!r})",
+        )
         _require(
             0 < self.ramp_fraction <= 1,
             f"--ramp-fraction must be in (0, 1] (got {self.ramp_fraction!r})",

@@ -79,7 +79,7 @@ def simulate(
         scenario.reference, scenario.amplitude_rad, controller.period_s, scenario.ramp_fraction,
         scenario.csv_path,
     )(t)
-    d = make_disturbance(scenario.disturbance)(t)
+    d = make_disturbance(scenario.disturbance)(t) * scenario.disturbance_gain
     meta = {
         **asdict(scenario),
         "backend": be.name,
