@@ -31,7 +31,6 @@ SERIES: tuple[tuple[str, str, str, str], ...] = (
     ("/signals/disturbance", "d", "disturbance d", "V"),
     ("/signals/u_rc", "u_rc", "RC correction u_rc", "rad"),
     ("/signals/theta", "theta", "true angle theta", "rad"),
-    ("/signals/omega", "omega", "true velocity omega", "rad/s"),
     ("/cbf/h_upper", "h_upper", "barrier h_upper = theta_max - theta", "rad"),
     ("/cbf/h_lower", "h_lower", "barrier h_lower = theta + theta_max", "rad"),
     ("/cbf/u_lower", "u_lower", "CBF lower bound on u", "V"),
@@ -103,14 +102,16 @@ def record_trajectory(
     t = np.asarray(traj.t, dtype=float)
     label = _label(prefix, traj)
     arrays = traj.arrays()
+    full_time = rr.TimeColumn(TIMELINE, duration=t)  # shared by every complete series
     for sub, name, legend, unit in SERIES:
         values = np.asarray(arrays[name], dtype=float)
-        times = t
+        time_col = full_time
         if name in _FINITE_ONLY:
             keep = np.isfinite(values)
             if not keep.any():
                 continue
-            times, values = t[keep], values[keep]
+            if not keep.all():
+                time_col, values = rr.TimeColumn(TIMELINE, duration=t[keep]), values[keep]
         entity = f"{prefix}{sub}"
         style = rr.SeriesLines(
             names=f"{label}: {legend}" + (f" [{unit}]" if unit else ""),
@@ -119,7 +120,7 @@ def record_trajectory(
         rec.log(entity, style, static=True)
         rr.send_columns(
             entity,
-            indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+            indexes=[time_col],
             columns=rr.Scalars.columns(scalars=values),
             recording=rec,
         )
@@ -241,7 +242,10 @@ def _log_safe_set(
 ) -> None:
     """Static world-frame rays at +-theta_max and the allowed arc between them, about the load shaft."""
     centre, axis, ref, radius = frame
-    arc = [centre + radius * _rotate(ref, axis, a) for a in np.linspace(-theta_max, theta_max, 64)]
+    a = np.linspace(-theta_max, theta_max, 64)[
+        :, None
+    ]  # Rodrigues, vectorised over the arc (ref is _|_ axis)
+    arc = centre + radius * (ref * np.cos(a) + np.cross(axis, ref) * np.sin(a))
     lim_hi = [centre, centre + 1.1 * radius * _rotate(ref, axis, theta_max)]
     lim_lo = [centre, centre + 1.1 * radius * _rotate(ref, axis, -theta_max)]
     deg = math.degrees(theta_max)
@@ -300,7 +304,6 @@ def _record_servo(
     jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, SHAFT_JOINT)
     if jid < 0 or model.jnt_type[jid] != mujoco.mjtJoint.mjJNT_HINGE:
         raise ValueError(f"{model_path}: no hinge joint named {SHAFT_JOINT!r}")
-    qadr = int(model.jnt_qposadr[jid])
     root = f"{prefix}/servo"
     shaft_body = int(model.jnt_bodyid[jid])
 
@@ -323,9 +326,9 @@ def _record_servo(
             rr.Transform3D(
                 translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])
             ),
+            arche,
             static=True,
         )
-        rec.log(entity, arche, static=True)
 
     # The safe set (world frame) and a pointer on the load, both from the pose at qpos0 (theta = 0).
     mujoco.mj_kinematics(model, data)
@@ -335,22 +338,16 @@ def _record_servo(
     if theta_max is not None and math.isfinite(float(theta_max)):
         _log_safe_set(rec, f"{root}/safe_set", frame, float(theta_max))
 
-    # Poses: theta at evenly decimated control steps, forward kinematics only (no dynamics).
+    # Poses at evenly decimated control steps (forward kinematics only, no dynamics).
     n = traj.n_steps
     stride = max(1, math.ceil(n / max_3d_frames))
     idx = np.arange(0, n, stride)
-    theta = np.asarray(traj.theta, dtype=float)[idx]
     bodies = sorted(drawn)
-    pos = np.empty((len(bodies), idx.size, 3))
-    quat = np.empty((len(bodies), idx.size, 4))
-    for k, th in enumerate(theta):
-        data.qpos[qadr] = th
-        mujoco.mj_kinematics(model, data)
-        pos[:, k] = data.xpos[bodies]
-        quat[:, k] = data.xquat[bodies][:, [1, 2, 3, 0]]  # MuJoCo wxyz -> Rerun xyzw
+    moving = set(_subtree(model, shaft_body))
+    pos, quat = _shaft_poses(model, data, jid, bodies, np.asarray(traj.theta, dtype=float)[idx])
     times = np.asarray(traj.t, dtype=float)[idx]
     for i, b in enumerate(bodies):
-        if idx.size and np.ptp(pos[i], axis=0).max() < 1e-12 and np.ptp(quat[i], axis=0).max() < 1e-12:
+        if b not in moving:  # only load_shaft moves: the rest of the servo keeps its qpos0 pose
             rec.log(
                 drawn[b],
                 rr.Transform3D(translation=pos[i, 0], quaternion=rr.Quaternion(xyzw=quat[i, 0])),
@@ -363,6 +360,58 @@ def _record_servo(
             columns=rr.Transform3D.columns(translation=pos[i], quaternion=quat[i]),
             recording=rec,
         )
+
+
+def _shaft_poses(
+    model: mujoco.MjModel, data: mujoco.MjData, jid: int, bodies: list[int], theta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """World poses of ``bodies`` with qpos = qpos0 except load_shaft = theta[k], for every k.
+
+    ``mj_kinematics`` gives the poses at qpos0; since only the hinge moves, each body of its subtree then
+    turns rigidly about the hinge axis through its anchor by theta - qpos0, applied vectorised (a Python loop
+    of ``mj_kinematics`` calls was the largest cost of a recording). The result is checked against
+    ``mj_kinematics`` at the extreme and last angles.
+
+    Returns
+    -------
+    pos : array, shape (n_bodies, n_frames, 3)
+        Positions in m.
+    quat : array, shape (n_bodies, n_frames, 4)
+        Orientations as Rerun xyzw quaternions.
+    """
+    qadr = int(model.jnt_qposadr[jid])
+    data.qpos[:] = model.qpos0
+    mujoco.mj_kinematics(model, data)
+    p0 = data.xpos[bodies].copy()
+    q0 = data.xquat[bodies].copy()  # wxyz
+    axis = data.xaxis[jid].copy()
+    anchor = data.xanchor[jid].copy()
+    subtree = set(_subtree(model, int(model.jnt_bodyid[jid])))
+    turn = np.array([b in subtree for b in bodies], dtype=bool)
+    n_frames = theta.size
+    pos = np.repeat(p0[:, None, :], n_frames, axis=1)
+    quat = np.repeat(q0[:, None, [1, 2, 3, 0]], n_frames, axis=1)  # xyzw
+    if turn.any():
+        delta = theta - model.qpos0[qadr]
+        c, s = np.cos(delta)[None, :, None], np.sin(delta)[None, :, None]
+        v = (p0[turn] - anchor)[:, None, :]  # Rodrigues: v c + (a x v) s + a (a . v)(1 - c)
+        pos[turn] = anchor + v * c + np.cross(axis, v) * s + (v @ axis)[:, :, None] * axis * (1 - c)
+        w1, s1 = np.cos(delta / 2)[None, :], np.sin(delta / 2)[None, :]  # r = (w1, s1 a); r (x) q0
+        w2, v2 = q0[turn, None, 0], q0[turn, None, 1:]
+        quat[turn, :, 3] = w1 * w2 - s1 * (v2 @ axis)
+        quat[turn, :, :3] = (
+            w1[:, :, None] * v2 + (w2 * s1)[:, :, None] * axis + s1[:, :, None] * np.cross(axis, v2)
+        )
+    if theta.size:
+        for k in {int(np.argmax(theta)), int(np.argmin(theta)), theta.size - 1}:
+            data.qpos[qadr] = theta[k]
+            mujoco.mj_kinematics(model, data)
+            ok_pos = np.allclose(data.xpos[bodies], pos[:, k], rtol=0, atol=1e-9)
+            dots = np.abs(np.sum(data.xquat[bodies][:, [1, 2, 3, 0]] * quat[:, k], axis=1))
+            if not (ok_pos and np.allclose(dots, 1.0, rtol=0, atol=1e-9)):
+                raise RuntimeError(f"servo poses disagree with mj_kinematics at theta = {theta[k]!r} rad")
+        data.qpos[:] = model.qpos0
+    return pos, quat
 
 
 def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:

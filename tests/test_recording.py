@@ -286,3 +286,45 @@ def test_duplicate_prefixes_rejected(tmp_path: Path, model_path: str) -> None:
 def test_default_blueprint_builds() -> None:
     bp = recording.default_blueprint(["/pd", "/rc-cbf"])
     assert bp is not None
+
+
+TILTED = """
+<mujoco model="tilted">
+  <worldbody>
+    <body name="base" pos="0.1 -0.2 0.3" quat="0.9 0.1 0.3 0.2">
+      <geom type="box" size="0.05 0.04 0.03"/>
+      <body name="arm" pos="0.02 0.01 0.05" euler="10 20 30">
+        <joint name="load_shaft" type="hinge" axis="0.3 -0.5 0.8" pos="0.01 0.02 -0.01" ref="0.4"/>
+        <geom type="capsule" size="0.01 0.05" pos="0.05 0 0"/>
+        <body name="tip" pos="0.1 0.02 0" quat="0.7 0.7 0 0">
+          <geom type="ellipsoid" size="0.01 0.02 0.03"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_vectorised_poses_equal_mj_kinematics_every_frame(tmp_path: Path) -> None:
+    import mujoco
+
+    p = tmp_path / "tilted.xml"
+    p.write_text(TILTED)
+    model = mujoco.MjModel.from_xml_path(str(p))
+    data = mujoco.MjData(model)
+    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "load_shaft")
+    bodies = [1, 2, 3]
+    theta = np.linspace(-3.0, 3.0, 97)
+    pos, quat = recording._shaft_poses(model, data, jid, bodies, theta)
+    for k, th in enumerate(theta):  # the reference: MuJoCo's own forward kinematics at each angle
+        data.qpos[:] = model.qpos0
+        data.qpos[model.jnt_qposadr[jid]] = th
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(pos[:, k], data.xpos[bodies], rtol=0, atol=1e-12)
+        dots = np.abs(np.sum(quat[:, k] * data.xquat[bodies][:, [1, 2, 3, 0]], axis=1))  # q and -q: same pose
+        np.testing.assert_allclose(dots, 1.0, rtol=0, atol=1e-12)
+    # A recording from this model works end to end (tilted axis, offset anchor, nonzero qpos0).
+    traj = synthetic(n=200)
+    record_to(tmp_path / "tilted.rrd", [("", traj)], str(p))
+    assert "/signals/output" in read_back(tmp_path / "tilted.rrd")
