@@ -346,11 +346,12 @@ def _record_servo(
     moving = set(_subtree(model, shaft_body))
     pos, quat = _shaft_poses(model, data, jid, bodies, np.asarray(traj.theta, dtype=float)[idx])
     times = np.asarray(traj.t, dtype=float)[idx]
+    pos0, quat0 = _shaft_poses(model, data, jid, bodies, model.qpos0[[model.jnt_qposadr[jid]]])
     for i, b in enumerate(bodies):
-        if b not in moving:  # only load_shaft moves: the rest of the servo keeps its qpos0 pose
+        if b not in moving or idx.size == 0:  # only load_shaft moves: the rest keeps its qpos0 pose
             rec.log(
                 drawn[b],
-                rr.Transform3D(translation=pos[i, 0], quaternion=rr.Quaternion(xyzw=quat[i, 0])),
+                rr.Transform3D(translation=pos0[i, 0], quaternion=rr.Quaternion(xyzw=quat0[i, 0])),
                 static=True,
             )
             continue

@@ -328,3 +328,11 @@ def test_vectorised_poses_equal_mj_kinematics_every_frame(tmp_path: Path) -> Non
     traj = synthetic(n=200)
     record_to(tmp_path / "tilted.rrd", [("", traj)], str(p))
     assert "/signals/output" in read_back(tmp_path / "tilted.rrd")
+
+
+@pytest.mark.parametrize("n", [0, 1, 2])
+def test_tiny_runs(tmp_path: Path, model_path: str, n: int) -> None:
+    traj = synthetic(n=5).truncated(n)
+    save_recording(tmp_path / "tiny.rrd", [("/a", traj)], model_path=model_path)
+    got = read_back(tmp_path / "tiny.rrd")
+    np.testing.assert_array_equal(got.get("/a/signals/u", np.empty(0)), traj.u)
