@@ -472,6 +472,25 @@ def _check_unique(runs: Sequence[tuple[str, Trajectory]]) -> list[str]:
     return prefixes
 
 
+def _open_temporary(path: str | os.PathLike) -> tuple[Path, str]:
+    """(absolute target, an empty temporary file beside it); OSError if the target cannot be written."""
+    target = Path(os.fspath(path)).absolute()
+    if target.is_dir():
+        raise IsADirectoryError(f"--rerun path is a directory: {target}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    os.close(fd)
+    return target, tmp
+
+
+def check_recording_path(path: str | os.PathLike) -> None:
+    """Raise OSError now if :func:`save_recording` could not write ``path`` (call before a long run).
+
+    Creates and removes a temporary file beside ``path``; ``path`` itself is not touched.
+    """
+    _, tmp = _open_temporary(path)
+    os.unlink(tmp)
+
+
 def save_recording(
     path: str | os.PathLike,
     runs: Sequence[tuple[str, Trajectory]],
@@ -504,13 +523,7 @@ def save_recording(
         recording work, and nothing is left behind.
     """
     prefixes = _check_unique(runs)
-    target = Path(os.fspath(path)).absolute()
-    if target.is_dir():
-        raise IsADirectoryError(f"--rerun path is a directory: {target}")
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=".part", dir=target.parent
-    )  # OSError if unwritable
-    os.close(fd)
+    target, tmp = _open_temporary(path)  # OSError here, before any recording work
     rec = None
     try:
         rec = rr.RecordingStream(application_id)

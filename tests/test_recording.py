@@ -239,6 +239,8 @@ def test_unwritable_path_raises_and_leaves_nothing(
     with pytest.raises(OSError):
         save_recording(str(target), [("/a", synthetic(n=10))], model_path=model_path)
     assert calls == []  # raised before any recording work
+    with pytest.raises(OSError):
+        recording.check_recording_path(target)  # the same check, for the CLI to call before simulating
     assert sorted(tmp_path.rglob("*")) == before
     if kind == "is_directory":
         assert list(target.iterdir()) == []
@@ -336,3 +338,8 @@ def test_tiny_runs(tmp_path: Path, model_path: str, n: int) -> None:
     save_recording(tmp_path / "tiny.rrd", [("/a", traj)], model_path=model_path)
     got = read_back(tmp_path / "tiny.rrd")
     np.testing.assert_array_equal(got.get("/a/signals/u", np.empty(0)), traj.u)
+
+
+def test_check_recording_path_leaves_nothing(tmp_path: Path) -> None:
+    recording.check_recording_path(tmp_path / "ok.rrd")
+    assert list(tmp_path.iterdir()) == []
