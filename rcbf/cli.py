@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+from dataclasses import replace
 from collections.abc import Callable, Sequence
 
 from rcbf.config import (
@@ -30,6 +31,10 @@ from rcbf.config import (
 )
 
 EXIT_USAGE = 2
+PAPER_VARIANTS = ("stated", "simulink-pd")
+# Simulink's discrete PID filters the derivative as Kd N / (1 + N Ts/(z - 1)) (Forward Euler); its default
+# N = 100 1/s with Ts = 5 ms equals our backward-difference filter with Tf = Ts (pole 0.5, gain Kd N).
+SIMULINK_PD_FILTER_S = PAPER_TS
 EXIT_INTERRUPTED = 130
 
 
@@ -128,6 +133,11 @@ def build_parser() -> _Parser:
     paper.add_argument("--json", action="store_true", help="print the tables as JSON")
     paper.add_argument("--markdown", default="out/paper-tables.md", help="also write the tables here")
     paper.add_argument("--rerun", help="save one recording per backend into this folder")
+    paper.add_argument(
+        "--variant", default="stated",
+        help="stated (the paper's design, default) or simulink-pd (PD and PD-CBF rows with the derivative "
+        "filter of a Simulink discrete PID block, N = 100, Forward Euler: Tf = 0.005 s)",
+    )
     _add_scenario(paper)
     _add_physical(paper)
 
@@ -275,9 +285,12 @@ def cmd_paper(args: argparse.Namespace) -> int:
     if args.rerun:
         if not os.path.isdir(args.rerun):
             raise UsageError(f"--rerun {args.rerun}: not an existing folder")
+    if args.variant not in PAPER_VARIANTS:
+        raise UsageError(f"--variant must be one of {', '.join(PAPER_VARIANTS)} (got {args.variant!r})")
+    pd_rows = replace(ctrl, pd_filter_s=SIMULINK_PD_FILTER_S) if args.variant == "simulink-pd" else None
     result = paper_tables(
         backends, lambda c, dist: _scenario(args, c, dist), plant, ctrl, cbf, physics_dt_s=args.physics_dt,
-        progress=not args.json,
+        progress=not args.json, pd_rows_ctrl=pd_rows,
     )
     text = render_tables(result)
     if args.markdown:

@@ -51,6 +51,7 @@ def run(
     actuator: Actuator | None = None,
     progress: ProgressFn | None = None,
     meta: dict | None = None,
+    nominal_hook=None,
 ) -> Trajectory:
     """Simulate len(r) control steps and return the trajectory.
 
@@ -66,6 +67,7 @@ def run(
     sensor, actuator : measurement and actuation effects (ideal when None).
     progress : called as progress(k, n) every 1 % of the run.
     meta : run description stored in the trajectory.
+    nominal_hook : called as nominal_hook(nominal, u_nom, u_filtered, res) after the safety filter (remedies).
 
     A KeyboardInterrupt stops the run and returns the steps computed so far, with ``meta["interrupted"]``.
     """
@@ -108,6 +110,8 @@ def run(
                 al_l.append(res.active_lower)
                 st_l.append(res.status)
                 qt_l.append(res.qp_time_s)
+                if nominal_hook is not None:
+                    nominal_hook(nominal, u_nom, u_cmd, res)
             else:
                 u_cmd = u_nom
                 lo_l.append(-inf)

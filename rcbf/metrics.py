@@ -52,6 +52,9 @@ def compute_metrics(traj: Trajectory, theta_max_rad: float | None = None) -> dic
     n = traj.n_steps
     return {
         "max_error_deg": math.degrees(float(np.max(np.abs(traj.e)))),
+        # Diagnostic only (not the paper's definition): the signed maximum max(e), as MATLAB's max(e) gives.
+        # The paper's Max Error column is consistent with it (README, "Reproduction").
+        "max_error_signed_deg": math.degrees(float(np.max(traj.e))),
         "rms_ess_deg": math.degrees(rms_ess(traj.e, k_ss)),
         "overshoot_pct": overshoot_pct(traj.y, A),
         "t_ss_s": None if k_ss is None else float(traj.t[k_ss]) if k_ss < n else None,

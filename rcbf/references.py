@@ -51,10 +51,13 @@ def smooth_square(t: np.ndarray, A: float, T: float, sharpness: float = 5.0) -> 
 def paper(t: np.ndarray, A: float, T: float) -> np.ndarray:
     """Our reconstruction of the paper's Fig. 6 (the figure is missing from the text).
 
-    The choice and the search behind it are documented in README ("Reproduction") and bench/reproduction_search.py.
-    Chosen: the sine A sin(2 pi t / T), which starts at the resting plant's angle.
+    The choice and the search behind it are documented in README ("Reproduction") and
+    bench/reproduction_search.py. Chosen: -A cos(2 pi t / T), which starts at -A, away from the resting plant.
+    It reproduces the paper's RC row (overshoot 39.3 % against 39.4 %, and the 51 deg excursion just after
+    t = 2 s when the RC first replays the start-up error) and the text's "pronounced overshoot around t = 2 s";
+    no candidate shape reproduces every row.
     """
-    return sine(t, A, T)
+    return cosine(t, A, T)
 
 
 def from_samples(samples: np.ndarray, A: float | None = None) -> Callable[[np.ndarray, float, float], np.ndarray]:

@@ -50,6 +50,7 @@ def simulate(
     design_plant: PlantParams | None = None,
     progress: ProgressFn | None = None,
     mujoco_kwargs: dict | None = None,
+    nominal_hook=None,
 ) -> Trajectory:
     """Run one scenario and return its trajectory.
 
@@ -91,5 +92,6 @@ def simulate(
         "tau": plant.tau,
     }
     return run(
-        be, nominal, safety, r, d, cbf.theta_max_rad, scenario.injection, sensor, actuator, progress, meta
+        be, nominal, safety, r, d, cbf.theta_max_rad, scenario.injection, sensor, actuator, progress, meta,
+        nominal_hook,
     )

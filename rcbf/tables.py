@@ -57,8 +57,12 @@ def paper_tables(
     cbf: CBFParams,
     physics_dt_s: float = 1e-4,
     progress: bool = False,
+    pd_rows_ctrl: ControllerParams | None = None,
 ) -> PaperResult:
-    """Run every controller in both cases on each backend."""
+    """Run every controller in both cases on each backend.
+
+    ``pd_rows_ctrl`` replaces ``ctrl`` for the PD and PD-CBF rows (the ``simulink-pd`` variant).
+    """
     result = PaperResult()
     total = len(backends) * len(CASES) * len(ORDER)
     done = 0
@@ -67,7 +71,8 @@ def paper_tables(
         for case in CASES:
             for c in ORDER:
                 scen = scenario_for(c, "none" if case == "no_disturbance" else "paper")
-                traj = simulate(scen, plant, ctrl, cbf, backend=be, mujoco_kwargs=kw)
+                row_ctrl = pd_rows_ctrl if (pd_rows_ctrl is not None and c.startswith("pd")) else ctrl
+                traj = simulate(scen, plant, row_ctrl, cbf, backend=be, mujoco_kwargs=kw)
                 result.trajectories[(be, case, c)] = traj
                 result.metrics[(be, case, c)] = compute_metrics(traj)
                 done += 1
@@ -115,8 +120,13 @@ def render_tables(result: PaperResult) -> str:
                 f"{c}: max violation {result.metrics[(be, case, c)]['max_violation_rad']:.3g} rad"
                 for c in ORDER
             )
+            signed = ", ".join(
+                f"{c}: {result.metrics[(be, case, c)]['max_error_signed_deg']:.4f}" for c in ORDER
+            )
             lines.append("")
             lines.append(f"Safety ({be}, {case.replace('_', ' ')}): {safety}.")
+            lines.append("")
+            lines.append(f"Diagnostic, signed max(e) in deg (not the paper's definition; see README): {signed}.")
             lines.append("")
     return "\n".join(lines)
 

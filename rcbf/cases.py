@@ -1,0 +1,83 @@
+"""One robustness case: a controller, a set of effects and a remedy, run and reduced to one result row."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.effects import EFFECTS, build_effects
+from rcbf.metrics import compute_metrics
+from rcbf.remedies import REMEDIES, apply_remedy
+from rcbf.runner import simulate
+from rcbf.trajectory import Trajectory
+
+# RC divergence: the error or the RC correction in the last period exceeds this multiple of its value in the
+# second period (the first period in which the RC acts), or the run produced non-finite values.
+RC_GROWTH_LIMIT = 2.0
+
+ROW_METRICS = ("max_violation_rad", "rms_ess_deg", "max_error_deg", "overshoot_pct", "qp_infeasible",
+               "qp_fallback", "steps_outside", "peak_u_V", "cbf_active_fraction", "t_ss_s")
+
+
+def rc_growth(traj: Trajectory, n_period: int) -> float:
+    """max(|e| growth, |u_rc| growth) from the second to the last period (inf if non-finite); NaN if too short."""
+    n = traj.n_steps
+    if n < 3 * n_period:
+        return math.nan
+    if not (np.all(np.isfinite(traj.e)) and np.all(np.isfinite(traj.u_rc))):
+        return math.inf
+    second = slice(n_period, 2 * n_period)
+    last = slice(n - n_period, n)
+    ratios = []
+    for x in (traj.e, traj.u_rc):
+        base = float(np.max(np.abs(x[second])))
+        end = float(np.max(np.abs(x[last])))
+        if base > 0:
+            ratios.append(end / base)
+    return max(ratios) if ratios else 0.0
+
+
+def effect_columns(effects: dict) -> dict:
+    """Every effect's value in this case (neutral where not set), for one flat result row."""
+    return {name: effects.get(name, spec.neutral) for name, spec in EFFECTS.items()}
+
+
+def run_case(case: dict) -> dict:
+    """Run one case and return its result row.
+
+    Parameters
+    ----------
+    case : dict with ``case_id`` (str), ``controller``, ``effects`` (dict name -> value), and optionally
+        ``backend`` (default mujoco), ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``remedy``.
+
+    Returns
+    -------
+    dict with case_id, controller, backend, remedy, seed, every effect, the metrics, rc_growth, rc_diverged.
+    """
+    backend = case.get("backend", "mujoco")
+    controller = case["controller"]
+    effects = dict(case.get("effects", {}))
+    remedy = case.get("remedy", "none")
+    seed = int(case.get("seed", 0))
+    plant, ctrl = PlantParams(), ControllerParams()
+    scen = Scenario(controller=controller, reference=case.get("reference", "paper"),
+                    disturbance=case.get("disturbance", "paper"), duration_s=float(case.get("duration_s", 20.0)))
+    fx = build_effects(effects, backend, seed=seed, plant=plant, ts=ctrl.ts, cbf=CBFParams())
+    cbf, sensor, actuator, nominal_hook = apply_remedy(remedy, fx, plant, ctrl)
+    be = fx.backend(backend, plant, ctrl.ts, float(case.get("physics_dt_s", 1e-4)))
+    traj = simulate(scen, fx.plant, ctrl, cbf, backend=be, sensor=sensor, actuator=actuator, design_plant=plant,
+                    nominal_hook=nominal_hook)
+    m = compute_metrics(traj)
+    growth = rc_growth(traj, ctrl.n_period) if scen.uses_rc else math.nan
+    row = {"case_id": str(case["case_id"]), "controller": controller, "backend": backend, "remedy": remedy,
+           "seed": seed, **effect_columns(effects)}
+    row.update({k: m[k] for k in ROW_METRICS})
+    row["rc_growth"] = growth
+    row["rc_diverged"] = bool(scen.uses_rc and (not math.isfinite(growth) or growth > RC_GROWTH_LIMIT))
+    return row
+
+
+__all__ = ["REMEDIES", "run_case", "rc_growth", "effect_columns", "replace"]
