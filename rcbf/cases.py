@@ -72,11 +72,15 @@ def run_case(case: dict) -> dict:
                     nominal_hook=nominal_hook)
     m = compute_metrics(traj)
     growth = rc_growth(traj, ctrl.n_period) if scen.uses_rc else math.nan
+    if traj.meta.get("diverged"):
+        growth = math.inf
     row = {"case_id": str(case["case_id"]), "controller": controller, "backend": backend, "remedy": remedy,
            "seed": seed, **effect_columns(effects)}
     row.update({k: m[k] for k in ROW_METRICS})
     row["rc_growth"] = growth
     row["rc_diverged"] = bool(scen.uses_rc and (not math.isfinite(growth) or growth > RC_GROWTH_LIMIT))
+    row["diverged"] = bool(traj.meta.get("diverged", False))
+    row["steps_run"] = traj.n_steps
     return row
 
 

@@ -18,6 +18,11 @@ from rcbf.plant import StateSpace
 QP_EPS_ABS = 1e-11
 # Every answer is checked against the constraints to this many volts; a larger violation triggers the fallback.
 VERIFY_TOL_V = 1e-9
+# The scalar QP converges in about 10 iterations; a cap keeps a pathological input from stalling a run.
+QP_MAX_ITER = 1000
+# Inputs beyond this magnitude (a diverging loop) skip proxsuite, which can stall on them; the closed-form
+# projection is used instead and the step is marked STATUS_FALLBACK.
+QP_INPUT_LIMIT = 1e9
 
 STATUS_SOLVED = 0  # proxsuite solved and the answer passed the check
 STATUS_FALLBACK = 1  # proxsuite's answer failed the status or constraint check; closed-form projection applied
@@ -150,6 +155,7 @@ class SafetyFilter:
         qp.settings.eps_abs = QP_EPS_ABS
         qp.settings.eps_rel = 0.0
         qp.settings.verbose = False
+        qp.settings.max_iter = QP_MAX_ITER
         # Cold start every solve: warm starts returned wrong answers marked solved (DESIGN.md, measured).
         qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         qp.init(np.eye(1), self._g, None, None, self._C, self._l, self._u, compute_preconditioner=False)
@@ -172,6 +178,13 @@ class SafetyFilter:
         """Solve the QP at the state (theta, omega) for the nominal input u_nom (V)."""
         cbf = self.cbf
         lo, hi = self.bounds(theta, omega)
+        if not (abs(u_nom) < QP_INPUT_LIMIT and abs(lo) < QP_INPUT_LIMIT and abs(hi) < QP_INPUT_LIMIT):
+            # Diverged or non-finite: no QP. NaN anywhere gives u = 0 (then the input bounds).
+            if math.isnan(u_nom) or math.isnan(lo) or math.isnan(hi):
+                u = min(max(0.0, cbf.u_min_V), cbf.u_max_V)
+            else:
+                u = project(u_nom, lo, hi, cbf.u_min_V, cbf.u_max_V)[0]
+            return FilterResult(u, lo, hi, False, False, STATUS_FALLBACK, 0.0)
         u_proj, feasible = project(u_nom, lo, hi, cbf.u_min_V, cbf.u_max_V)
         if not feasible:
             return FilterResult(u_proj, lo, hi, False, False, STATUS_INFEASIBLE, 0.0)

@@ -248,7 +248,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.rerun or args.spawn:
         from rcbf import recording
 
-        runs = [(f"/{args.controller}", traj)]
+        runs = [("", traj)]  # a single run logs at the root: /signals, /cbf, /servo (DESIGN.md)
         if args.rerun:
             recording.save_recording(args.rerun, runs)
         if args.spawn:

@@ -38,6 +38,10 @@ class Actuator:
 
 ProgressFn = Callable[[int, int], None]
 
+# A run whose shaft angle passes this (or goes non-finite) has diverged: it stops there, keeps the steps
+# computed, and says so in meta["diverged"] (a diverging RC would otherwise overflow to inf and NaN).
+DIVERGED_RAD = 1e3
+
 
 def run(
     backend: Backend,
@@ -131,6 +135,9 @@ def run(
             om_l.append(meas.omega_rad_s)
             meas = backend.step(u + (0.0 if out_inject else dk))
             done = k + 1
+            if not abs(meas.theta_rad) < DIVERGED_RAD:
+                meta = dict(meta or {}, diverged=True)
+                break
             if progress is not None and done % every == 0:
                 progress(done, n)
     except KeyboardInterrupt:
