@@ -72,6 +72,14 @@ class PluginRC:
         st[n - 1] = b[n] * e - a[n - 1] * v
         return v
 
+    def forget_last(self) -> None:
+        """Zero the learning input v of the sample just stepped (the ``rc-freeze`` remedy).
+
+        The internal model then repeats, one period later, only its own previous output at that sample.
+        """
+        if self._k > 0:
+            self._v[(self._k - 1) % self._size] = 0.0
+
     def step(self, e: float) -> float:
         """One sample: tracking error e[k] in rad in, RC correction u_rc[k] in rad out."""
         k, N, size, n_L = self._k, self._N, self._size, self._n_L

@@ -51,6 +51,7 @@ def simulate(
     progress: ProgressFn | None = None,
     mujoco_kwargs: dict | None = None,
     nominal_hook=None,
+    wrap_filter=None,
 ) -> Trajectory:
     """Run one scenario and return its trajectory.
 
@@ -61,6 +62,7 @@ def simulate(
     controller, cbf : PD/RC and CBF parameters (paper values by default).
     backend : ``linear``, ``mujoco`` or a ready Backend instance.
     design_plant : the model the controllers are designed on, if it differs from ``plant`` (model mismatch).
+    nominal_hook, wrap_filter : remedy hooks (see :mod:`rcbf.remedies`).
     """
     plant = plant or PlantParams()
     controller = controller or ControllerParams()
@@ -74,6 +76,8 @@ def simulate(
         raise ConfigError(f"backend control period {be.ts} s differs from --ts {controller.ts} s")
     nominal = Nominal(design, use_rc=scenario.uses_rc)
     safety = SafetyFilter(continuous_model(design_plant), cbf) if scenario.uses_cbf else None
+    if safety is not None and wrap_filter is not None:
+        safety = wrap_filter(safety)
     n = n_steps_for(scenario.duration_s, controller.ts)
     t = np.arange(n) * controller.ts
     r = make_reference(
