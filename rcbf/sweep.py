@@ -24,19 +24,20 @@ Scenario format (TOML, read with :mod:`tomllib`)::
     seed = 1
     effects = { noise_rad = [0.0, 0.002], K_scale = [0.8, 1.2], velocity = ["diff", "observer"] }
 
-Values are checked with :func:`rcbf.effects.parse_effect`. In a grid, each listed value is one level; the string
-``"default"`` stands for the effect's default in :data:`rcbf.effects.EFFECTS`. In a random block a numeric
-``[lo, hi]`` is drawn uniformly (whole numbers for integer effects, both ends included) and a list of strings is
-a uniform choice. Effects set to their neutral value are dropped, so e.g. ``velocity = "true"`` is the nominal
-case. The nominal case (no effects) is always included once per controller x remedy (with the first seed).
-Each effect set is crossed with every controller, remedy and seed of its block. Every case gets a ``case_id``:
-the first 12 hex digits of a SHA-1 of its content, so the same case has the same id in every expansion;
-duplicate cases are removed.
+Values are checked with :func:`rcbf.effects.parse_effect`. In a grid, each listed value is one level; the
+string ``"default"`` stands for the effect's default in :data:`rcbf.effects.EFFECTS`. In a random block a
+numeric ``[lo, hi]`` is drawn uniformly (whole numbers for integer effects, both ends included) and a list of
+strings is a uniform choice. Effects set to their neutral value are dropped, so e.g. ``velocity = "true"`` is
+the nominal case. The nominal case (no effects) is always included once per controller x remedy (with the
+first seed). Each effect set is crossed with every controller, remedy and seed of its block. Every case gets a
+``case_id``: the first 12 hex digits of a SHA-1 of its content, so the same case has the same id in every
+expansion; duplicate cases are removed.
 
-Results go to ``--out`` as CSV, one row per finished case, flushed and fsync'd at once, so a killed sweep loses
-only the cases in flight. ``--resume`` drops a truncated last line, keeps every complete row and runs only the
-missing case ids. A case that raises gets a row whose ``error`` column holds the message (the column is always
-present and empty when the case ran).
+Results go to ``--out`` as CSV, one row per finished case, flushed and fsync'd at once, so a killed sweep
+loses only the cases in flight. ``--resume`` drops a truncated last line, keeps every complete row and runs
+only the missing case ids. A case that raises gets a row whose ``error`` column holds the message (the column
+is always present and empty when the case ran); such a row counts as done on ``--resume`` (delete the row to
+retry it). Ctrl-C stops the pool at once (cases in flight are dropped) and exits with status 130.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ GRID_KEYS = ("effects", *BLOCK_OVERRIDES)
 RANDOM_KEYS = ("n", "seed", "effects", *BLOCK_OVERRIDES)
 CASE_ID_DIGITS = 12  # 48 bits: collisions are negligible for sweeps of thousands of cases
 EXIT_INTERRUPTED = 130
+DASK_CONNECT_TIMEOUT = "10s"  # how long to wait for a --dask scheduler before a one-line error
 
 
 def _remedies() -> tuple[str, ...]:
@@ -231,7 +233,8 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[tuple[dict, list,
     for key, allowed in (("backend", BACKENDS), ("reference", tuple(r for r in REFERENCES if r != "csv")),
                          ("disturbance", DISTURBANCES)):
         if settings[key] not in allowed:
-            raise _fail(path, f"[sweep].{key}", f"must be one of {', '.join(allowed)} (got {settings[key]!r})")
+            raise _fail(path, f"[sweep].{key}",
+                        f"must be one of {', '.join(allowed)} (got {settings[key]!r})")
     for key in ("duration_s", "physics_dt_s"):
         if key in sw:
             v = sw[key]
@@ -256,7 +259,8 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[tuple[dict, list,
                 if "controllers" in block else default["controllers"]
             rems = _name_list(path, f"{where}.remedies", block["remedies"], remedies) \
                 if "remedies" in block else default["remedies"]
-            seeds = _seed_list(path, f"{where}.seeds", block["seeds"]) if "seeds" in block else default["seeds"]
+            seeds = _seed_list(path, f"{where}.seeds", block["seeds"]) \
+                if "seeds" in block else default["seeds"]
             sets = _grid_sets(path, where, block.get("effects")) if kind == "grid" \
                 else _random_sets(path, where, block)
             for effects in sets:
@@ -317,8 +321,9 @@ def error_row(case: dict, exc: BaseException) -> dict:
     """The result row of a case that raised: its identification and effects, the message in ``error``."""
     from rcbf.cases import effect_columns
 
-    return {"case_id": case["case_id"], "controller": case["controller"], "backend": case.get("backend", "mujoco"),
-            "remedy": case.get("remedy", "none"), "seed": case.get("seed", 0),
+    return {"case_id": case["case_id"], "controller": case["controller"],
+            "backend": case.get("backend", "mujoco"), "remedy": case.get("remedy", "none"),
+            "seed": case.get("seed", 0),
             **effect_columns(case.get("effects", {})),
             "error": _one_line(f"{type(exc).__name__}: {exc}") or type(exc).__name__}
 
@@ -326,8 +331,8 @@ def error_row(case: dict, exc: BaseException) -> dict:
 def recover_results(path: str | os.PathLike, columns: list[str]) -> set[str]:
     """Make ``path`` a clean results file to append to and return the case ids it already holds.
 
-    A last line without its newline (left by a hard kill mid-write) is cut off; an empty or header-less file is
-    reset to the header alone.
+    A last line without its newline (left by a hard kill mid-write) is cut off, so a file killed while writing
+    its header becomes empty (the writer then writes the header again).
 
     Raises
     ------
@@ -434,13 +439,13 @@ def connect_dask(address: str):
     from distributed import Client
 
     try:
-        return Client(address, timeout="10s")
+        return Client(address, timeout=DASK_CONNECT_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as ex:
         raise ConfigError(f"--dask {address}: cannot connect to a Dask scheduler ({_one_line(ex)})") from None
 
 
 def run_dask(cases: list[dict], client) -> Iterator[dict]:
-    """Run cases on a Dask cluster through ``client``; yield rows as they finish (cancel the rest on close)."""
+    """Run cases on a Dask cluster through ``client``; yield rows as they finish; cancel the rest on close."""
     from distributed import as_completed
 
     futures = {client.submit(_safe_run, c, pure=False): c for c in cases}
@@ -502,7 +507,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     interrupted = False
     bar = tqdm(total=len(todo), desc=settings["name"], unit="case", file=sys.stderr, disable=None,
                dynamic_ncols=True)
-    rows = run_dask(todo, client) if client is not None else run_local(todo, args.workers) if todo else iter(())
+    if client is not None:
+        rows = run_dask(todo, client)
+    else:
+        rows = run_local(todo, args.workers) if todo else iter(())
     try:
         for row in rows:
             writer.write(row)
