@@ -160,6 +160,10 @@ def build_parser() -> _Parser:
     figs.add_argument("--backend", default="linear", help="linear or mujoco (mujoco adds the residual plot)")
     figs.add_argument("--duration", type=_finite_float("--duration"), default=PAPER_DURATION)
 
+    recs = sub.add_parser("recordings", help="regenerate the example Rerun recordings in recordings/")
+    recs.add_argument("--out", default="recordings", help="folder for the .rrd files")
+    recs.add_argument("--duration", type=_finite_float("--duration"), default=PAPER_DURATION)
+
     sweep = sub.add_parser("sweep", help="run a robustness scenario file")
     sweep.add_argument("file", help="scenario FILE.toml")
     sweep.add_argument("--workers", type=int, default=2)
@@ -326,6 +330,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from rcbf.figures_cli import cmd_figures
 
         return cmd_figures(args)
+    if args.command == "recordings":
+        from rcbf.figures_cli import cmd_recordings
+
+        return cmd_recordings(args)
     if args.command == "sweep":
         from rcbf.sweep import cmd_sweep
 
@@ -339,7 +347,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         print(describe_all())
         return 0
-    raise UsageError("a command is required: run, paper, compare, identify, figures, sweep, report, effects")
+    raise UsageError("a command is required: run, paper, compare, identify, figures, recordings, sweep, report, effects")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,6 +15,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from rcbf.atomic import _default_mode
 from rcbf.trajectory import Trajectory
 
 TIMELINE = "sim_time"
@@ -533,6 +534,7 @@ def save_recording(
         rec.flush()
         rec.disconnect()
         rec = None
+        os.chmod(tmp, _default_mode())  # mkstemp creates 0o600; give the file an ordinary mode
         os.replace(tmp, target)
     except BaseException:
         if rec is not None:

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rcbf.atomic import atomic_path
 from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
 from rcbf.metrics import compute_metrics
 from rcbf.runner import simulate
@@ -133,13 +132,5 @@ def render_tables(result: PaperResult) -> str:
 
 def write_markdown(text: str, path: str) -> None:
     """Write ``text`` atomically (temporary file, then rename)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tables-", suffix=".md.part", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write(text + "\n")

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+
+from rcbf.atomic import atomic_path
 
 # Columns written to the CSV trace, in order. The first six are the command-line contract (DESIGN.md).
 TRACE_COLUMNS = (
@@ -102,19 +103,10 @@ def write_trace_csv(traj: Trajectory, path: str | os.PathLike) -> None:
     OSError
         If the folder is not writable; nothing is left behind.
     """
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
     cols = traj.arrays()
     data = np.column_stack([np.asarray(cols[c], dtype=float) for c in TRACE_COLUMNS])
-    fd, tmp = tempfile.mkstemp(prefix=".trace-", suffix=".csv.part", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            np.savetxt(fh, data, delimiter=",", header=",".join(TRACE_COLUMNS), comments="", fmt="%.17g")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, data, delimiter=",", header=",".join(TRACE_COLUMNS), comments="", fmt="%.17g")
 
 
 def read_trace_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -1,0 +1,82 @@
+"""`rcbf figures` and `rcbf recordings`: the paper's figures as PNGs, and the shipped example recordings."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.runner import simulate
+from rcbf.tables import ORDER
+
+# The robustness case shipped as a recording: a 2-sample (10 ms) delay, where the paper's filter fails, beside
+# the delay-predictive remedy that restores the safe set (README, "Robustness").
+ROBUSTNESS_EFFECT = {"delay_samples": 2}
+
+
+def _runs(backend: str, disturbance: str, duration_s: float) -> dict:
+    kw = {"physics_dt_s": 1e-4} if backend == "mujoco" else None
+    return {
+        c: simulate(Scenario(controller=c, disturbance=disturbance, duration_s=duration_s), backend=backend,
+                    mujoco_kwargs=kw)
+        for c in ORDER
+    }
+
+
+def cmd_figures(args: argparse.Namespace) -> int:
+    from rcbf.cli import UsageError
+    from rcbf.figures import render_all
+
+    if args.backend not in ("linear", "mujoco"):
+        raise UsageError(f"--backend must be one of linear, mujoco (got {args.backend!r})")
+    if args.duration <= 0:
+        raise UsageError(f"--duration must be > 0 s (got {args.duration})")
+    parent = os.path.dirname(os.path.abspath(args.out))
+    if not os.path.isdir(parent):
+        raise UsageError(f"--out {args.out}: folder {parent} does not exist")
+    no_dist = _runs("linear", "none", args.duration)
+    dist = _runs("linear", "paper", args.duration)
+    mujoco = _runs("mujoco", "none", args.duration) if args.backend == "mujoco" else None
+    written = render_all(args.out, ControllerParams().q, ControllerParams().ts, no_dist, dist, mujoco=mujoco,
+                         linear_for_residual=no_dist)
+    for path in written:
+        print(path)
+    return 0
+
+
+def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
+    """Write the example recordings: the four controllers with and without disturbance on MuJoCo, and the
+    robustness case (10 ms delay, paper's filter vs the predictive remedy)."""
+    from rcbf import recording
+    from rcbf.cases import apply_remedy
+    from rcbf.effects import build_effects
+
+    os.makedirs(out_dir, exist_ok=True)
+    written = []
+    for case, dist in (("no_disturbance", "none"), ("disturbance", "paper")):
+        runs = [(f"/{c}", tr) for c, tr in _runs("mujoco", dist, duration_s).items()]
+        path = os.path.join(out_dir, f"paper-mujoco-{case}.rrd")
+        recording.save_recording(path, runs, max_3d_frames=1000)
+        written.append(path)
+        print(f"wrote {path}", file=sys.stderr)
+    plant, ctrl = PlantParams(), ControllerParams()
+    runs = []
+    for remedy in ("none", "predictive"):
+        fx = build_effects(ROBUSTNESS_EFFECT, "mujoco", seed=0, plant=plant, ts=ctrl.ts, cbf=CBFParams())
+        cbf, sensor, actuator, hook, wrap = apply_remedy(remedy, fx, plant, ctrl)
+        traj = simulate(Scenario(controller="rc-cbf", disturbance="paper", duration_s=duration_s), fx.plant, ctrl,
+                        cbf, backend=fx.backend("mujoco", plant, ctrl.ts, 1e-4), sensor=sensor, actuator=actuator,
+                        design_plant=plant, nominal_hook=hook, wrap_filter=wrap)
+        runs.append((f"/delay2-{remedy}", traj))
+    path = os.path.join(out_dir, "robustness-delay2-mujoco.rrd")
+    recording.save_recording(path, runs, max_3d_frames=1000)
+    written.append(path)
+    print(f"wrote {path}", file=sys.stderr)
+    return written
+
+
+def cmd_recordings(args: argparse.Namespace) -> int:
+    for path in make_recordings(args.out, args.duration):
+        print(path)
+    return 0
