@@ -1,4 +1,4 @@
-"""Wall time of a 20 s RC-CBF linear run alone and with a Rerun recording to a temporary .rrd (headless)."""
+"""Wall time of a 20 s RC-CBF run (linear or MuJoCo backend) alone and with a Rerun recording to a temporary .rrd (headless)."""
 
 from __future__ import annotations
 
@@ -21,22 +21,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions of each case (median kept)")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     parser.add_argument("--max-3d-frames", type=int, default=2000)
+    parser.add_argument("--backend", default="linear", choices=["linear", "mujoco"])
     args = parser.parse_args(argv)
-    scenario = Scenario(controller="rc-cbf", reference="sine", duration_s=args.duration)
+    scenario = Scenario(controller="rc-cbf", disturbance="paper", duration_s=args.duration)
 
-    simulate(scenario, backend="linear")  # warm-up: imports, first QP set-up
+    simulate(scenario, backend=args.backend)  # warm-up: imports, first QP set-up
     with tempfile.TemporaryDirectory() as tmp:
-        save_recording(Path(tmp) / "warm.rrd", [("/rc-cbf", simulate(scenario, backend="linear"))])
+        save_recording(Path(tmp) / "warm.rrd", [("/rc-cbf", simulate(scenario, backend=args.backend))])
         sim_s, both_s, rec_s, sim_cpu, rec_cpu, size = [], [], [], [], [], 0
         for i in range(args.repeats):  # interleaved, so background load affects both cases alike
             t0, c0 = time.perf_counter(), time.process_time()
-            simulate(scenario, backend="linear")
+            simulate(scenario, backend=args.backend)
             sim_s.append(time.perf_counter() - t0)
             sim_cpu.append(time.process_time() - c0)
 
             path = Path(tmp) / f"run{i}.rrd"
             t0 = time.perf_counter()
-            traj = simulate(scenario, backend="linear")
+            traj = simulate(scenario, backend=args.backend)
             t1, c1 = time.perf_counter(), time.process_time()
             save_recording(path, [("/rc-cbf", traj)], max_3d_frames=args.max_3d_frames)
             t2 = time.perf_counter()
@@ -47,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     sim, both, rec = statistics.median(sim_s), statistics.median(both_s), statistics.median(rec_s)
     overhead = both / sim - 1.0
+    print(f"backend: {args.backend}")
     print(f"steps: {traj.n_steps}  3D frames <= {args.max_3d_frames}  repeats: {args.repeats}")
     print(f"simulation alone:       {sim * 1e3:8.1f} ms (median)")
     print(f"simulation + recording: {both * 1e3:8.1f} ms (median)")
