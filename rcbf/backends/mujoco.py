@@ -238,6 +238,10 @@ class MujocoBackend:
         # K_scale scales the voltage reaching the windings (a gain error, tau kept); 1.0 is bit-exact.
         self.data.ctrl[self._actuator] = voltage_V * self._K_scale
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+        if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+            # MuJoCo found NaN/inf/huge accelerations and silently reset the state; report it as NaN so the
+            # loop stops and flags the run as diverged instead of continuing from the reset state.
+            return Measurement(math.nan, math.nan)
         return self._measure()
 
     def _measure(self) -> Measurement:
