@@ -28,6 +28,7 @@
         <geom name="output_shaft" type="cylinder" size="0.003 0.02" pos="0.0 0.0 0.02" mass="0.0" rgba="0.9 0.9 0.9 1" />
         <body name="load" pos="0.0 0.0 0.04">
           <geom name="disc" type="cylinder" size="0.05 0.003" pos="0.0 0.0 0.003" mass="0.04" rgba="0.2 0.2 0.2 1" />
+          <site name="load_marker" type="box" size="0.012 0.003 0.001" pos="0.03 0.0 0.006" rgba="1 1 1 1" />
         </body>
       </body>
     </body>

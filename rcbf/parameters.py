@@ -416,6 +416,11 @@ def model_xml(params: SRV02Params | None = None) -> str:
     load = ET.SubElement(output, "body", name="load", pos=_num(0, 0, 2 * SHAFT_HALF_LENGTH_M))
     for attrs in load_geoms(p):
         ET.SubElement(load, "geom", attrs)
+    # A white tick on the load so its rotation shows in the viewer; a site has no mass, so no dynamics change.
+    ET.SubElement(
+        load, "site", name="load_marker", type="box", size=_num(0.012, 0.003, 0.001),
+        pos=_num(0.03, 0, 2 * DISC_HALF_THICKNESS_M), rgba="1 1 1 1",
+    )
     actuators = ET.SubElement(root, "actuator")
     ET.SubElement(
         actuators,
