@@ -167,7 +167,7 @@ def first_violations(rows: list[dict], controller: str = "rc-cbf") -> list[Findi
     single, nominal, _, _ = by_effect(rows)
     remedies = list(dict.fromkeys(r["remedy"] for r in rows if r["controller"] == controller))
     findings = []
-    for name, group in single.items():
+    for name, group in ((n, single[n]) for n in EFFECTS if n in single):
         values = list(dict.fromkeys(r[name] for r in group))
         sides = list(dict.fromkeys(_side(name, v) for v in values))
         for remedy, side, thr in ((m, s, t) for m in remedies for s in sides for t in THRESHOLDS):
@@ -286,7 +286,8 @@ def _finding_text(f: Finding) -> str:
     if EFFECTS[f.effect].kind is str:
         return f.value or "none of the choices tried"
     if f.value is None:
-        return f"none up to {format_value(f.effect, f.largest)} (largest tried)"
+        bound = "down to" if f.effect in SMALLER_IS_LARGER else "up to"
+        return f"none {bound} {format_value(f.effect, f.largest)} (largest size tried)"
     text = format_value(f.effect, f.value)
     if f.effect in SMALLER_IS_LARGER:
         text = f"{text} and below"
@@ -328,7 +329,8 @@ def _plot_effect(name: str, group: list[dict], nominal: list[dict], controllers:
             axes[0].plot(xs, viol, style, marker="o", label=label)
             axes[1].plot(xs, [v if v > 0 else math.nan for v in rms], style, marker="o", label=label)
     axes[0].axhline(PRACTICAL_RAD, color="k", lw=0.8, ls=":", label=f"{PRACTICAL_RAD:g} rad")
-    axes[0].set_yscale("symlog", linthresh=1e-5)
+    axes[0].set_yscale("symlog", linthresh=1e-5)  # shows 0 (safe) beside violations of 1e-5 to 1e3 rad
+    axes[0].set_ylim(bottom=0.0)
     axes[0].set_ylabel("max violation of |theta| <= theta_max, rad")
     axes[1].set_yscale("log")
     axes[1].set_ylabel("RMS steady-state error, deg")
