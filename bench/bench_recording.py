@@ -1,4 +1,4 @@
-"""Wall time of a 20 s RC-CBF run (linear or MuJoCo backend) alone and with a Rerun recording to a temporary .rrd (headless)."""
+"""Wall time of a 20 s RC-CBF run (linear or MuJoCo) alone and with a Rerun recording to a temporary .rrd (headless)."""
 
 from __future__ import annotations
 

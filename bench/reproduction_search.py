@@ -269,7 +269,8 @@ def duration_table(results: dict, shape: str, sv: str, mv: str) -> list[str]:
     lines = ["| D s | " + " | ".join(f"{c} RMS-ESS {k[:4]}" for k in CASES for c in ("rc", "rc-cbf", "pd", "pd-cbf"))
              + " |", "|---" * 9 + "|"]
     for D in DURATIONS:
-        vals = [results[(shape, sv)][k][c][mv][D]["rms_ess_deg"] for k in CASES for c in ("rc", "rc-cbf", "pd", "pd-cbf")]
+        vals = [results[(shape, sv)][k][c][mv][D]["rms_ess_deg"]
+                for k in CASES for c in ("rc", "rc-cbf", "pd", "pd-cbf")]
         lines.append(f"| {D} | " + " | ".join(f"{v:.4f}" for v in vals) + " |")
     return lines
 

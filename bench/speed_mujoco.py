@@ -51,8 +51,9 @@ def main() -> None:
         loop.append(closed_loop(args.duration, args.physics_dt))
     b, lp = min(bare), min(loop)
     print(f"physics dt {args.physics_dt:g} s, {args.duration:g} s simulated, best of {args.repeats}")
-    print(f"bare mj_step      : {b / args.duration * 1e3:8.2f} ms wall per simulated s ({args.duration / b:6.1f}x real time)")
-    print(f"rc-cbf closed loop: {lp / args.duration * 1e3:8.2f} ms wall per simulated s ({args.duration / lp:6.1f}x real time)")
+    for label, wall in (("bare mj_step      ", b), ("rc-cbf closed loop", lp)):
+        per_s = wall / args.duration * 1e3
+        print(f"{label}: {per_s:8.2f} ms wall per simulated s ({args.duration / wall:6.1f}x real time)")
     print(f"ratio closed loop / bare physics: {lp / b:.3f} (target <= 1.3)")
 
 

@@ -7,8 +7,8 @@ import json
 import math
 import os
 import sys
-from dataclasses import replace
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 from rcbf.config import (
     CONTROLLERS,
@@ -347,7 +347,8 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         print(describe_all())
         return 0
-    raise UsageError("a command is required: run, paper, compare, identify, figures, recordings, sweep, report, effects")
+    commands = "run, paper, compare, identify, figures, recordings, sweep, report, effects"
+    raise UsageError(f"a command is required: {commands}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
