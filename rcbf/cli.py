@@ -313,42 +313,34 @@ def cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+# Subcommands implemented elsewhere, imported only when used (MuJoCo, Rerun and Dask load slowly).
+LAZY_COMMANDS = {
+    "compare": "rcbf.compare:cmd_compare",
+    "identify": "rcbf.identify_cli:cmd_identify",
+    "figures": "rcbf.figures_cli:cmd_figures",
+    "recordings": "rcbf.figures_cli:cmd_recordings",
+    "sweep": "rcbf.sweep:cmd_sweep",
+    "report": "rcbf.report:cmd_report",
+}
+
+
+def cmd_effects(args: argparse.Namespace) -> int:
+    from rcbf.effects import describe_all
+
+    print(describe_all())
+    return 0
+
+
 def _dispatch(args: argparse.Namespace) -> int:
-    if args.command == "run":
-        return cmd_run(args)
-    if args.command == "paper":
-        return cmd_paper(args)
-    if args.command == "compare":
-        from rcbf.compare import cmd_compare
+    local = {"run": cmd_run, "paper": cmd_paper, "effects": cmd_effects}
+    if args.command in local:
+        return local[args.command](args)
+    if args.command in LAZY_COMMANDS:
+        import importlib
 
-        return cmd_compare(args)
-    if args.command == "identify":
-        from rcbf.identify_cli import cmd_identify
-
-        return cmd_identify(args)
-    if args.command == "figures":
-        from rcbf.figures_cli import cmd_figures
-
-        return cmd_figures(args)
-    if args.command == "recordings":
-        from rcbf.figures_cli import cmd_recordings
-
-        return cmd_recordings(args)
-    if args.command == "sweep":
-        from rcbf.sweep import cmd_sweep
-
-        return cmd_sweep(args)
-    if args.command == "report":
-        from rcbf.report import cmd_report
-
-        return cmd_report(args)
-    if args.command == "effects":
-        from rcbf.effects import describe_all
-
-        print(describe_all())
-        return 0
-    commands = "run, paper, compare, identify, figures, recordings, sweep, report, effects"
-    raise UsageError(f"a command is required: {commands}")
+        module, func = LAZY_COMMANDS[args.command].split(":")
+        return getattr(importlib.import_module(module), func)(args)
+    raise UsageError(f"a command is required: {', '.join([*local, *LAZY_COMMANDS])}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
