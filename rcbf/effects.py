@@ -11,16 +11,16 @@ import numpy as np
 from rcbf.backends.base import Backend, Measurement
 from rcbf.config import CBFParams, ConfigError, PlantParams
 from rcbf.loop import Actuator, Sensor
+from rcbf.parameters import LM_H, torque_per_volt
 from rcbf.plant import continuous_model, discretize_zoh
 
-# --- datasheet values used to size the defaults (SRV02 user manual, Tables 3.1 and 3.3) ---
+# --- datasheet values used to size the defaults (SRV02 user manual, Tables 3.1 and 3.3; rcbf.parameters) ---
 ENCODER_CPR_SRV02 = 4096  # counts/rev in quadrature (SRV02-E)
 DAQ_LIMIT_V = 10.0  # +/-10 V analog output of the DAQ (DESIGN.md)
-LM_H = 0.18e-3  # armature inductance, H
 # Coulomb friction: public measurements of SRV02 dead zones are 0.07-0.28 V (DESIGN.md); we take the middle,
-# 0.15 V, and convert to load-shaft torque with the actuator gain Am = eta_g eta_m kt Kg / Rm.
+# 0.15 V, and convert to load-shaft torque with the actuator gain Am = eta_g eta_m kt Kg / Rm (datasheet).
 DEADZONE_V = 0.15
-AM_NM_PER_V = 0.90 * 0.69 * 7.68e-3 * 70 / 2.6  # eta_g eta_m kt Kg / Rm, N m per V at the load shaft
+AM_NM_PER_V = torque_per_volt()
 VELOCITY_FILTER_S = 0.01  # time constant of the `filtered` velocity estimate, s (a stated choice)
 OBSERVER_POLES = (0.6, 0.65)  # discrete observer poles for the `observer` velocity estimate (a stated choice)
 
