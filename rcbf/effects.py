@@ -11,7 +11,7 @@ import numpy as np
 from rcbf.backends.base import Backend, Measurement
 from rcbf.config import CBFParams, ConfigError, PlantParams
 from rcbf.loop import Actuator, Sensor
-from rcbf.parameters import LM_H, torque_per_volt
+from rcbf.parameters import KT_NM_PER_A, LM_H, RM_OHM, load_inertia, torque_per_volt
 from rcbf.plant import continuous_model, discretize_zoh
 
 # --- datasheet values used to size the defaults (SRV02 user manual, Tables 3.1 and 3.3; rcbf.parameters) ---
@@ -21,6 +21,12 @@ DAQ_LIMIT_V = 10.0  # +/-10 V analog output of the DAQ (DESIGN.md)
 # 0.15 V, and convert to load-shaft torque with the actuator gain Am = eta_g eta_m kt Kg / Rm (datasheet).
 DEADZONE_V = 0.15
 AM_NM_PER_V = torque_per_volt()
+# Cogging (estimate): 1 % of the motor's stall torque at the nominal 6 V, kt Vnom / Rm, at the motor shaft.
+COGGING_FRACTION, V_NOMINAL = 0.01, 6.0
+COGGING_NM = COGGING_FRACTION * KT_NM_PER_A * V_NOMINAL / RM_OHM
+# Gear compliance (estimate): puts the load-on-gear resonance sqrt(k/J_disc) at 100 Hz, half the sample rate.
+COMPLIANCE_RESONANCE_HZ = 100.0
+STIFFNESS_NM_PER_RAD = load_inertia("disc") * (2 * math.pi * COMPLIANCE_RESONANCE_HZ) ** 2
 VELOCITY_FILTER_S = 0.01  # time constant of the `filtered` velocity estimate, s (a stated choice)
 OBSERVER_POLES = (0.6, 0.65)  # discrete observer poles for the `observer` velocity estimate (a stated choice)
 
@@ -49,9 +55,9 @@ EFFECTS: dict[str, EffectSpec] = {
                    "estimate: 0.15 V dead zone (public SRV02 measurements 0.07-0.28 V) x Am"),
         EffectSpec("backlash_rad", "rad", 0.0, math.radians(0.25), "mujoco",
                    "estimate: not in the manual; a fraction of a degree of total play (DESIGN.md)"),
-        EffectSpec("gear_stiffness_Nm_per_rad", "N m/rad", math.inf, 20.0, "mujoco",
-                   "estimate: puts the load-on-gear resonance near 100 Hz with the disc"),
-        EffectSpec("cogging_Nm", "N m", 0.0, 2e-4, "mujoco", "estimate: ~1 % of the motor's 6 V stall torque"),
+        EffectSpec("gear_stiffness_Nm_per_rad", "N m/rad", math.inf, STIFFNESS_NM_PER_RAD, "mujoco",
+                   "estimate: puts the load-on-gear resonance at 100 Hz with the disc"),
+        EffectSpec("cogging_Nm", "N m", 0.0, COGGING_NM, "mujoco", "estimate: 1 % of the motor's 6 V stall torque"),
         EffectSpec("encoder_cpr", "counts/rev", 0, ENCODER_CPR_SRV02, "sensor",
                    "SRV02 manual Table 3.3: 4096 counts/rev", int),
         EffectSpec("voltage_limit_V", "V", math.inf, DAQ_LIMIT_V, "actuator", "DAQ output +/-10 V"),
