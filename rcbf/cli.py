@@ -96,6 +96,7 @@ def _add_physical(p: argparse.ArgumentParser) -> None:
                    help="optional upper input bound in the CBF-QP, V")
     g.add_argument("--physics-dt", type=_finite_float("--physics-dt"), default=1e-4,
                    help="MuJoCo physics timestep, s (the control period must be a whole number of them)")
+    g.add_argument("--model", default=None, help="MJCF file for the MuJoCo backend (default models/srv02.xml)")
 
 
 def _add_scenario(p: argparse.ArgumentParser) -> None:
@@ -154,6 +155,7 @@ def build_parser() -> _Parser:
     ident.add_argument("--plot", default="out/identify-bode.png", help="Bode plot PNG ('' for none)")
     ident.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE")
     ident.add_argument("--physics-dt", type=_finite_float("--physics-dt"), default=1e-4)
+    ident.add_argument("--model", default=None, help="MJCF file (default models/srv02.xml)")
 
     figs = sub.add_parser("figures", help="render the paper's figures as PNGs")
     figs.add_argument("--out", default="out/figures", help="folder for the PNGs")
@@ -241,7 +243,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     n = n_steps_for(scenario.duration_s, ctrl.ts)
     progress, bar = _progress_bar(n, f"{args.controller} on {args.backend}", enabled=n >= 20000)
     traj = simulate(
-        scenario, fx.plant, ctrl, fx.cbf, backend=fx.backend(args.backend, plant, ctrl.ts, args.physics_dt),
+        scenario, fx.plant, ctrl, fx.cbf, backend=fx.backend(args.backend, plant, ctrl.ts, args.physics_dt, args.model),
         sensor=fx.sensor, actuator=fx.actuator, design_plant=plant, progress=progress,
     )
     bar.close()
@@ -294,7 +296,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
     pd_rows = replace(ctrl, pd_filter_s=SIMULINK_PD_FILTER_S) if args.variant == "simulink-pd" else None
     result = paper_tables(
         backends, lambda c, dist: _scenario(args, c, dist), plant, ctrl, cbf, physics_dt_s=args.physics_dt,
-        progress=not args.json, pd_rows_ctrl=pd_rows,
+        progress=not args.json, pd_rows_ctrl=pd_rows, model_path=args.model,
     )
     text = render_tables(result)
     if args.markdown:

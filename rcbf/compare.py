@@ -19,7 +19,7 @@ DT_SWEEP_S = (5e-4, 1e-4, 2e-5)
 
 def compare_backends(
     scenario_for, plant: PlantParams, ctrl: ControllerParams, cbf: CBFParams, physics_dt_s: float = 1e-4,
-    progress: bool = False,
+    progress: bool = False, model_path: str | None = None,
 ) -> tuple[dict, dict[tuple[str, str, str], Trajectory]]:
     """Run each controller with and without disturbance on both backends.
 
@@ -32,7 +32,8 @@ def compare_backends(
         for c in ORDER:
             scen: Scenario = scenario_for(c, dist)
             lin = simulate(scen, plant, ctrl, cbf, backend="linear")
-            mj = simulate(scen, plant, ctrl, cbf, backend="mujoco", mujoco_kwargs={"physics_dt_s": physics_dt_s})
+            kw = {"physics_dt_s": physics_dt_s, **({"model_path": model_path} if model_path else {})}
+            mj = simulate(scen, plant, ctrl, cbf, backend="mujoco", mujoco_kwargs=kw)
             trajs[("linear", case, c)] = lin
             trajs[("mujoco", case, c)] = mj
             diffs.setdefault(case, {})[c] = float(np.max(np.abs(mj.theta - lin.theta)))
@@ -51,11 +52,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     _check_output_path("--rerun", args.rerun)
     def scenario_for(c, dist):
         return _scenario(args, c, dist)
-    diffs, trajs = compare_backends(scenario_for, plant, ctrl, cbf, args.physics_dt, progress=not args.json)
+    diffs, trajs = compare_backends(scenario_for, plant, ctrl, cbf, args.physics_dt, progress=not args.json,
+                                    model_path=args.model)
     sweep: dict = {}
     if args.dt_sweep:
         for dt in DT_SWEEP_S:
-            d, _ = compare_backends(scenario_for, plant, ctrl, cbf, dt)
+            d, _ = compare_backends(scenario_for, plant, ctrl, cbf, dt, model_path=args.model)
             sweep[f"{dt:g}"] = d
     if args.rerun:
         from rcbf import recording

@@ -191,7 +191,9 @@ class Effects:
     def describe(self) -> dict[str, object]:
         return dict(self.values)
 
-    def backend(self, name: str, plant: PlantParams, ts: float, physics_dt_s: float) -> str | Backend:
+    def backend(
+        self, name: str, plant: PlantParams, ts: float, physics_dt_s: float, model_path: str | None = None
+    ) -> str | Backend:
         """The backend for this run (``linear`` is the plant with any K/tau mismatch)."""
         if name == "linear":
             from rcbf.backends.linear import LinearBackend
@@ -199,7 +201,8 @@ class Effects:
             return LinearBackend(self.plant, ts)
         from rcbf.backends.mujoco import MujocoBackend, MujocoConfig
 
-        return MujocoBackend(MujocoConfig(ts=ts, physics_dt_s=physics_dt_s, effects=dict(self.mujoco)))
+        kw = {"model_path": model_path} if model_path else {}
+        return MujocoBackend(MujocoConfig(ts=ts, physics_dt_s=physics_dt_s, effects=dict(self.mujoco), **kw))
 
 
 def build_effects(

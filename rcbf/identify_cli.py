@@ -9,7 +9,10 @@ import os
 from rcbf.config import PAPER_TS, ConfigError, PlantParams
 
 
-def identify_backend(backend_name: str, effects: list[str] | dict, physics_dt_s: float = 1e-4, seed: int = 0):
+def identify_backend(
+    backend_name: str, effects: list[str] | dict, physics_dt_s: float = 1e-4, seed: int = 0,
+    model_path: str | None = None,
+):
     """Identify K and tau (frequency and step methods) of a backend with the given effects.
 
     Loop-level actuator effects (delay, saturation) are applied in front of the plant, so what is identified is
@@ -22,7 +25,7 @@ def identify_backend(backend_name: str, effects: list[str] | dict, physics_dt_s:
     fx = build_effects(effects, backend_name, seed=seed, plant=PlantParams(), ts=PAPER_TS, cbf=CBFParams())
 
     def make():
-        be = fx.backend(backend_name, PlantParams(), PAPER_TS, physics_dt_s)
+        be = fx.backend(backend_name, PlantParams(), PAPER_TS, physics_dt_s, model_path)
         return _WithActuator(be, fx.actuator) if fx.actuator is not None else be
 
     return identify(make(), method="frequency"), identify(make(), method="step")
@@ -53,7 +56,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if plot and os.path.dirname(plot) != "out":
         _check_output_path("--plot", plot)
     try:
-        freq, step = identify_backend(args.backend, args.effect, args.physics_dt)
+        freq, step = identify_backend(args.backend, args.effect, args.physics_dt, model_path=args.model)
     except ValueError as ex:
         raise ConfigError(str(ex)) from None
     if plot:

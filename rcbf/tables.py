@@ -57,6 +57,7 @@ def paper_tables(
     physics_dt_s: float = 1e-4,
     progress: bool = False,
     pd_rows_ctrl: ControllerParams | None = None,
+    model_path: str | None = None,
 ) -> PaperResult:
     """Run every controller in both cases on each backend.
 
@@ -66,7 +67,8 @@ def paper_tables(
     total = len(backends) * len(CASES) * len(ORDER)
     done = 0
     for be in backends:
-        kw = {"physics_dt_s": physics_dt_s} if be == "mujoco" else None
+        kw = {"physics_dt_s": physics_dt_s, **({"model_path": model_path} if model_path else {})}
+        kw = kw if be == "mujoco" else None
         for case in CASES:
             for c in ORDER:
                 scen = scenario_for(c, "none" if case == "no_disturbance" else "paper")
