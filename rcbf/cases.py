@@ -78,7 +78,8 @@ def run_case(case: dict) -> dict:
            "seed": seed, **effect_columns(effects)}
     row.update({k: m[k] for k in ROW_METRICS})
     row["rc_growth"] = growth
-    row["rc_diverged"] = bool(scen.uses_rc and (not math.isfinite(growth) or growth > RC_GROWTH_LIMIT))
+    # NaN growth (a run shorter than three periods) is "not measured", not divergence.
+    row["rc_diverged"] = bool(scen.uses_rc and (growth == math.inf or growth > RC_GROWTH_LIMIT))
     row["diverged"] = bool(traj.meta.get("diverged", False))
     row["steps_run"] = traj.n_steps
     return row

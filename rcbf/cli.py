@@ -356,6 +356,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rcbf: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as ex:  # a file could not be read or written mid-run (the inputs were checked up front)
+        print(f"rcbf: error: {ex}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -30,6 +30,8 @@ EFFECT_NEUTRAL: Mapping[str, object] = MappingProxyType(
     }
 )
 EFFECT_OPTIONS = ("cogging_poles",)  # settings of an effect, not effects themselves
+# Largest dt/T for which an integrator is stable on x' = -x/T (real-axis limit of its stability region).
+EXPLICIT_STABILITY = {"RK4": 2.785, "Euler": 2.0}
 MESH_JOINT = "gear_mesh"  # the compliance/backlash hinge between gear_output and load, when added
 
 
@@ -101,6 +103,17 @@ class MujocoConfig:
                 ok, allowed_range = ok and math.isfinite(value) and value >= 0, "a finite number >= 0"
             if not ok:
                 raise ConfigError(f"--effect {name} must be {allowed_range} (got {value!r})")
+        from rcbf.parameters import RM_OHM
+
+        inductance = self.effect("inductance_H")
+        bound = EXPLICIT_STABILITY.get(self.integrator)
+        if inductance > 0 and bound is not None and self.physics_dt_s > bound * inductance / RM_OHM:
+            # The armature current is integrated explicitly: dt must stay within the integrator's stability
+            # bound for the electrical time constant L/Rm (RK4: dt/T <= 2.785; Euler: dt/T <= 2).
+            raise ConfigError(
+                f"--effect inductance_H={inductance:g} needs --physics-dt <= {bound * inductance / RM_OHM:.3g} s "
+                f"with {self.integrator} (electrical time constant L/Rm = {inductance / RM_OHM:.3g} s)"
+            )
         compliant = self.effect("backlash_rad") > 0 or math.isfinite(self.effect("gear_stiffness_Nm_per_rad"))
         if compliant and self.effect("load") == "none":
             raise ConfigError("--effect backlash_rad / gear_stiffness_Nm_per_rad need a load (not load=none)")
