@@ -92,3 +92,28 @@ def test_paper_json_shape(tmp_path, capsys):
             assert JSON_KEYS <= data["linear"][case][c].keys()
     text = md.read_text()
     assert "Table 2" in text and "Table 3" in text and "51.1365" in text  # the paper's printed value beside ours
+
+
+def test_run_rerun_records_at_the_root_and_reads_back(tmp_path, capsys):
+    from rcbf.recording import read_back
+
+    rrd = tmp_path / "run.rrd"
+    trace = tmp_path / "t.csv"
+    assert main(["run", *CONTRACT, "--trace", str(trace), "--rerun", str(rrd), "--json"]) == 0
+    capsys.readouterr()
+    series = read_back(rrd)
+    cols = read_trace_csv(trace)
+    for path, col in (("/signals/reference", "r"), ("/signals/output", "y"), ("/signals/u", "u"),
+                      ("/cbf/h_upper", "h_upper")):
+        np.testing.assert_array_equal(series[path], cols[col])
+
+
+@pytest.mark.parametrize("where", ["missing-dir", "is-a-dir"])
+def test_run_rerun_unwritable_one_line_exit_2_nothing_written(tmp_path, capsys, where):
+    rrd = tmp_path / "nope" / "run.rrd" if where == "missing-dir" else tmp_path
+    trace = tmp_path / "t.csv"
+    assert main(["run", "--duration", "1", "--rerun", str(rrd), "--trace", str(trace)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--rerun" in err
+    assert not trace.exists()
+    assert not list(tmp_path.glob("**/*.rrd*"))
