@@ -416,6 +416,18 @@ def _shaft_poses(
     return pos, quat
 
 
+def _default_eye() -> rrb.EyeControls3D | None:
+    """A camera that frames the whole servo from above and to the side, from the model's own extent."""
+    if not DEFAULT_MODEL.exists():
+        return None
+    model = mujoco.MjModel.from_xml_path(str(DEFAULT_MODEL))
+    center, extent = np.asarray(model.stat.center, dtype=float), float(model.stat.extent)
+    # Eye 1.1 extents away, 35 degrees above the horizon, looking at the model's centre.
+    elev, dist = math.radians(35.0), 1.1 * extent
+    offset = dist * np.array([math.cos(elev) / math.sqrt(2), -math.cos(elev) / math.sqrt(2), math.sin(elev)])
+    return rrb.EyeControls3D(position=center + offset, look_target=center, eye_up=[0.0, 0.0, 1.0])
+
+
 def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
     """Layout: the servo in 3D beside output vs reference, error, voltages and barrier values.
 
@@ -429,9 +441,11 @@ def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
     def paths(*subs: str) -> list[str]:
         return [f"{p}{s}" for p in ps for s in subs]
 
+    eye = _default_eye()
     servo = [
         rrb.Spatial3DView(
-            name=" ".join(filter(None, ["Servo", p.strip("/"), "with limits ±θmax"])), origin=f"{p}/servo"
+            name=" ".join(filter(None, ["Servo", p.strip("/"), "with limits ±θmax"])), origin=f"{p}/servo",
+            eye_controls=eye,
         )
         for p in ps
     ]
