@@ -66,10 +66,11 @@ def run_case(case: dict) -> dict:
     scen = Scenario(controller=controller, reference=case.get("reference", "paper"),
                     disturbance=case.get("disturbance", "paper"), duration_s=float(case.get("duration_s", 20.0)))
     fx = build_effects(effects, backend, seed=seed, plant=plant, ts=ctrl.ts, cbf=CBFParams())
-    cbf, sensor, actuator, nominal_hook, wrap = apply_remedy(remedy, fx, plant, ctrl)
+    rem = apply_remedy(remedy, fx, plant, ctrl)
     be = fx.backend(backend, plant, ctrl.ts, float(case.get("physics_dt_s", 1e-4)))
-    traj = simulate(scen, fx.plant, ctrl, cbf, backend=be, sensor=sensor, actuator=actuator, design_plant=plant,
-                    nominal_hook=nominal_hook, wrap_filter=wrap)
+    traj = simulate(scen, fx.plant, ctrl, rem.cbf, backend=be, sensor=rem.sensor, actuator=rem.actuator,
+                    design_plant=plant, nominal_hook=rem.nominal_hook, wrap_filter=rem.wrap_filter,
+                    design_P=rem.design_P)
     m = compute_metrics(traj)
     growth = rc_growth(traj, ctrl.n_period) if scen.uses_rc else math.nan
     if traj.meta.get("diverged"):

@@ -11,7 +11,7 @@ from rcbf.runner import simulate
 from rcbf.tables import ORDER
 
 # The robustness case shipped as a recording: a 2-sample (10 ms) delay, where the paper's filter fails, beside
-# the delay-predictive remedy that restores the safe set (README, "Robustness").
+# the delay-predictive filter (safe, but the RC still diverges) and the full remedy (README, "Robustness").
 ROBUSTNESS_EFFECT = {"delay_samples": 2}
 
 
@@ -62,13 +62,14 @@ def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
         print(f"wrote {path}", file=sys.stderr)
     plant, ctrl = PlantParams(), ControllerParams()
     runs = []
-    for remedy in ("none", "predictive"):
+    for remedy in ("none", "predictive", "predictive+delay-rc+margin"):
         fx = build_effects(ROBUSTNESS_EFFECT, "mujoco", seed=0, plant=plant, ts=ctrl.ts, cbf=CBFParams())
-        cbf, sensor, actuator, hook, wrap = apply_remedy(remedy, fx, plant, ctrl)
+        rem = apply_remedy(remedy, fx, plant, ctrl)
         traj = simulate(Scenario(controller="rc-cbf", disturbance="paper", duration_s=duration_s), fx.plant, ctrl,
-                        cbf, backend=fx.backend("mujoco", plant, ctrl.ts, 1e-4), sensor=sensor, actuator=actuator,
-                        design_plant=plant, nominal_hook=hook, wrap_filter=wrap)
-        runs.append((f"/delay2-{remedy}", traj))
+                        rem.cbf, backend=fx.backend("mujoco", plant, ctrl.ts, 1e-4), sensor=rem.sensor,
+                        actuator=rem.actuator, design_plant=plant, nominal_hook=rem.nominal_hook,
+                        wrap_filter=rem.wrap_filter, design_P=rem.design_P)
+        runs.append((f"/delay2-{remedy.replace('+', '-')}", traj))
     path = os.path.join(out_dir, "robustness-delay2-mujoco.rrd")
     recording.save_recording(path, runs, max_3d_frames=1000)
     written.append(path)

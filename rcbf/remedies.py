@@ -11,24 +11,49 @@
 - ``margin``: a robust margin for the bounded input disturbance. For h'' + 2 lambda h' + lambda^2 h >= -(K/tau)D
   the barrier settles no lower than -K D / (tau lambda^2); tightening theta_max by that keeps |theta| <= theta_max
   in continuous time for any input disturbance of peak D (here D = the paper's d(t) peak).
+- ``delay-rc``: design the RC's compensator on the plant with the delay, L = 1/Ps~ with
+  Ps~ = C P z^-d / (1 + C P z^-d) (paper Table 1 steps 5-7 on the delayed plant; nL grows by d). The paper's
+  L = 1/Ps leaves ||(1 - L Ps~) Q|| = 2.7 at d = 2, so its RC diverges; with the delay in the design the norm
+  is 0 again. The delay is a property of the controller's own hardware, so it is known at design time.
 - Combinations join names with ``+`` (e.g. ``predictive+rc-freeze``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
+import control as ct
 import numpy as np
 
 from rcbf.cbf import FilterResult, SafetyFilter
 from rcbf.config import CBFParams, ControllerParams, PlantParams
 from rcbf.loop import Actuator, Sensor
-from rcbf.plant import continuous_model, discretize_zoh
+from rcbf.plant import continuous_model, discretize_zoh, plant_tf_discrete
 from rcbf.references import paper_disturbance
 
-BASE_REMEDIES = ("predictive", "rc-freeze", "margin")
-REMEDIES = ("none", *BASE_REMEDIES, "predictive+rc-freeze", "predictive+margin", "predictive+rc-freeze+margin")
+BASE_REMEDIES = ("predictive", "rc-freeze", "margin", "delay-rc")
+REMEDIES = (
+    "none", *BASE_REMEDIES, "predictive+rc-freeze", "predictive+margin", "predictive+rc-freeze+margin",
+    "predictive+delay-rc", "predictive+delay-rc+margin",
+)
+
+
+@dataclass(frozen=True)
+class Remedy:
+    """What a remedy changes in a run (None: as the paper)."""
+
+    cbf: CBFParams
+    sensor: Sensor | None
+    actuator: Actuator | None
+    nominal_hook: object = None
+    wrap_filter: object = None
+    design_P: ct.TransferFunction | None = None
+
+
+def delayed_design_plant(plant: PlantParams, ts: float, delay_samples: int) -> ct.TransferFunction:
+    """P(z) z^-d: the ZOH plant seen through d samples of delay."""
+    return plant_tf_discrete(plant, ts) * ct.tf([1.0], [1.0] + [0.0] * delay_samples, ts)
 
 
 def disturbance_margin_rad(plant: PlantParams, cbf: CBFParams, d_peak_V: float) -> float:
@@ -65,13 +90,8 @@ def rc_freeze_hook(nominal, u_nom: float, u: float, res: FilterResult) -> None:
         nominal.rc.forget_last()
 
 
-def apply_remedy(
-    name: str, fx, plant: PlantParams, ctrl: ControllerParams
-) -> tuple[CBFParams, Sensor | None, Actuator | None, object, object]:
-    """The CBF parameters, sensor, actuator, nominal-controller hook and filter wrapper for a remedy.
-
-    Returns (cbf, sensor, actuator, nominal_hook, wrap) where ``wrap(safety_filter) -> filter`` (or None).
-    """
+def apply_remedy(name: str, fx, plant: PlantParams, ctrl: ControllerParams) -> Remedy:
+    """What the named remedy changes for a run with the effects ``fx`` (see the module docstring)."""
     parts = [] if name == "none" else name.split("+")
     if name not in REMEDIES or any(p not in BASE_REMEDIES for p in parts):
         raise ValueError(f"remedy must be one of {', '.join(REMEDIES)} (got {name!r})")
@@ -87,4 +107,6 @@ def apply_remedy(
         def wrap(safety: SafetyFilter) -> PredictiveFilter:
             return PredictiveFilter(safety, actuator, plant, ctrl.ts)
 
-    return cbf, fx.sensor, fx.actuator, hook, wrap
+    delay = int(getattr(fx.actuator, "delay_samples", 0) or 0)
+    design_P = delayed_design_plant(plant, ctrl.ts, delay) if "delay-rc" in parts and delay else None
+    return Remedy(cbf, fx.sensor, fx.actuator, hook, wrap, design_P)

@@ -52,6 +52,7 @@ def simulate(
     mujoco_kwargs: dict | None = None,
     nominal_hook=None,
     wrap_filter=None,
+    design_P=None,
 ) -> Trajectory:
     """Run one scenario and return its trajectory.
 
@@ -62,13 +63,14 @@ def simulate(
     controller, cbf : PD/RC and CBF parameters (paper values by default).
     backend : ``linear``, ``mujoco`` or a ready Backend instance.
     design_plant : the model the controllers are designed on, if it differs from ``plant`` (model mismatch).
-    nominal_hook, wrap_filter : remedy hooks (see :mod:`rcbf.remedies`).
+    nominal_hook, wrap_filter, design_P : remedy hooks (see :mod:`rcbf.remedies`); ``design_P`` replaces the
+        discrete plant the RC is designed on.
     """
     plant = plant or PlantParams()
     controller = controller or ControllerParams()
     cbf = cbf or CBFParams()
     design_plant = design_plant or plant
-    design = design_rc(design_plant, controller)
+    design = design_rc(design_plant, controller, P=design_P)
     be = backend if not isinstance(backend, str) else make_backend(
         backend, plant, controller.ts, **(mujoco_kwargs or {})
     )

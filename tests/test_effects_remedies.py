@@ -122,3 +122,25 @@ def test_rc_margin_nominal_and_pure_delay_against_transfer_functions():
                                                                          * CTRL.ts)))
     assert res.norm == pytest.approx(expected, rel=1e-6)
     assert res.norm > 1  # predicts divergence, which the unfiltered RC shows (see README)
+
+
+def test_delay_aware_rc_design_cancels_the_delayed_plant():
+    # Designing L on P z^-d makes L Ps~ = 1 for the delayed loop: the RC norm is 0 again (closed form).
+    from rcbf.design import rc_stability_norm
+    from rcbf.remedies import delayed_design_plant
+
+    d = 2
+    Pd = delayed_design_plant(PLANT, CTRL.ts, d)
+    design = design_rc(PLANT, CTRL, P=Pd)
+    assert design.n_L == 1 + d
+    Ps_true = ct.feedback(design.C * Pd, 1)
+    assert rc_stability_norm(design, Ps_true) < 1e-9
+    paper = design_rc(PLANT, CTRL)
+    assert rc_stability_norm(paper, Ps_true) > 1  # the paper's L against the same delayed loop
+
+
+def test_predictive_and_delay_rc_keep_safety_and_stop_rc_growth():
+    row = run_case({"case_id": "c", "controller": "rc-cbf", "effects": {"delay_samples": 2}, "backend": "linear",
+                    "duration_s": 12.0, "remedy": "predictive+delay-rc"})
+    assert row["max_violation_rad"] == 0.0
+    assert row["rc_growth"] < 1.0 and not row["rc_diverged"]
