@@ -1,0 +1,58 @@
+"""Print the README's remedies table (max violation rad / RMS-ESS deg) from a remedies sweep CSV.
+
+Run: .venv/bin/python bench/remedies_table.py bench/results/remedies.csv
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+
+from rcbf.effects import EFFECTS, parse_effect
+
+COLUMNS = ("none", "predictive", "rc-freeze", "margin", "predictive+margin", "predictive+delay-rc+margin")
+
+
+def effects_of(row: dict) -> str:
+    """The row's non-neutral effects as NAME=VALUE, in registry order."""
+    out = []
+    for name, spec in EFFECTS.items():
+        raw = row[name]
+        try:
+            value = parse_effect(f"{name}={raw}")[1]
+        except Exception:  # noqa: BLE001 - a column the registry cannot parse is shown as is
+            value = raw
+        if value != spec.neutral:
+            out.append(f"{name}={raw}")
+    return ", ".join(out) or "nominal"
+
+
+def cell(row: dict | None) -> str:
+    if row is None:
+        return ""
+    v = float(row["max_violation_rad"])
+    rms = float(row["rms_ess_deg"]) if row["rms_ess_deg"] not in ("", "nan", "None") else math.nan
+    viol = "0" if v == 0 else f"{v:.2g}"
+    return f"{viol} / {'–' if math.isnan(rms) else f'{rms:.3g}'}"
+
+
+def main(path: str) -> None:
+    table: dict[tuple[str, str], dict[str, dict]] = {}
+    for row in csv.DictReader(open(path)):
+        table.setdefault((row["controller"], effects_of(row)), {})[row["remedy"]] = row
+    print("| controller | effects | " + " | ".join(COLUMNS) + " |")
+    print("|---" * (2 + len(COLUMNS)) + "|")
+    for (controller, fx), rows in sorted(table.items(), key=lambda kv: (kv[0][0] != "rc-cbf", kv[0][1])):
+        cells = []
+        for c in COLUMNS:
+            row = rows.get(c)
+            if row is None and "delay-rc" in c and "delay_samples" not in fx:
+                # Without a delay, delay-rc changes nothing: the run is the one without it.
+                row = rows.get(c.replace("+delay-rc", "").replace("delay-rc+", ""))
+            cells.append(cell(row))
+        print(f"| {controller} | {fx} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "bench/results/remedies.csv")
