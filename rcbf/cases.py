@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
@@ -86,4 +85,4 @@ def run_case(case: dict) -> dict:
     return row
 
 
-__all__ = ["REMEDIES", "run_case", "rc_growth", "effect_columns", "replace"]
+__all__ = ["REMEDIES", "effect_columns", "rc_growth", "run_case"]
