@@ -10,7 +10,7 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from rcbf import recording
+from rcbf import recording, servo3d
 from rcbf.recording import SERIES, read_back, read_back_series, record_trajectory, save_recording
 from rcbf.trajectory import Trajectory
 
@@ -318,7 +318,7 @@ def test_vectorised_poses_equal_mj_kinematics_every_frame(tmp_path: Path) -> Non
     jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "load_shaft")
     bodies = [1, 2, 3]
     theta = np.linspace(-3.0, 3.0, 97)
-    pos, quat = recording._shaft_poses(model, data, jid, bodies, theta)
+    pos, quat = servo3d._shaft_poses(model, data, jid, bodies, theta)
     for k, th in enumerate(theta):  # the reference: MuJoCo's own forward kinematics at each angle
         data.qpos[:] = model.qpos0
         data.qpos[model.jnt_qposadr[jid]] = th
