@@ -117,3 +117,25 @@ def test_run_rerun_unwritable_one_line_exit_2_nothing_written(tmp_path, capsys, 
     assert len(err.strip().splitlines()) == 1 and "--rerun" in err
     assert not trace.exists()
     assert not list(tmp_path.glob("**/*.rrd*"))
+
+
+def test_interrupted_run_keeps_what_was_computed(tmp_path, capsys, monkeypatch):
+    # Ctrl-C arrives as KeyboardInterrupt inside the loop; simulate it at the 101st plant step.
+    from rcbf.backends.linear import LinearBackend
+
+    original = LinearBackend.step
+    calls = {"n": 0}
+
+    def step(self, voltage_V):
+        calls["n"] += 1
+        if calls["n"] > 100:
+            raise KeyboardInterrupt
+        return original(self, voltage_V)
+
+    monkeypatch.setattr(LinearBackend, "step", step)
+    trace = tmp_path / "t.csv"
+    assert main(["run", "--duration", "10", "--trace", str(trace), "--json"]) == 130
+    captured = capsys.readouterr()
+    assert "interrupted after 100 of 2000 steps" in captured.err
+    assert json.loads(captured.out)["interrupted"] is True
+    assert read_trace_csv(trace)["t"].shape == (100,)
