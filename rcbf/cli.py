@@ -75,6 +75,18 @@ def _check_output_path(flag: str, path: str | None) -> None:
         raise UsageError(f"{flag} {path}: folder {folder} is not writable")
 
 
+DEFAULT_OUT_DIR = "out"  # default outputs go here; it is created on demand (and ignored by git)
+
+
+def _prepare_output(flag: str, path: str | None) -> None:
+    """Create the default output folder, or refuse a user-given path whose folder is missing or read-only."""
+    if not path:
+        return
+    if os.path.dirname(os.path.normpath(path)) == DEFAULT_OUT_DIR:
+        os.makedirs(DEFAULT_OUT_DIR, exist_ok=True)
+    _check_output_path(flag, path)
+
+
 def _add_physical(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("plant and controller parameters (paper defaults)")
     g.add_argument("--K", type=_finite_float("--K"), default=PlantParams().K, help="plant gain, rad/(V s)")
@@ -287,7 +299,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
         raise UsageError(f"--backend must be one of linear, mujoco, both (got {args.backend!r})")
     plant, ctrl, cbf = _params(args)
     _scenario(args, "rc")  # validate the scenario flags before any work
-    _check_output_path("--markdown", args.markdown if os.path.dirname(args.markdown) != "out" else None)
+    _prepare_output("--markdown", args.markdown)
     if args.rerun:
         if not os.path.isdir(args.rerun):
             raise UsageError(f"--rerun {args.rerun}: not an existing folder")
@@ -300,7 +312,6 @@ def cmd_paper(args: argparse.Namespace) -> int:
     )
     text = render_tables(result)
     if args.markdown:
-        os.makedirs(os.path.dirname(os.path.abspath(args.markdown)), exist_ok=True)
         write_markdown(text, args.markdown)
     if args.rerun:
         from rcbf import recording

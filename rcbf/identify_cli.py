@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
 from rcbf.config import PAPER_TS, ConfigError, PlantParams
 
@@ -47,20 +46,18 @@ class _WithActuator:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from rcbf.cli import UsageError, _check_output_path
+    from rcbf.cli import UsageError, _prepare_output
     from rcbf.identify import plot_bode
 
     if args.backend not in ("linear", "mujoco"):
         raise UsageError(f"--backend must be one of linear, mujoco (got {args.backend!r})")
     plot = args.plot
-    if plot and os.path.dirname(plot) != "out":
-        _check_output_path("--plot", plot)
+    _prepare_output("--plot", plot)
     try:
         freq, step = identify_backend(args.backend, args.effect, args.physics_dt, model_path=args.model)
     except ValueError as ex:
         raise ConfigError(str(ex)) from None
     if plot:
-        os.makedirs(os.path.dirname(os.path.abspath(plot)), exist_ok=True)
         plot_bode(freq, plot)
     out = {
         "backend": args.backend,
