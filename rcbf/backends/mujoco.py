@@ -32,6 +32,8 @@ EFFECT_NEUTRAL: Mapping[str, object] = MappingProxyType(
 EFFECT_OPTIONS = ("cogging_poles",)  # settings of an effect, not effects themselves
 # Largest dt/T for which an integrator is stable on x' = -x/T (real-axis limit of its stability region).
 EXPLICIT_STABILITY = {"RK4": 2.785, "Euler": 2.0}
+# Damping ratio of the compliant gear mesh's mode (estimate: lightly damped steel gearing is 0.02-0.1).
+MESH_DAMPING_RATIO = 0.05
 MESH_JOINT = "gear_mesh"  # the compliance/backlash hinge between gear_output and load, when added
 
 
@@ -57,7 +59,9 @@ class MujocoConfig:
         ``cogging_Nm`` cogging torque amplitude at the motor shaft in N m, ``cogging_poles`` cycles per motor
         turn (default 4);
         ``backlash_rad`` total play in rad and ``gear_stiffness_Nm_per_rad`` mesh stiffness in N m/rad of a
-        hinge ``gear_mesh`` added between ``gear_output`` and ``load`` (theta stays the gear output's angle);
+        hinge ``gear_mesh`` added between ``gear_output`` and ``load``; theta is then the load's angle
+        (load_shaft + gear_mesh), as the SRV02's encoder sits after the gear train, so the play and the spring
+        are inside the loop;
         ``K_scale`` factor on the voltage reaching the motor (K scaled, tau kept);
         ``tau_scale`` factor on tau at unchanged K (the rotor inertia absorbs the change);
         ``load`` ``nominal`` (as in the XML), ``disc``, ``bar`` or ``none``.
@@ -177,6 +181,13 @@ def _apply_effects(spec: mujoco.MjSpec, config: MujocoConfig) -> None:
         mesh.name, mesh.type, mesh.axis = MESH_JOINT, mujoco.mjtJoint.mjJNT_HINGE, [0.0, 0.0, 1.0]
         stiffness = float(config.effect("gear_stiffness_Nm_per_rad"))
         mesh.stiffness = [stiffness, 0.0, 0.0] if math.isfinite(stiffness) else [0.0, 0.0, 0.0]
+        if math.isfinite(stiffness):
+            # Structural damping of the mesh (estimate): damping ratio MESH_DAMPING_RATIO of the load-on-spring
+            # mode, c = 2 zeta sqrt(k J_load). An undamped spring rings forever at its resonance.
+            load = str(active.get("load", "disc"))
+            j_load = P.load_inertia("disc" if load == "nominal" else load)
+            damping = 2 * MESH_DAMPING_RATIO * math.sqrt(stiffness * j_load)
+            mesh.damping = [damping, 0.0, 0.0]
         play = float(config.effect("backlash_rad"))
         if play > 0:  # total play, centred; the tooth contact is a stiff joint limit (time constant 4 dt)
             mesh.limited, mesh.range = mujoco.mjtLimited.mjLIMITED_TRUE, [-play / 2, play / 2]
@@ -236,6 +247,9 @@ class MujocoBackend:
             ) from None
         self._qpos = int(joint.qposadr[0])
         self._qvel = int(joint.dofadr[0])
+        # With a compliant or loose mesh, the measured angle is the load's: gear output + mesh deflection.
+        mesh = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
+        self._mesh = (int(self.model.jnt_qposadr[mesh]), int(self.model.jnt_dofadr[mesh])) if mesh >= 0 else None
         self.data = mujoco.MjData(self.model)
         self.n_substeps = self.config.n_substeps
         self._K_scale = float(self.config.effect("K_scale"))
@@ -258,4 +272,8 @@ class MujocoBackend:
         return self._measure()
 
     def _measure(self) -> Measurement:
-        return Measurement(float(self.data.qpos[self._qpos]), float(self.data.qvel[self._qvel]))
+        theta, omega = float(self.data.qpos[self._qpos]), float(self.data.qvel[self._qvel])
+        if self._mesh is not None:
+            theta += float(self.data.qpos[self._mesh[0]])
+            omega += float(self.data.qvel[self._mesh[1]])
+        return Measurement(theta, omega)
