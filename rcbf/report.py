@@ -316,6 +316,7 @@ def _plot_effect(name: str, group: list[dict], nominal: list[dict], controllers:
         values.sort()
     xs = list(range(len(values))) if categorical else [float(v) for v in values]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    any_rms = False
     for c in controllers:
         for remedy in remedies:
             viol, rms = [], []
@@ -327,12 +328,17 @@ def _plot_effect(name: str, group: list[dict], nominal: list[dict], controllers:
             label = c if len(remedies) == 1 else f"{c} / {remedy}"
             style = "-" if remedy == remedies[0] else "--"
             axes[0].plot(xs, viol, style, marker="o", label=label)
-            axes[1].plot(xs, [v if v > 0 else math.nan for v in rms], style, marker="o", label=label)
+            rms_pos = [v if v > 0 else math.nan for v in rms]
+            any_rms = any_rms or any(math.isfinite(v) for v in rms_pos)
+            axes[1].plot(xs, rms_pos, style, marker="o", label=label)
     axes[0].axhline(PRACTICAL_RAD, color="k", lw=0.8, ls=":", label=f"{PRACTICAL_RAD:g} rad")
     axes[0].set_yscale("symlog", linthresh=1e-5)  # shows 0 (safe) beside violations of 1e-5 to 1e3 rad
     axes[0].set_ylim(bottom=0.0)
     axes[0].set_ylabel("max violation of |theta| <= theta_max, rad")
-    axes[1].set_yscale("log")
+    if any_rms:  # a log axis needs one positive value (every run may have diverged: RMS-ESS undefined)
+        axes[1].set_yscale("log")
+    else:
+        axes[1].text(0.5, 0.5, "no run settled (RMS-ESS undefined)", transform=axes[1].transAxes, ha="center")
     axes[1].set_ylabel("RMS steady-state error, deg")
     xlabel = name if spec.unit == "-" else f"{name} ({spec.unit})"
     for ax in axes:

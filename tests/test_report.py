@@ -116,3 +116,20 @@ def test_cli_report_and_bad_input(results_csv, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2
     assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()
+
+
+def test_report_when_no_run_of_an_effect_settled(tmp_path):
+    # Every run of an effect diverged (RMS-ESS undefined): the plot must still render, without a log axis.
+    rows = [_row(i, c, {}, 0.0) for i, c in enumerate(CONTROLLERS)]
+    for c in CONTROLLERS:
+        row = _row(len(rows), c, {"gear_stiffness_Nm_per_rad": 5.0}, 900.0)
+        row["rms_ess_deg"] = math.nan
+        rows.append(row)
+    path = tmp_path / "diverged.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=result_columns(), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    out = tmp_path / "rep"
+    make_report(path, out)
+    assert (out / "gear_stiffness_Nm_per_rad.png").stat().st_size > 0
