@@ -79,13 +79,16 @@ def q_response(q: tuple[float, ...], omega_ts: np.ndarray) -> np.ndarray:
 
 
 def q_bandwidth_hz(q: tuple[float, ...], ts: float) -> float:
-    """The -3 dB frequency of Q (first w with |Q| = 1/sqrt(2)), in Hz, found by bisection on a fine grid."""
+    """The -3 dB frequency of Q (first w with |Q| = 1/sqrt(2)), in Hz, found by bisection on a fine grid.
+
+    NaN when |Q| never falls that low below Nyquist (e.g. Q = 1).
+    """
     target = 1.0 / math.sqrt(2.0)
     grid = np.linspace(0.0, math.pi, 200001)
     mag = np.abs(q_response(q, grid))
     below = np.nonzero(mag < target)[0]
     if below.size == 0:
-        return math.inf
+        return math.nan
     i = int(below[0])
     lo, hi = grid[i - 1], grid[i]
     for _ in range(80):

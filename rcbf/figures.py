@@ -14,6 +14,7 @@ matplotlib.use("Agg")  # headless: no display is ever needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from rcbf.design import q_bandwidth_hz, q_response  # noqa: E402 - the Q filter of the design, drawn here
 from rcbf.trajectory import Trajectory  # noqa: E402
 
 # Panels of Fig. 9/11/12/13: (a) RC vs RC-CBF, (b) PD vs PD-CBF.
@@ -41,51 +42,6 @@ def _save(fig: plt.Figure, path: str | os.PathLike) -> Path:
     return path
 
 
-def q_response(q: Sequence[float], freq_hz: np.ndarray, ts: float) -> np.ndarray:
-    """Frequency response of the zero-phase Q(z) = q0 + sum_j q_j (z^j + z^-j) at z = exp(i 2 pi f Ts).
-
-    It is real: Q = q0 + 2 sum_j q_j cos(j w), w = 2 pi f Ts.
-
-    Parameters
-    ----------
-    q : sequence of float
-        (q0, q1, ..., qn).
-    freq_hz : array
-        Frequencies in Hz.
-    ts : float
-        Sampling period in s.
-    """
-    w = 2 * math.pi * np.asarray(freq_hz, dtype=float) * ts
-    out = np.full(w.shape, float(q[0]))
-    for j, qj in enumerate(q[1:], start=1):
-        out += 2 * qj * np.cos(j * w)
-    return out
-
-
-def q_bandwidth_hz(q: Sequence[float], ts: float, n_grid: int = 20001) -> float:
-    """First frequency (Hz) where |Q| falls to 1/sqrt(2), -3 dB of the unit DC gain; nan if it never does.
-
-    Found on a grid up to Nyquist and refined by bisection to machine precision.
-    """
-    f = np.linspace(0.0, 0.5 / ts, n_grid)
-    below = np.abs(q_response(q, f, ts)) < 1 / math.sqrt(2)
-    if not below.any():
-        return math.nan
-    k = int(np.argmax(below))
-    if k == 0:
-        return 0.0
-    lo, hi = f[k - 1], f[k]
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if mid in (lo, hi):
-            break
-        if abs(q_response(q, np.array([mid]), ts)[0]) < 1 / math.sqrt(2):
-            hi = mid
-        else:
-            lo = mid
-    return 0.5 * (lo + hi)
-
-
 def plot_q_filter(q: Sequence[float], ts: float, path: str | os.PathLike) -> float:
     """Fig. 8: magnitude (dB) and phase (deg) of Q on the unit circle up to Nyquist, -3 dB bandwidth marked.
 
@@ -104,11 +60,11 @@ def plot_q_filter(q: Sequence[float], ts: float, path: str | os.PathLike) -> flo
         The marked -3 dB bandwidth in Hz (nan, and no marking, when |Q| never falls that low).
     """
     f = np.linspace(0.0, 0.5 / ts, 2001)
-    resp = q_response(q, f, ts)
+    resp = q_response(tuple(q), 2 * math.pi * f * ts)
     with np.errstate(divide="ignore"):
         mag_db = 20 * np.log10(np.abs(resp))
     phase_deg = np.where(resp >= 0, 0.0, 180.0)  # a real response: 0 deg, or 180 deg where Q < 0
-    fc = q_bandwidth_hz(q, ts)
+    fc = q_bandwidth_hz(tuple(q), ts)
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
     ax_m.plot(f, mag_db, color="tab:blue")
     ax_m.set_ylabel("magnitude [dB]")

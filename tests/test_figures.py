@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rcbf import figures
+from rcbf.design import q_bandwidth_hz, q_response
 from rcbf.trajectory import Trajectory
 
 TS = 0.005
@@ -54,7 +55,7 @@ def runs(seed: int = 0) -> dict[str, Trajectory]:
 def test_q_bandwidth_closed_form() -> None:
     # Q = 0.5 + 0.5 cos(w): |Q| = 1/sqrt(2) at cos(w) = sqrt(2) - 1, f = w / (2 pi Ts) (about 36.41 Hz).
     expected = math.acos(math.sqrt(2) - 1) / (2 * math.pi * TS)
-    assert figures.q_bandwidth_hz((0.5, 0.25), TS) == pytest.approx(expected, rel=1e-12)
+    assert q_bandwidth_hz((0.5, 0.25), TS) == pytest.approx(expected, rel=1e-12)
 
 
 def test_q_filter_figure_marks_closed_form(tmp_path: Path) -> None:
@@ -68,7 +69,7 @@ def test_q_filter_figure_marks_closed_form(tmp_path: Path) -> None:
 @pytest.mark.parametrize("q", [(0.5, 0.25), (1.0,), (0.4, 0.2, 0.1)])
 def test_q_response_unit_dc_gain(q: tuple[float, ...]) -> None:
     # Q(1) = q0 + 2 sum q_j, which eq. 10 makes 1 for these coefficient sets.
-    assert figures.q_response(q, np.array([0.0]), TS)[0] == pytest.approx(1.0, abs=1e-15)
+    assert q_response(q, np.array([0.0]))[0] == pytest.approx(1.0, abs=1e-15)
 
 
 def test_q_without_cutoff_marks_nothing(tmp_path: Path) -> None:
