@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 import warnings
@@ -12,7 +13,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from rcbf.atomic import _default_mode
+from rcbf.atomic import atomic_path
 from rcbf.servo3d import DEFAULT_MODEL, TIMELINE, default_eye, record_servo
 from rcbf.trajectory import Trajectory
 
@@ -191,14 +192,12 @@ def _check_unique(runs: Sequence[tuple[str, Trajectory]]) -> list[str]:
     return prefixes
 
 
-def _open_temporary(path: str | os.PathLike) -> tuple[Path, str]:
-    """(absolute target, an empty temporary file beside it); OSError if the target cannot be written."""
+def _target(path: str | os.PathLike) -> Path:
+    """The absolute target path; IsADirectoryError if it names a folder."""
     target = Path(os.fspath(path)).absolute()
     if target.is_dir():
         raise IsADirectoryError(f"--rerun path is a directory: {target}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    os.close(fd)
-    return target, tmp
+    return target
 
 
 def check_recording_path(path: str | os.PathLike) -> None:
@@ -206,7 +205,9 @@ def check_recording_path(path: str | os.PathLike) -> None:
 
     Creates and removes a temporary file beside ``path``; ``path`` itself is not touched.
     """
-    _, tmp = _open_temporary(path)
+    target = _target(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    os.close(fd)
     os.unlink(tmp)
 
 
@@ -242,27 +243,19 @@ def save_recording(
         recording work, and nothing is left behind.
     """
     prefixes = _check_unique(runs)
-    target, tmp = _open_temporary(path)  # OSError here, before any recording work
-    rec = None
-    try:
+    # atomic_path raises OSError before any recording work if the folder cannot take a file.
+    with atomic_path(_target(path)) as tmp:
         rec = rr.RecordingStream(application_id)
-        rec.save(tmp, default_blueprint=default_blueprint(prefixes))
-        for prefix, traj in zip(prefixes, (t for _, t in runs), strict=True):
-            record_trajectory(rec, traj, prefix, model_path, max_3d_frames)
-        rec.flush()
-        rec.disconnect()
-        rec = None
-        os.chmod(tmp, _default_mode())  # mkstemp creates 0o600; give the file an ordinary mode
-        os.replace(tmp, target)
-    except BaseException:
-        if rec is not None:
-            try:
+        try:
+            rec.save(tmp, default_blueprint=default_blueprint(prefixes))
+            for prefix, traj in zip(prefixes, (t for _, t in runs), strict=True):
+                record_trajectory(rec, traj, prefix, model_path, max_3d_frames)
+            rec.flush()
+        except BaseException:
+            with contextlib.suppress(Exception):  # the original error matters more
                 rec.disconnect()
-            except Exception:  # noqa: BLE001 - the original error matters more
-                pass
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+            raise
+        rec.disconnect()
 
 
 def spawn_viewer(
