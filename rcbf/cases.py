@@ -44,6 +44,21 @@ def effect_columns(effects: dict) -> dict:
     return {name: effects.get(name, spec.neutral) for name, spec in EFFECTS.items()}
 
 
+def simulate_with_effects(
+    scenario: Scenario, effects: dict, remedy: str = "none", backend: str = "mujoco", seed: int = 0,
+    physics_dt_s: float = 1e-4,
+) -> Trajectory:
+    """One run of ``scenario`` with unmodeled ``effects`` on and a ``remedy`` applied, controllers designed on
+    the paper's plant."""
+    plant, ctrl = PlantParams(), ControllerParams()
+    fx = build_effects(effects, backend, seed=seed, plant=plant, ts=ctrl.ts, cbf=CBFParams())
+    rem = apply_remedy(remedy, fx, plant, ctrl)
+    be = fx.backend(backend, plant, ctrl.ts, physics_dt_s)
+    return simulate(scenario, fx.plant, ctrl, rem.cbf, backend=be, sensor=rem.sensor, actuator=rem.actuator,
+                    design_plant=plant, nominal_hook=rem.nominal_hook, wrap_filter=rem.wrap_filter,
+                    design_P=rem.design_P)
+
+
 def run_case(case: dict) -> dict:
     """Run one case and return its result row.
 
@@ -61,17 +76,11 @@ def run_case(case: dict) -> dict:
     effects = dict(case.get("effects", {}))
     remedy = case.get("remedy", "none")
     seed = int(case.get("seed", 0))
-    plant, ctrl = PlantParams(), ControllerParams()
     scen = Scenario(controller=controller, reference=case.get("reference", "paper"),
                     disturbance=case.get("disturbance", "paper"), duration_s=float(case.get("duration_s", 20.0)))
-    fx = build_effects(effects, backend, seed=seed, plant=plant, ts=ctrl.ts, cbf=CBFParams())
-    rem = apply_remedy(remedy, fx, plant, ctrl)
-    be = fx.backend(backend, plant, ctrl.ts, float(case.get("physics_dt_s", 1e-4)))
-    traj = simulate(scen, fx.plant, ctrl, rem.cbf, backend=be, sensor=rem.sensor, actuator=rem.actuator,
-                    design_plant=plant, nominal_hook=rem.nominal_hook, wrap_filter=rem.wrap_filter,
-                    design_P=rem.design_P)
+    traj = simulate_with_effects(scen, effects, remedy, backend, seed, float(case.get("physics_dt_s", 1e-4)))
     m = compute_metrics(traj)
-    growth = rc_growth(traj, ctrl.n_period) if scen.uses_rc else math.nan
+    growth = rc_growth(traj, ControllerParams().n_period) if scen.uses_rc else math.nan
     if traj.meta.get("diverged"):
         growth = math.inf
     row = {"case_id": str(case["case_id"]), "controller": controller, "backend": backend, "remedy": remedy,
@@ -85,4 +94,4 @@ def run_case(case: dict) -> dict:
     return row
 
 
-__all__ = ["REMEDIES", "effect_columns", "rc_growth", "run_case"]
+__all__ = ["REMEDIES", "effect_columns", "rc_growth", "run_case", "simulate_with_effects"]

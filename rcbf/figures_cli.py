@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.config import ControllerParams, Scenario
 from rcbf.runner import simulate
 from rcbf.tables import ORDER
 
@@ -49,8 +49,7 @@ def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
     """Write the example recordings: the four controllers with and without disturbance on MuJoCo, and the
     robustness case (10 ms delay, paper's filter vs the predictive remedy)."""
     from rcbf import recording
-    from rcbf.cases import apply_remedy
-    from rcbf.effects import build_effects
+    from rcbf.cases import simulate_with_effects
 
     os.makedirs(out_dir, exist_ok=True)
     written = []
@@ -60,16 +59,11 @@ def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
         recording.save_recording(path, runs, max_3d_frames=1000)
         written.append(path)
         print(f"wrote {path}", file=sys.stderr)
-    plant, ctrl = PlantParams(), ControllerParams()
-    runs = []
-    for remedy in ("none", "predictive", "predictive+delay-rc+margin"):
-        fx = build_effects(ROBUSTNESS_EFFECT, "mujoco", seed=0, plant=plant, ts=ctrl.ts, cbf=CBFParams())
-        rem = apply_remedy(remedy, fx, plant, ctrl)
-        traj = simulate(Scenario(controller="rc-cbf", disturbance="paper", duration_s=duration_s), fx.plant, ctrl,
-                        rem.cbf, backend=fx.backend("mujoco", plant, ctrl.ts, 1e-4), sensor=rem.sensor,
-                        actuator=rem.actuator, design_plant=plant, nominal_hook=rem.nominal_hook,
-                        wrap_filter=rem.wrap_filter, design_P=rem.design_P)
-        runs.append((f"/delay2-{remedy.replace('+', '-')}", traj))
+    scenario = Scenario(controller="rc-cbf", disturbance="paper", duration_s=duration_s)
+    runs = [
+        (f"/delay2-{remedy.replace('+', '-')}", simulate_with_effects(scenario, ROBUSTNESS_EFFECT, remedy))
+        for remedy in ("none", "predictive", "predictive+delay-rc+margin")
+    ]
     path = os.path.join(out_dir, "robustness-delay2-mujoco.rrd")
     recording.save_recording(path, runs, max_3d_frames=1000)
     written.append(path)
