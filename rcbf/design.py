@@ -184,8 +184,3 @@ def rc_stability_norm(
     L = design.L(z)
     Pt = Ps_true(z)
     return float(np.max(np.abs((1.0 - L * Pt) * q_response(design.q, w))))
-
-
-def stabilized_plant(P: ct.TransferFunction, C: ct.TransferFunction) -> ct.TransferFunction:
-    """Ps = C P / (1 + C P) for any plant P (used with perturbed plants in the robustness study)."""
-    return ct.minreal(ct.feedback(C * P, 1), tol=1e-10, verbose=False)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import control as ct
 import numpy as np
@@ -249,8 +249,3 @@ def describe_all() -> str:
         default = f"{s.default:.4g}" if isinstance(s.default, float) else str(s.default)
         rows.append(f"{s.name:<28}{s.unit:<15}{s.neutral!s:<10}{default:<14}{s.source}")
     return "\n".join(rows)
-
-
-def with_cbf(fx: Effects, **changes) -> Effects:
-    """A copy of ``fx`` with CBF parameters changed (used by remedies)."""
-    return replace(fx, cbf=replace(fx.cbf, **changes))

@@ -39,7 +39,7 @@ eta_g Jm. An inductance L keeps its electrical time constant L/Rm when given to 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from rcbf.config import PAPER_K, PAPER_TAU
@@ -238,11 +238,6 @@ def derive_params(K: float = PAPER_K, tau: float = PAPER_TAU, load: str = "disc"
         timestep_s=PHYSICS_DT_S,
         integrator=INTEGRATOR,
     )
-
-
-def params_dict(params: SRV02Params) -> dict[str, float | str]:
-    """The fields of `params` as a plain dict (for reports)."""
-    return asdict(params)
 
 
 # The MJCF writer lives in rcbf.mjcf; re-exported here, where the model's numbers come from.
