@@ -10,11 +10,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
 from rcbf.atomic import atomic_path
-from rcbf.servo3d import DEFAULT_MODEL, TIMELINE, default_eye, record_servo
+from rcbf.servo3d import DEFAULT_MODEL, TIMELINE, ServoScene
 from rcbf.trajectory import Trajectory
 
 # (entity path below the prefix, Trajectory field, legend label, unit).
@@ -53,23 +54,81 @@ def _label(prefix: str, traj: Trajectory) -> str:
     return prefix.strip("/") or str(traj.meta.get("controller", "run"))
 
 
+def _data_field(entity: str, descriptor: rr.ComponentDescriptor, arrow_type: pa.DataType) -> pa.Field:
+    """An Arrow field that Rerun reads as ``descriptor``'s component of ``entity`` (its ``rerun:*`` metadata)."""
+    return pa.field(
+        f"{entity}:{descriptor.component}",
+        arrow_type,
+        metadata={
+            "rerun:kind": "data",
+            "rerun:entity_path": entity,
+            "rerun:archetype": descriptor.archetype,
+            "rerun:component": descriptor.component,
+            "rerun:component_type": descriptor.component_type,
+        },
+    )
+
+
+def _log_series(rec: rr.RecordingStream, traj: Trajectory, prefix: str, label: str) -> None:
+    """Every :data:`SERIES` of ``traj`` as ``Scalars`` on ``sim_time``, and their legends as static ``SeriesLines``.
+
+    Series that share their sample times go in one Arrow record batch (Rerun splits it into one chunk per
+    entity), and all legends in one static batch: a few calls instead of two per series.
+    """
+    t = np.asarray(traj.t, dtype=float)
+    arrays = traj.arrays()
+    by_mask: dict[bytes, tuple[np.ndarray, list[tuple[str, np.ndarray]]]] = {}
+    styles: list[tuple[str, rr.SeriesLines]] = []
+    for sub, name, legend, unit in SERIES:
+        values = np.asarray(arrays[name], dtype=float)
+        keep = np.isfinite(values) if name in _FINITE_ONLY else np.ones(values.size, dtype=bool)
+        if not keep.any():
+            continue
+        entity = f"{prefix}{sub}"
+        by_mask.setdefault(keep.tobytes(), (keep, []))[1].append((entity, values[keep]))
+        style = rr.SeriesLines(
+            names=f"{label}: {legend}" + (f" [{unit}]" if unit else ""),
+            interpolation_mode="StepAfter" if name in _STEP_SERIES else None,
+        )
+        styles.append((entity, style))
+    if not styles:
+        return
+    scalar = rr.Scalars.descriptor_scalars()
+    index = pa.field(TIMELINE, pa.duration("ns"), metadata={"rerun:kind": "index", "rerun:index_name": TIMELINE})
+    for keep, series in by_mask.values():
+        times = rr.TimeColumn(TIMELINE, duration=t[keep]).as_arrow_array()  # Rerun's own s -> ns conversion
+        fields = [index] + [_data_field(entity, scalar, pa.float64()) for entity, _ in series]
+        columns = [times] + [pa.array(values, pa.float64()) for _, values in series]
+        rr.send_record_batch(pa.RecordBatch.from_arrays(columns, schema=pa.schema(fields)), recording=rec)
+    fields, columns = [], []
+    for entity, style in styles:  # one static row per entity: each component is a list of one batch
+        for batch in style.as_component_batches():
+            values = batch.as_arrow_array()
+            fields.append(_data_field(entity, batch.component_descriptor(), pa.list_(values.type)))
+            columns.append(pa.ListArray.from_arrays(pa.array([0, len(values)], pa.int32()), values))
+    rr.send_record_batch(pa.RecordBatch.from_arrays(columns, schema=pa.schema(fields)), recording=rec, index=None)
+
+
 def record_trajectory(
     rec: rr.RecordingStream,
     traj: Trajectory,
     prefix: str = "",
     model_path: str | None = None,
     max_3d_frames: int = 2000,
+    scene: ServoScene | None = None,
 ) -> None:
     """Log one run to ``rec`` under ``prefix``, on the ``sim_time`` timeline (s).
 
-    Every per-step array of :data:`SERIES` is sent in one ``rr.send_columns`` call as ``rr.Scalars``, one
-    sample per control step, at ``{prefix}{path}``. The CBF bounds ``u_lower``/``u_upper`` are logged only at
-    the steps where they are finite (an infinite bound means "no constraint" and would flatten the plot); an
-    all-infinite bound (no CBF) is not logged at all. Booleans are logged as 0.0/1.0.
+    Every per-step array of :data:`SERIES` is logged as ``rr.Scalars``, whole series at once (columnar),
+    one sample per control step, at ``{prefix}{path}``, with its legend and unit as a static
+    ``rr.SeriesLines``. The CBF bounds ``u_lower``/``u_upper`` are logged only at the steps where they are
+    finite (an infinite bound means "no constraint" and would flatten the plot); an all-infinite bound (no
+    CBF) is not logged at all. Booleans are logged as 0.0/1.0.
 
-    The servo is drawn under ``{prefix}/servo`` from the MJCF: each body with visible geoms is an entity with
-    a ``Transform3D`` per 3D frame (at most ``max_3d_frames``, evenly decimated control steps), the geoms are
-    static children, and ``{prefix}/servo/safe_set`` shows the limits +-theta_max about the load shaft.
+    The servo is drawn under ``{prefix}/servo`` from the MJCF (see :class:`rcbf.servo3d.ServoScene`): each
+    body with visible geoms is an entity, the shaft's with a ``Transform3D`` per 3D frame (at most
+    ``max_3d_frames``, evenly decimated control steps), and ``{prefix}/servo/safe_set`` shows the limits
+    +-theta_max about the load shaft.
 
     Parameters
     ----------
@@ -84,6 +143,8 @@ def record_trajectory(
         default is absent the 3D part is skipped with a warning; an explicit path that is absent raises.
     max_3d_frames : int
         Upper bound on the number of 3D poses logged (>= 1).
+    scene : ServoScene, optional
+        The model already read (several runs of one recording share it); overrides ``model_path``.
 
     Raises
     ------
@@ -95,61 +156,53 @@ def record_trajectory(
     prefix = _norm_prefix(prefix)
     if max_3d_frames < 1:
         raise ValueError(f"max_3d_frames must be >= 1 (got {max_3d_frames})")
-    t = np.asarray(traj.t, dtype=float)
-    label = _label(prefix, traj)
-    arrays = traj.arrays()
-    full_time = rr.TimeColumn(TIMELINE, duration=t)  # shared by every complete series
-    for sub, name, legend, unit in SERIES:
-        values = np.asarray(arrays[name], dtype=float)
-        time_col = full_time
-        if name in _FINITE_ONLY:
-            keep = np.isfinite(values)
-            if not keep.any():
-                continue
-            if not keep.all():
-                time_col, values = rr.TimeColumn(TIMELINE, duration=t[keep]), values[keep]
-        entity = f"{prefix}{sub}"
-        style = rr.SeriesLines(
-            names=f"{label}: {legend}" + (f" [{unit}]" if unit else ""),
-            interpolation_mode="StepAfter" if name in _STEP_SERIES else None,
-        )
-        rec.log(entity, style, static=True)
-        rr.send_columns(
-            entity,
-            indexes=[time_col],
-            columns=rr.Scalars.columns(scalars=values),
-            recording=rec,
-        )
+    _log_series(rec, traj, prefix, _label(prefix, traj))
     if traj.meta:
         text = "\n".join(f"- **{k}**: {v}" for k, v in traj.meta.items())
         rec.log(f"{prefix}/run_info", rr.TextDocument(text, media_type="text/markdown"), static=True)
+    if scene is None:
+        scene = load_scene(model_path)
+    if scene is not None:
+        scene.record(rec, traj, prefix, max_3d_frames)
+
+
+def load_scene(model_path: str | None = None) -> ServoScene | None:
+    """The servo to draw: ``model_path``, or the repository's model (None, with a warning, if it is absent).
+
+    Raises
+    ------
+    FileNotFoundError
+        If an explicit ``model_path`` does not exist.
+    """
     if model_path is None:
         if not DEFAULT_MODEL.exists():
-            warnings.warn(f"{DEFAULT_MODEL} not found: the 3D servo is not recorded", stacklevel=2)
-            return
+            warnings.warn(f"{DEFAULT_MODEL} not found: the 3D servo is not recorded", stacklevel=3)
+            return None
         model_path = str(DEFAULT_MODEL)
     elif not Path(model_path).exists():
         raise FileNotFoundError(f"MJCF model not found: {model_path}")
-    record_servo(rec, traj, prefix, str(model_path), max_3d_frames)
+    return ServoScene.load(model_path)
 
 
-def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
+def default_blueprint(prefixes: Sequence[str], eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
     """Layout: the servo in 3D beside output vs reference, error, voltages and barrier values.
 
     Parameters
     ----------
     prefixes : sequence of str
         The run prefixes (as passed to :func:`record_trajectory`); every plot overlays all runs.
+    eye : rerun.blueprint.EyeControls3D, optional
+        The 3D camera (:meth:`rcbf.servo3d.ServoScene.eye` frames the servo); Rerun's default when None.
     """
     ps = [_norm_prefix(p) for p in prefixes] or [""]
 
     def paths(*subs: str) -> list[str]:
         return [f"{p}{s}" for p in ps for s in subs]
 
-    eye = default_eye()
     servo = [
         rrb.Spatial3DView(
-            name=" ".join(filter(None, ["Servo", p.strip("/"), "with limits ±θmax"])), origin=f"{p}/servo",
+            name=" ".join(filter(None, ["Servo", p.strip("/"), "with limits ±θmax"])),
+            origin=f"{p}/servo",
             eye_controls=eye,
         )
         for p in ps
@@ -171,9 +224,7 @@ def default_blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
             ),
             rrb.TimeSeriesView(
                 name="Safety filter: active bounds, QP status",
-                contents=paths(
-                    "/cbf/active_upper", "/cbf/active_lower", "/cbf/qp_status", "/cbf/qp_infeasible"
-                ),
+                contents=paths("/cbf/active_upper", "/cbf/active_lower", "/cbf/qp_status", "/cbf/qp_infeasible"),
             ),
             rrb.TimeSeriesView(name="QP solve time [s]", contents=paths("/cbf/qp_time_s")),
             rrb.TimeSeriesView(
@@ -247,9 +298,10 @@ def save_recording(
     with atomic_path(_target(path)) as tmp:
         rec = rr.RecordingStream(application_id)
         try:
-            rec.save(tmp, default_blueprint=default_blueprint(prefixes))
+            scene = load_scene(model_path)  # read once for every run
+            rec.save(tmp, default_blueprint=default_blueprint(prefixes, scene.eye() if scene else None))
             for prefix, traj in zip(prefixes, (t for _, t in runs), strict=True):
-                record_trajectory(rec, traj, prefix, model_path, max_3d_frames)
+                record_trajectory(rec, traj, prefix, model_path, max_3d_frames, scene=scene)
             rec.flush()
         except BaseException:
             with contextlib.suppress(Exception):  # the original error matters more
@@ -267,9 +319,10 @@ def spawn_viewer(
     """Spawn a Rerun Viewer and stream every run to it, each under its prefix (interactive use only)."""
     prefixes = _check_unique(runs)
     rec = rr.RecordingStream(application_id)
-    rec.spawn(default_blueprint=default_blueprint(prefixes))
+    scene = load_scene(model_path)
+    rec.spawn(default_blueprint=default_blueprint(prefixes, scene.eye() if scene else None))
     for prefix, (_, traj) in zip(prefixes, runs, strict=True):
-        record_trajectory(rec, traj, prefix, model_path, max_3d_frames)
+        record_trajectory(rec, traj, prefix, model_path, max_3d_frames, scene=scene)
     rec.flush()
 
 

@@ -165,9 +165,31 @@ def test_servo_geometry_and_poses(tmp_path: Path, model_path: str) -> None:
     record_to(path, [("/rc", traj)], model_path, max_3d_frames=max_frames)
     store = RrdReader(str(path)).store()
     entities = {line.split()[0] for line in store.summary().splitlines()}
-    for geom in ("housing", "motor", "disc", "bar", "tip", "pin", "nut"):
-        assert any(e.startswith("/rc/servo/") and e.endswith(f"/{geom}") for e in entities), geom
-    assert not any(e.endswith("/hidden") for e in entities)  # group 3 is not drawn
+    # Each body's geoms are batched by kind, one labelled instance per geom, placed as the MJCF says.
+    expected = {  # entity: {geom: (centre or capsule start in the body frame, size field, size)}
+        "/rc/servo/base/boxes": {"housing": ([0, 0, 0], "half_sizes", [0.05, 0.04, 0.03])},
+        "/rc/servo/base/cylinders": {"motor": ([0.03, 0, -0.04], "lengths", 0.06)},
+        "/rc/servo/load/cylinders": {"disc": ([0, 0, 0], "radii", 0.05)},
+        "/rc/servo/load/boxes": {"bar": ([0.0575, 0, 0.006], "half_sizes", [0.076, 0.006, 0.003])},
+        "/rc/servo/load/ellipsoids": {
+            "tip": ([0.13, 0, 0.006], "half_sizes", [0.006] * 3),
+            "nut": ([-0.01, 0, 0.01], "half_sizes", [0.01, 0.008, 0.004]),
+        },
+        # A capsule (radius 3 mm, half length 10 mm at z = 10 mm) starts one half length below its centre.
+        "/rc/servo/load/capsules": {"pin": ([0, 0, 0], "lengths", 0.02)},
+    }
+    for entity, geoms in expected.items():
+        batch = store.stream().filter(content=entity).to_chunks()[0].to_record_batch()
+        kind = next(c.split(":")[0] for c in batch.schema.names if c.endswith(":labels"))
+        labels = batch.column(f"{kind}:labels").to_pylist()[0]
+        assert sorted(labels) == sorted(geoms), entity  # group 3 ("hidden") is not drawn
+        place = "translations" if kind == "Capsules3D" else "centers"
+        centres = batch.column(f"{kind}:{place}").to_pylist()[0]
+        for name, (centre, size_field, size) in geoms.items():
+            i = labels.index(name)
+            np.testing.assert_allclose(centres[i], centre, rtol=1e-6, atol=1e-9, err_msg=name)  # float32
+            got = batch.column(f"{kind}:{size_field}").to_pylist()[0][i]
+            np.testing.assert_allclose(got, size, rtol=1e-6, err_msg=name)  # float32 in Rerun
     assert "/rc/servo/load/pointer" in entities  # turns with the load, so a symmetric disc shows theta too
     # The limit rays (strips 1, 2) make the angle 2 theta_max about the shaft (z); the arc (strip 0) spans it.
     safe = store.stream().filter(content="/rc/servo/safe_set").to_chunks()[0].to_record_batch()
