@@ -1,63 +1,115 @@
-"""Wall time of a 20 s RC-CBF run (linear or MuJoCo) alone and with a Rerun recording to a temporary .rrd (headless)."""
+"""What a Rerun recording adds to a run's wall time, on both backends and for several run lengths.
+
+Every case times a run alone and a run followed by ``save_recording`` to a temporary .rrd (headless), the two
+interleaved in every repeat so that background load affects both alike; medians are kept. The recording's
+time is split into a fixed part and a part per control step by a least-squares line through the linear-backend
+cases (their recordings differ only in length). With ``--cli``, the same comparison is made end to end on
+``rcbf run`` in a fresh process, which also pays for importing the Rerun SDK.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from rcbf.config import Scenario
 from rcbf.recording import save_recording
 from rcbf.runner import simulate
 
 TARGET_OVERHEAD = 0.20  # recording may add at most 20 % to the run
+CASES = (("linear", 20.0), ("linear", 100.0), ("linear", 400.0), ("mujoco", 20.0))
+
+
+def _time_case(backend: str, duration: float, repeats: int, max_frames: int, tmp: Path) -> dict:
+    scenario = Scenario(controller="rc-cbf", disturbance="paper", duration_s=duration)
+    sim_s, rec_s, steps, size = [], [], 0, 0
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        simulate(scenario, backend=backend)
+        sim_s.append(time.perf_counter() - t0)
+        traj = simulate(scenario, backend=backend)
+        path = tmp / f"{backend}-{duration:g}-{i}.rrd"
+        t1 = time.perf_counter()
+        save_recording(path, [("/rc-cbf", traj)], max_3d_frames=max_frames)
+        rec_s.append(time.perf_counter() - t1)
+        steps, size = traj.n_steps, path.stat().st_size
+        path.unlink()
+    sim, rec = statistics.median(sim_s), statistics.median(rec_s)
+    return {"backend": backend, "duration": duration, "steps": steps, "sim": sim, "rec": rec, "size": size}
+
+
+def _time_cli(backend: str, repeats: int, tmp: Path) -> tuple[float, float]:
+    """Median wall time of ``rcbf run`` (20 s rc-cbf with the disturbance) without and with ``--rerun``."""
+    base = [sys.executable, "-m", "rcbf", "run", "--controller", "rc-cbf", "--disturbance", "paper",
+            "--backend", backend, "--json"]
+    plain, rec = [], []
+    for i in range(repeats):
+        for cmd, out in ((base, plain), (base + ["--rerun", str(tmp / f"cli{i}.rrd")], rec)):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+            out.append(time.perf_counter() - t0)
+    return statistics.median(plain), statistics.median(rec)
+
+
+def _verdict(overhead: float) -> str:
+    return "met" if overhead <= TARGET_OVERHEAD else "NOT met"
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Time ``repeats`` runs alone and ``repeats`` runs + recording; print medians and the overhead."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions of each case (median kept)")
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     parser.add_argument("--max-3d-frames", type=int, default=2000)
-    parser.add_argument("--backend", default="linear", choices=["linear", "mujoco"])
+    parser.add_argument("--cli", action="store_true", help="also time `rcbf run` end to end in fresh processes")
     args = parser.parse_args(argv)
-    scenario = Scenario(controller="rc-cbf", disturbance="paper", duration_s=args.duration)
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1 (got {args.repeats})")
 
-    simulate(scenario, backend=args.backend)  # warm-up: imports, first QP set-up
-    with tempfile.TemporaryDirectory() as tmp:
-        save_recording(Path(tmp) / "warm.rrd", [("/rc-cbf", simulate(scenario, backend=args.backend))])
-        sim_s, both_s, rec_s, sim_cpu, rec_cpu, size = [], [], [], [], [], 0
-        for i in range(args.repeats):  # interleaved, so background load affects both cases alike
-            t0, c0 = time.perf_counter(), time.process_time()
-            simulate(scenario, backend=args.backend)
-            sim_s.append(time.perf_counter() - t0)
-            sim_cpu.append(time.process_time() - c0)
+    warm = Scenario(controller="rc-cbf", disturbance="paper", duration_s=1.0)
+    results = []
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        for backend in ("linear", "mujoco"):  # imports, first QP set-up, first recording
+            save_recording(tmp / "warm.rrd", [("/w", simulate(warm, backend=backend))])
+        for backend, duration in CASES:
+            print(f"timing {backend} {duration:g} s ...", file=sys.stderr, flush=True)
+            results.append(_time_case(backend, duration, args.repeats, args.max_3d_frames, tmp))
+        cli = {}
+        if args.cli:
+            for backend in ("linear", "mujoco"):
+                print(f"timing rcbf run --backend {backend} ...", file=sys.stderr, flush=True)
+                cli[backend] = _time_cli(backend, args.repeats, tmp)
 
-            path = Path(tmp) / f"run{i}.rrd"
-            t0 = time.perf_counter()
-            traj = simulate(scenario, backend=args.backend)
-            t1, c1 = time.perf_counter(), time.process_time()
-            save_recording(path, [("/rc-cbf", traj)], max_3d_frames=args.max_3d_frames)
-            t2 = time.perf_counter()
-            rec_cpu.append(time.process_time() - c1)  # all threads, including Rerun's encoder
-            both_s.append(t2 - t0)
-            rec_s.append(t2 - t1)
-            size = path.stat().st_size
-
-    sim, both, rec = statistics.median(sim_s), statistics.median(both_s), statistics.median(rec_s)
-    overhead = both / sim - 1.0
-    print(f"backend: {args.backend}")
-    print(f"steps: {traj.n_steps}  3D frames <= {args.max_3d_frames}  repeats: {args.repeats}")
-    print(f"simulation alone:       {sim * 1e3:8.1f} ms (median)")
-    print(f"simulation + recording: {both * 1e3:8.1f} ms (median)")
-    print(f"recording alone:        {rec * 1e3:8.1f} ms (median), file {size / 1e6:.2f} MB")
-    cpu = statistics.median(rec_cpu) / statistics.median(sim_cpu)
-    print(f"CPU time (all threads): recording / simulation = {cpu:.3f}")
-    print(f"ratio (run+rec)/run:    {both / sim:8.3f}  -> overhead {overhead * 100:.1f} %")
-    verdict = "met" if overhead <= TARGET_OVERHEAD else "NOT met"
-    print(f"target: overhead <= {TARGET_OVERHEAD * 100:.0f} %: {verdict}")
+    print(f"rc-cbf with the paper's disturbance, <= {args.max_3d_frames} 3D frames, median of {args.repeats}\n")
+    print("| backend | simulated | steps | run alone | recording | file | overhead | target ≤ 20 % |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in results:
+        overhead = r["rec"] / r["sim"]
+        print(
+            f"| {r['backend']} | {r['duration']:g} s | {r['steps']} | {r['sim'] * 1e3:.0f} ms | {r['rec'] * 1e3:.1f} ms"
+            f" | {r['size'] / 1e6:.2f} MB | {overhead * 100:+.1f} % | {_verdict(overhead)} |"
+        )
+    lin = [r for r in results if r["backend"] == "linear"]
+    steps = np.array([r["steps"] for r in lin], dtype=float)
+    slope, fixed = np.polyfit(steps, [r["rec"] for r in lin], 1)
+    sim_slope, _ = np.polyfit(steps, [r["sim"] for r in lin], 1)
+    print(
+        f"\nrecording = {fixed * 1e3:.1f} ms fixed + {slope * 1e6:.2f} µs per step; the linear run costs"
+        f" {sim_slope * 1e6:.1f} µs per step, so the overhead tends to {slope / sim_slope * 100:.1f} % on long runs"
+    )
+    for backend, (plain, rec) in cli.items():
+        overhead = rec / plain - 1.0
+        print(
+            f"rcbf run --backend {backend} (fresh process): {plain:.2f} s alone, {rec:.2f} s with --rerun:"
+            f" {overhead * 100:+.1f} % ({_verdict(overhead)})"
+        )
     return 0
 
 
