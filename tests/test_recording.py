@@ -365,3 +365,34 @@ def test_tiny_runs(tmp_path: Path, model_path: str, n: int) -> None:
 def test_check_recording_path_leaves_nothing(tmp_path: Path) -> None:
     recording.check_recording_path(tmp_path / "ok.rrd")
     assert list(tmp_path.iterdir()) == []
+
+
+def _static_columns(store, entity: str) -> dict[str, list]:
+    """Every static component of ``entity`` in a store, as Python lists by column name."""
+    out = {}
+    for chunk in store.stream().filter(content=entity).to_chunks():
+        if chunk.is_static:
+            batch = chunk.to_record_batch()
+            out.update({n: batch.column(n).to_pylist() for n in batch.schema.names if ":" in n})
+    return out
+
+
+def test_series_legends_as_rerun_logs_them(tmp_path: Path, model_path: str) -> None:
+    # The legends are sent as one hand-built Arrow batch: they must read back as Rerun's own rec.log would store them.
+    traj = synthetic(n=20)
+    record_to(tmp_path / "ours.rrd", [("/rc", traj)], model_path)
+    rec = rr.RecordingStream("rcbf-test")
+    rec.save(str(tmp_path / "reference.rrd"))
+    for sub, name, legend, unit in SERIES:
+        step = name in {"active_upper", "active_lower", "qp_status", "qp_infeasible"}
+        style = rr.SeriesLines(names=f"rc: {legend}" + (f" [{unit}]" if unit else ""),
+                               interpolation_mode="StepAfter" if step else None)
+        rec.log(f"/rc{sub}", style, static=True)
+    rec.flush()
+    rec.disconnect()
+    ours = RrdReader(str(tmp_path / "ours.rrd")).store()
+    reference = RrdReader(str(tmp_path / "reference.rrd")).store()
+    for sub, *_ in SERIES:
+        got = _static_columns(ours, f"/rc{sub}")
+        assert got and got == _static_columns(reference, f"/rc{sub}"), sub
+    assert _static_columns(ours, "/rc/signals/u")["SeriesLines:names"] == [["rc: applied voltage u [V]"]]
