@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
@@ -76,6 +77,32 @@ def _check_output_path(flag: str, path: str | None) -> None:
 
 
 DEFAULT_OUT_DIR = "out"  # default outputs go here; it is created on demand (and ignored by git)
+
+
+def check_output_folder(flag: str, path: str) -> None:
+    """Refuse an output folder that could not be written, before any work is done; create nothing.
+
+    An existing folder must take a file; a missing one must be creatable (its parent exists). Both are probed
+    by creating and removing a temporary entry, since ``os.access`` says yes to root everywhere. The default
+    output folder ``out/`` is the exception: it is created on demand, as for files.
+    """
+    if os.path.dirname(os.path.normpath(path)) == DEFAULT_OUT_DIR:
+        os.makedirs(DEFAULT_OUT_DIR, exist_ok=True)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"{flag} {path}: exists and is not a folder")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(path) and not os.path.isdir(parent):
+        raise UsageError(f"{flag} {path}: folder {parent} does not exist")
+    try:
+        if os.path.isdir(path):
+            fd, probe = tempfile.mkstemp(prefix=".rcbf-probe.", dir=path)
+            os.close(fd)
+            os.unlink(probe)
+        else:
+            os.mkdir(path)
+            os.rmdir(path)
+    except OSError as ex:
+        raise UsageError(f"{flag} {path}: cannot write there ({ex.strerror})") from None
 
 
 def _prepare_output(flag: str, path: str | None) -> None:

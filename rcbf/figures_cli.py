@@ -25,16 +25,14 @@ def _runs(backend: str, disturbance: str, duration_s: float) -> dict:
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
-    from rcbf.cli import UsageError
+    from rcbf.cli import UsageError, check_output_folder
     from rcbf.figures import render_all
 
     if args.backend not in ("linear", "mujoco"):
         raise UsageError(f"--backend must be one of linear, mujoco (got {args.backend!r})")
     if args.duration <= 0:
         raise UsageError(f"--duration must be > 0 s (got {args.duration})")
-    parent = os.path.dirname(os.path.abspath(args.out))
-    if not os.path.isdir(parent):
-        raise UsageError(f"--out {args.out}: folder {parent} does not exist")
+    check_output_folder("--out", args.out)
     no_dist = _runs("linear", "none", args.duration)
     dist = _runs("linear", "paper", args.duration)
     mujoco = _runs("mujoco", "none", args.duration) if args.backend == "mujoco" else None
@@ -72,6 +70,11 @@ def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
 
 
 def cmd_recordings(args: argparse.Namespace) -> int:
+    from rcbf.cli import UsageError, check_output_folder
+
+    if args.duration <= 0:
+        raise UsageError(f"--duration must be > 0 s (got {args.duration})")
+    check_output_folder("--out", args.out)
     for path in make_recordings(args.out, args.duration):
         print(path)
     return 0

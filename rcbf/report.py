@@ -444,11 +444,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     """``rcbf report FILE.csv --out DIR``: validate, write the report, print where it is."""
     if not os.path.isfile(args.file):
         raise ConfigError(f"report FILE {args.file}: no such file")
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        raise ConfigError(f"--out {args.out}: exists and is not a folder")
-    parent = os.path.dirname(os.path.abspath(args.out))
-    if not os.path.exists(args.out) and not os.access(parent if os.path.isdir(parent) else ".", os.W_OK):
-        raise ConfigError(f"--out {args.out}: cannot create the folder")
+    from rcbf.cli import check_output_folder
+
+    check_output_folder("--out", args.out)
     read_results(args.file)  # bad input fails here, before anything is written
     path = make_report(args.file, args.out)
     print(path)

@@ -139,3 +139,33 @@ def test_interrupted_run_keeps_what_was_computed(tmp_path, capsys, monkeypatch):
     assert "interrupted after 100 of 2000 steps" in captured.err
     assert json.loads(captured.out)["interrupted"] is True
     assert read_trace_csv(trace)["t"].shape == (100,)
+
+
+@pytest.mark.parametrize("command", ["figures", "recordings"])
+@pytest.mark.parametrize("where", ["missing-parent", "is-a-file", "cannot-create"])
+def test_output_folder_refused_before_any_work(tmp_path, capsys, monkeypatch, command, where):
+    import rcbf.figures_cli
+
+    def no_work(*a, **k):
+        raise AssertionError("simulated before the output folder was checked")
+
+    monkeypatch.setattr(rcbf.figures_cli, "_runs", no_work)
+    (tmp_path / "afile").write_text("x")
+    out = {"missing-parent": tmp_path / "no" / "figs", "is-a-file": tmp_path / "afile",
+           "cannot-create": "/proc/rcbf-test"}[where]  # /proc takes no new folder, even for root
+    before = sorted(tmp_path.rglob("*"))
+    assert main([command, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--out" in err
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_output_folder_check_creates_nothing(tmp_path, monkeypatch):
+    from rcbf.cli import check_output_folder
+
+    check_output_folder("--out", str(tmp_path / "new"))  # creatable: probed, then removed
+    check_output_folder("--out", str(tmp_path))  # existing and writable
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.chdir(tmp_path)
+    check_output_folder("--out", "out/figures")  # the default folder out/ is made on demand, not its child
+    assert [p.name for p in tmp_path.iterdir()] == ["out"] and not (tmp_path / "out" / "figures").exists()
