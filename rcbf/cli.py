@@ -76,6 +76,13 @@ def _check_output_path(flag: str, path: str | None) -> None:
         raise UsageError(f"{flag} {path}: folder {folder} is not writable")
 
 
+def check_rerun_path(path: str | None) -> None:
+    """``--rerun FILE.rrd``: the viewer opens a recording by its .rrd suffix, so no other name is taken."""
+    if path and not path.endswith(".rrd"):
+        raise UsageError(f"--rerun {path}: give a FILE.rrd (the Rerun viewer opens recordings by that suffix)")
+    _check_output_path("--rerun", path)
+
+
 DEFAULT_OUT_DIR = "out"  # default outputs go here; it is created on demand (and ignored by git)
 
 
@@ -277,7 +284,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     plant, ctrl, cbf = _params(args)
     scenario = _scenario(args, args.controller)
     _check_output_path("--trace", args.trace)
-    _check_output_path("--rerun", args.rerun)
+    check_rerun_path(args.rerun)
     fx = build_effects(args.effect, args.backend, seed=args.seed, plant=plant, ts=ctrl.ts, cbf=cbf)
     n = n_steps_for(scenario.duration_s, ctrl.ts)
     progress, bar = _progress_bar(n, f"{args.controller} on {args.backend}", enabled=n >= 20000)

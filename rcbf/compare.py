@@ -45,11 +45,11 @@ def compare_backends(
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from rcbf.cli import _check_output_path, _params, _scenario
+    from rcbf.cli import _params, _scenario, check_rerun_path
 
     plant, ctrl, cbf = _params(args)
     _scenario(args, "rc")
-    _check_output_path("--rerun", args.rerun)
+    check_rerun_path(args.rerun)
     def scenario_for(c, dist):
         return _scenario(args, c, dist)
     diffs, trajs = compare_backends(scenario_for, plant, ctrl, cbf, args.physics_dt, progress=not args.json,

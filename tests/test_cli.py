@@ -108,15 +108,15 @@ def test_run_rerun_records_at_the_root_and_reads_back(tmp_path, capsys):
         np.testing.assert_array_equal(series[path], cols[col])
 
 
-@pytest.mark.parametrize("where", ["missing-dir", "is-a-dir"])
+@pytest.mark.parametrize("where", ["missing-dir", "is-a-dir", "not-rrd"])
 def test_run_rerun_unwritable_one_line_exit_2_nothing_written(tmp_path, capsys, where):
-    rrd = tmp_path / "nope" / "run.rrd" if where == "missing-dir" else tmp_path
+    rrd = {"missing-dir": tmp_path / "nope" / "run.rrd", "is-a-dir": tmp_path, "not-rrd": tmp_path / "run.txt"}[where]
     trace = tmp_path / "t.csv"
     assert main(["run", "--duration", "1", "--rerun", str(rrd), "--trace", str(trace)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--rerun" in err
     assert not trace.exists()
-    assert not list(tmp_path.glob("**/*.rrd*"))
+    assert not list(tmp_path.glob("**/*.rrd*")) and not (tmp_path / "run.txt").exists()
 
 
 def test_interrupted_run_keeps_what_was_computed(tmp_path, capsys, monkeypatch):
