@@ -337,6 +337,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
     if args.rerun:
         if not os.path.isdir(args.rerun):
             raise UsageError(f"--rerun {args.rerun}: not an existing folder")
+        check_output_folder("--rerun", args.rerun)  # and one that takes a file
     if args.variant not in PAPER_VARIANTS:
         raise UsageError(f"--variant must be one of {', '.join(PAPER_VARIANTS)} (got {args.variant!r})")
     pd_rows = replace(ctrl, pd_filter_s=SIMULINK_PD_FILTER_S) if args.variant == "simulink-pd" else None

@@ -16,12 +16,15 @@ ROBUSTNESS_EFFECT = {"delay_samples": 2}
 
 
 def _runs(backend: str, disturbance: str, duration_s: float) -> dict:
+    """The four controllers, each simulated for ``duration_s``; one progress line per run on stderr."""
     kw = {"physics_dt_s": 1e-4} if backend == "mujoco" else None
-    return {
-        c: simulate(Scenario(controller=c, disturbance=disturbance, duration_s=duration_s), backend=backend,
-                    mujoco_kwargs=kw)
-        for c in ORDER
-    }
+    runs = {}
+    for c in ORDER:
+        print(f"rcbf: simulating {c} on {backend}, disturbance {disturbance}, {duration_s:g} s", file=sys.stderr,
+              flush=True)
+        runs[c] = simulate(Scenario(controller=c, disturbance=disturbance, duration_s=duration_s),
+                           backend=backend, mujoco_kwargs=kw)
+    return runs
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
