@@ -15,11 +15,11 @@ from rcbf.tables import ORDER
 ROBUSTNESS_EFFECT = {"delay_samples": 2}
 
 
-def _runs(backend: str, disturbance: str, duration_s: float) -> dict:
-    """The four controllers, each simulated for ``duration_s``; one progress line per run on stderr."""
+def _runs(backend: str, disturbance: str, duration_s: float, controllers: tuple[str, ...] = ORDER) -> dict:
+    """The controllers (the paper's four), each simulated for ``duration_s``; a progress line per run on stderr."""
     kw = {"physics_dt_s": 1e-4} if backend == "mujoco" else None
     runs = {}
-    for c in ORDER:
+    for c in controllers:
         print(f"rcbf: simulating {c} on {backend}, disturbance {disturbance}, {duration_s:g} s", file=sys.stderr,
               flush=True)
         runs[c] = simulate(Scenario(controller=c, disturbance=disturbance, duration_s=duration_s),

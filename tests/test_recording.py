@@ -396,3 +396,34 @@ def test_series_legends_as_rerun_logs_them(tmp_path: Path, model_path: str) -> N
         got = _static_columns(ours, f"/rc{sub}")
         assert got and got == _static_columns(reference, f"/rc{sub}"), sub
     assert _static_columns(ours, "/rc/signals/u")["SeriesLines:names"] == [["rc: applied voltage u [V]"]]
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "recordings"
+SHIPPED_RUNS = {  # file: run prefixes (README, "Rerun")
+    "paper-mujoco-no_disturbance.rrd": {"/pd", "/pd-cbf", "/rc", "/rc-cbf"},
+    "paper-mujoco-disturbance.rrd": {"/pd", "/pd-cbf", "/rc", "/rc-cbf"},
+    "robustness-delay2-mujoco.rrd": {"/delay2-none", "/delay2-predictive", "/delay2-predictive-delay-rc-margin"},
+}
+
+
+def test_shipped_recordings_open_with_layout_and_fit() -> None:
+    files = sorted(SHIPPED.glob("*.rrd"))
+    assert {f.name for f in files} == set(SHIPPED_RUNS)
+    assert sum(f.stat().st_size for f in files) <= 30 * 2**20  # the budget: 30 MiB together
+    for f in files:
+        assert RrdReader(str(f)).blueprints(), f.name
+        series = read_back(f)
+        assert {"/" + k.split("/")[1] for k in series} == SHIPPED_RUNS[f.name]
+        for prefix in SHIPPED_RUNS[f.name]:
+            assert {f"{prefix}{sub}" for sub, *_ in SERIES if not sub.startswith("/cbf/u_")} <= set(series)
+            assert len(series[f"{prefix}/signals/output"]) == 4000  # 20 s at Ts = 5 ms
+
+
+def test_shipped_recording_is_what_rcbf_recordings_makes_now() -> None:
+    # A stale file (recorded before a change to the model or the controllers) fails here: rerun `rcbf recordings`.
+    from rcbf.figures_cli import _runs
+
+    shipped = read_back(SHIPPED / "paper-mujoco-disturbance.rrd")
+    fresh = _runs("mujoco", "paper", 20.0, controllers=("rc-cbf",))["rc-cbf"]
+    np.testing.assert_allclose(shipped["/rc-cbf/signals/output"], fresh.y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(shipped["/rc-cbf/signals/u"], fresh.u, rtol=0, atol=1e-9)
