@@ -285,6 +285,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _scenario(args, args.controller)
     _check_output_path("--trace", args.trace)
     check_rerun_path(args.rerun)
+    if args.spawn:
+        from rcbf.recording import check_viewer
+
+        try:
+            check_viewer()
+        except (FileNotFoundError, RuntimeError) as ex:
+            raise UsageError(f"--spawn: {ex}") from None
     fx = build_effects(args.effect, args.backend, seed=args.seed, plant=plant, ts=ctrl.ts, cbf=cbf)
     n = n_steps_for(scenario.duration_s, ctrl.ts)
     progress, bar = _progress_bar(n, f"{args.controller} on {args.backend}", enabled=n >= 20000)
@@ -297,20 +304,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     traj.meta["effects"] = fx.describe()
     if args.trace:
         write_trace_csv(traj, args.trace)
-    if args.rerun or args.spawn:
+    runs = [("", traj)]  # a single run logs at the root: /signals, /cbf, /servo (DESIGN.md)
+    if args.rerun:
         from rcbf import recording
 
-        runs = [("", traj)]  # a single run logs at the root: /signals, /cbf, /servo (DESIGN.md)
-        if args.rerun:
-            recording.save_recording(args.rerun, runs)
-        if args.spawn:
-            recording.spawn_viewer(runs)
+        recording.save_recording(args.rerun, runs)
     metrics = compute_metrics(traj)
     metrics["interrupted"] = interrupted
     if args.json:
         print(json.dumps(jsonable(metrics)))
     else:
         _print_metrics(metrics)
+    if args.spawn:  # last: the run's files and metrics are out even if the viewer fails
+        from rcbf import recording
+
+        try:
+            recording.spawn_viewer(runs)
+        except RuntimeError as ex:
+            print(f"rcbf: error: --spawn: the Rerun viewer did not take the run: {str(ex).splitlines()[0]}",
+                  file=sys.stderr)
+            return 1
     if interrupted:
         print(f"rcbf: interrupted after {traj.n_steps} of {n} steps; what was computed is kept", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
+import sys
 import tempfile
 import warnings
 from collections.abc import Sequence
@@ -310,6 +312,49 @@ def save_recording(
         rec.disconnect()
 
 
+def viewer_executable() -> str:
+    """The Rerun viewer that rerun-sdk installs: ``rerun`` on PATH, else beside this Python (a venv's bin).
+
+    Rerun itself only searches PATH, which misses the viewer when ``.venv/bin/rcbf`` runs without the venv
+    activated (as in the Quickstart).
+
+    Raises
+    ------
+    FileNotFoundError
+        If neither place has it.
+    """
+    name = "rerun.exe" if os.name == "nt" else "rerun"
+    found = shutil.which(name)
+    if found:
+        return found
+    beside = Path(sys.executable).parent / name  # not resolved: a venv's python is a symlink
+    if beside.is_file() and os.access(beside, os.X_OK):
+        return str(beside)
+    raise FileNotFoundError(
+        f"the Rerun viewer '{name}' is neither on PATH nor in {beside.parent} (rerun-sdk installs it)"
+    )
+
+
+def check_viewer() -> str:
+    """The viewer executable, once it is clear that one can open here; raise before any run if not.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the viewer is not installed (:func:`viewer_executable`).
+    RuntimeError
+        On Linux with neither ``DISPLAY`` nor ``WAYLAND_DISPLAY`` set: the viewer would fail to open a window,
+        and the stream would wait several seconds for it before failing.
+    """
+    viewer = viewer_executable()
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise RuntimeError(
+            "no display (DISPLAY and WAYLAND_DISPLAY are unset): save with --rerun FILE.rrd and open it"
+            " with `rerun FILE.rrd` where there is a screen"
+        )
+    return viewer
+
+
 def spawn_viewer(
     runs: Sequence[tuple[str, Trajectory]],
     application_id: str = "rcbf",
@@ -318,9 +363,11 @@ def spawn_viewer(
 ) -> None:
     """Spawn a Rerun Viewer and stream every run to it, each under its prefix (interactive use only)."""
     prefixes = _check_unique(runs)
+    viewer = check_viewer()
     rec = rr.RecordingStream(application_id)
     scene = load_scene(model_path)
-    rec.spawn(default_blueprint=default_blueprint(prefixes, scene.eye() if scene else None))
+    blueprint = default_blueprint(prefixes, scene.eye() if scene else None)
+    rr.spawn(executable_path=viewer, recording=rec, default_blueprint=blueprint)
     for prefix, (_, traj) in zip(prefixes, runs, strict=True):
         record_trajectory(rec, traj, prefix, model_path, max_3d_frames, scene=scene)
     rec.flush()

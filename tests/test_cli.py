@@ -169,3 +169,45 @@ def test_output_folder_check_creates_nothing(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     check_output_folder("--out", "out/figures")  # the default folder out/ is made on demand, not its child
     assert [p.name for p in tmp_path.iterdir()] == ["out"] and not (tmp_path / "out" / "figures").exists()
+
+
+def test_spawn_without_a_display_refused_before_the_run(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    trace = tmp_path / "t.csv"
+    assert main(["run", "--duration", "1", "--spawn", "--trace", str(trace)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--spawn" in err and "display" in err
+    assert not trace.exists()
+
+
+def test_viewer_found_beside_python_without_path(tmp_path, monkeypatch):
+    # `.venv/bin/rcbf --spawn` run without activating the venv: rerun-sdk's viewer is beside the venv's python.
+    from pathlib import Path
+
+    from rcbf.recording import viewer_executable
+
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: nothing on PATH
+    found = Path(viewer_executable())
+    assert found.parent == Path(sys.executable).parent and found.name.startswith("rerun")
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))
+    with pytest.raises(FileNotFoundError, match="rerun"):
+        viewer_executable()
+
+
+def test_spawn_failure_after_the_run_keeps_outputs(tmp_path, capsys, monkeypatch):
+    from rcbf import recording
+
+    def viewer_gone(runs):
+        raise RuntimeError("gRPC has been unable to connect for 6s\nmore detail")
+
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(recording, "spawn_viewer", viewer_gone)
+    rrd, trace = tmp_path / "run.rrd", tmp_path / "t.csv"
+    assert main(["run", "--duration", "1", "--spawn", "--rerun", str(rrd), "--trace", str(trace), "--json"]) == 1
+    out, err = capsys.readouterr()
+    assert json.loads(out)["rms_ess_deg"] >= 0  # the metrics were printed before the viewer was asked
+    assert err.strip().splitlines() == ["rcbf: error: --spawn: the Rerun viewer did not take the run: "
+                                        "gRPC has been unable to connect for 6s"]
+    assert rrd.exists() and trace.exists()
