@@ -71,3 +71,40 @@ def compute_metrics(traj: Trajectory, theta_max_rad: float | None = None) -> dic
         "qp_time_max_s": float(np.max(qp_times)) if qp_times.size else 0.0,
         "n_steps": n,
     }
+
+
+def per_period(traj: Trajectory) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """How the run evolves period by period: one value per complete reference period.
+
+    A repetitive controller learns once per period, so its convergence (or divergence) shows in these numbers
+    long before it shows in a plot of the whole run.
+
+    Returns
+    -------
+    t_end : array, shape (P,)
+        The end of each complete period, P Ts_period in s (P = 1 .. number of complete periods).
+    values : dict of arrays, shape (P,)
+        ``max_abs_error`` and ``rms_error`` (rad): max |e| and RMS e over the period; ``max_abs_u_rc`` (rad):
+        the largest RC correction; ``max_violation`` (rad): the most |theta| exceeded theta_max (0 if never).
+        Empty arrays when the run is shorter than one period or its metadata gives no period.
+    """
+    period_s, ts = traj.meta.get("period_s"), traj.meta.get("ts")
+    names = ("max_abs_error", "rms_error", "max_abs_u_rc", "max_violation")
+    if not period_s or not ts:
+        return np.empty(0), {k: np.empty(0) for k in names}
+    n_period = round(float(period_s) / float(ts))
+    n_periods = traj.n_steps // n_period if n_period > 0 else 0
+    cut = n_periods * n_period
+
+    def by_period(x: np.ndarray) -> np.ndarray:
+        return np.asarray(x[:cut], dtype=float).reshape(n_periods, n_period)
+
+    e = by_period(traj.e)
+    theta_max = float(traj.meta.get("theta_max_rad", math.inf))
+    values = {
+        "max_abs_error": np.max(np.abs(e), axis=1, initial=0.0),
+        "rms_error": np.sqrt(np.mean(e**2, axis=1)) if n_periods else np.empty(0),
+        "max_abs_u_rc": np.max(np.abs(by_period(traj.u_rc)), axis=1, initial=0.0),
+        "max_violation": np.max(np.maximum(np.abs(by_period(traj.theta)) - theta_max, 0.0), axis=1, initial=0.0),
+    }
+    return np.arange(1, n_periods + 1) * n_period * float(ts), values

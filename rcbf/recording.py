@@ -17,6 +17,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from rcbf.atomic import atomic_path
+from rcbf.metrics import per_period
 from rcbf.servo3d import DEFAULT_MODEL, TIMELINE, ServoScene
 from rcbf.trajectory import Trajectory
 
@@ -44,6 +45,15 @@ SERIES: tuple[tuple[str, str, str, str], ...] = (
 _STEP_SERIES = {"active_upper", "active_lower", "qp_status", "qp_infeasible"}
 # Series whose samples may be +-inf (no CBF, or an unbounded side): only finite samples are logged.
 _FINITE_ONLY = {"u_lower", "u_upper"}
+# What the safety filter changed, one sample per control step: (entity, legend, unit).
+CORRECTION = ("/cbf/correction", "CBF correction u - u_nom", "V")
+# One sample per complete reference period, at its end (rcbf.metrics.per_period): (entity, key, legend, unit).
+PERIOD_SERIES: tuple[tuple[str, str, str, str], ...] = (
+    ("/periods/max_abs_error", "max_abs_error", "max |e| in the period", "rad"),
+    ("/periods/rms_error", "rms_error", "RMS e in the period", "rad"),
+    ("/periods/max_abs_u_rc", "max_abs_u_rc", "max |u_rc| in the period", "rad"),
+    ("/periods/max_violation", "max_violation", "max (|theta| - theta_max) in the period", "rad"),
+)
 
 
 def _norm_prefix(prefix: str) -> str:
@@ -71,40 +81,55 @@ def _data_field(entity: str, descriptor: rr.ComponentDescriptor, arrow_type: pa.
     )
 
 
+def _series(traj: Trajectory, prefix: str, label: str) -> list[tuple[str, np.ndarray, np.ndarray, rr.SeriesLines]]:
+    """Every scalar series of a run as (entity, times in s, values, legend style); none for an empty run."""
+    t = np.asarray(traj.t, dtype=float)
+    arrays = traj.arrays()
+
+    def style(legend: str, unit: str, step: bool = False, points: bool = False) -> tuple:
+        name = f"{label}: {legend}" + (f" [{unit}]" if unit else "")
+        lines = rr.SeriesLines(names=name, interpolation_mode="StepAfter" if step else None)
+        return (lines, rr.SeriesPoints(names=name, marker_sizes=4.0)) if points else (lines,)
+
+    out = []
+    for sub, name, legend, unit in SERIES:
+        values = np.asarray(arrays[name], dtype=float)
+        keep = np.isfinite(values) if name in _FINITE_ONLY else slice(None)
+        if values[keep].size:
+            out.append((f"{prefix}{sub}", t[keep], values[keep], style(legend, unit, step=name in _STEP_SERIES)))
+    if t.size:
+        sub, legend, unit = CORRECTION
+        correction = np.asarray(traj.u, dtype=float) - np.asarray(traj.u_nom, dtype=float)
+        out.append((f"{prefix}{sub}", t, correction, style(legend, unit)))
+    t_end, per = per_period(traj)
+    if t_end.size:
+        for sub, key, legend, unit in PERIOD_SERIES:
+            out.append((f"{prefix}{sub}", t_end, per[key], style(legend, unit, points=True)))
+    return out
+
+
 def _log_series(rec: rr.RecordingStream, traj: Trajectory, prefix: str, label: str) -> None:
-    """Every :data:`SERIES` of ``traj`` as ``Scalars`` on ``sim_time``, and their legends as static ``SeriesLines``.
+    """Every series of ``traj`` as ``Scalars`` on ``sim_time``, and their legends as static styles.
 
     Series that share their sample times go in one Arrow record batch (Rerun splits it into one chunk per
     entity), and all legends in one static batch: a few calls instead of two per series.
     """
-    t = np.asarray(traj.t, dtype=float)
-    arrays = traj.arrays()
-    by_mask: dict[bytes, tuple[np.ndarray, list[tuple[str, np.ndarray]]]] = {}
-    styles: list[tuple[str, rr.SeriesLines]] = []
-    for sub, name, legend, unit in SERIES:
-        values = np.asarray(arrays[name], dtype=float)
-        keep = np.isfinite(values) if name in _FINITE_ONLY else np.ones(values.size, dtype=bool)
-        if not keep.any():
-            continue
-        entity = f"{prefix}{sub}"
-        by_mask.setdefault(keep.tobytes(), (keep, []))[1].append((entity, values[keep]))
-        style = rr.SeriesLines(
-            names=f"{label}: {legend}" + (f" [{unit}]" if unit else ""),
-            interpolation_mode="StepAfter" if name in _STEP_SERIES else None,
-        )
-        styles.append((entity, style))
-    if not styles:
+    series = _series(traj, prefix, label)
+    if not series:
         return
+    by_time: dict[bytes, tuple[np.ndarray, list[tuple[str, np.ndarray]]]] = {}
+    for entity, times, values, _ in series:
+        by_time.setdefault(times.tobytes(), (times, []))[1].append((entity, values))
     scalar = rr.Scalars.descriptor_scalars()
     index = pa.field(TIMELINE, pa.duration("ns"), metadata={"rerun:kind": "index", "rerun:index_name": TIMELINE})
-    for keep, series in by_mask.values():
-        times = rr.TimeColumn(TIMELINE, duration=t[keep]).as_arrow_array()  # Rerun's own s -> ns conversion
-        fields = [index] + [_data_field(entity, scalar, pa.float64()) for entity, _ in series]
-        columns = [times] + [pa.array(values, pa.float64()) for _, values in series]
+    for times, group in by_time.values():
+        fields = [index] + [_data_field(entity, scalar, pa.float64()) for entity, _ in group]
+        columns = [rr.TimeColumn(TIMELINE, duration=times).as_arrow_array()]  # Rerun's own s -> ns conversion
+        columns += [pa.array(values, pa.float64()) for _, values in group]
         rr.send_record_batch(pa.RecordBatch.from_arrays(columns, schema=pa.schema(fields)), recording=rec)
     fields, columns = [], []
-    for entity, style in styles:  # one static row per entity: each component is a list of one batch
-        for batch in style.as_component_batches():
+    for entity, _, _, styles in series:  # one static row per entity: each component is a list of one batch
+        for batch in (b for archetype in styles for b in archetype.as_component_batches()):
             values = batch.as_arrow_array()
             fields.append(_data_field(entity, batch.component_descriptor(), pa.list_(values.type)))
             columns.append(pa.ListArray.from_arrays(pa.array([0, len(values)], pa.int32()), values))
@@ -223,6 +248,13 @@ def default_blueprint(prefixes: Sequence[str], eye: rrb.EyeControls3D | None = N
         rrb.Tabs(
             rrb.TimeSeriesView(
                 name="Barrier values h (safe while ≥ 0) [rad]", contents=paths("/cbf/h_upper", "/cbf/h_lower")
+            ),
+            rrb.TimeSeriesView(
+                name="RC learning, period by period: max |e|, max |u_rc|, max violation [rad]",
+                contents=paths("/periods/max_abs_error", "/periods/max_abs_u_rc", "/periods/max_violation"),
+            ),
+            rrb.TimeSeriesView(
+                name="Where the CBF changed the command: u − u_nom [V]", contents=paths("/cbf/correction")
             ),
             rrb.TimeSeriesView(
                 name="Safety filter: active bounds, QP status",

@@ -427,3 +427,18 @@ def test_shipped_recording_is_what_rcbf_recordings_makes_now() -> None:
     fresh = _runs("mujoco", "paper", 20.0, controllers=("rc-cbf",))["rc-cbf"]
     np.testing.assert_allclose(shipped["/rc-cbf/signals/output"], fresh.y, rtol=0, atol=1e-9)
     np.testing.assert_allclose(shipped["/rc-cbf/signals/u"], fresh.u, rtol=0, atol=1e-9)
+
+
+def test_correction_and_period_series(tmp_path: Path, model_path: str) -> None:
+    traj = synthetic(n=801)  # period 2 s at Ts = 5 ms: 400 samples, so two complete periods
+    record_to(tmp_path / "run.rrd", [("/rc", traj)], model_path)
+    series = read_back_series(tmp_path / "run.rrd")
+    t, v = series["/rc/cbf/correction"]
+    np.testing.assert_array_equal(v, traj.u - traj.u_nom)
+    np.testing.assert_allclose(t, traj.t, rtol=0, atol=1e-9)
+    t, v = series["/rc/periods/max_abs_error"]
+    np.testing.assert_allclose(t, [2.0, 4.0], rtol=0, atol=1e-9)  # at the end of each complete period
+    np.testing.assert_array_equal(v, [np.max(np.abs(traj.e[:400])), np.max(np.abs(traj.e[400:800]))])
+    t, v = series["/rc/periods/max_abs_u_rc"]
+    np.testing.assert_array_equal(v, [np.max(np.abs(traj.u_rc[:400])), np.max(np.abs(traj.u_rc[400:800]))])
+    assert {"/rc/periods/rms_error", "/rc/periods/max_violation"} <= set(series)

@@ -75,3 +75,41 @@ def test_settling_and_rms():
     assert rms_ess(e, k) == pytest.approx(math.sqrt((0.01**2 + 0.02**2) / 2))
     assert settling_index(np.array([0.0, 1.0]), 1.0) is None
     assert math.isnan(rms_ess(e, None))
+
+
+def _trajectory(e, u_rc, theta, period_s, ts, theta_max):
+    from rcbf.trajectory import Trajectory
+
+    n = len(e)
+    zeros = np.zeros(n)
+    return Trajectory(
+        t=np.arange(n) * ts, r=zeros, y=zeros, e=np.asarray(e, float), u_nom=zeros, u=zeros,
+        theta=np.asarray(theta, float), omega=zeros, d=zeros, u_rc=np.asarray(u_rc, float), u_lower=zeros,
+        u_upper=zeros, h_upper=zeros, h_lower=zeros, active_upper=zeros.astype(bool),
+        active_lower=zeros.astype(bool), qp_status=zeros.astype(int), qp_infeasible=zeros.astype(bool),
+        qp_time_s=zeros, meta={"period_s": period_s, "ts": ts, "theta_max_rad": theta_max},
+    )
+
+
+def test_per_period_closed_form():
+    from rcbf.metrics import per_period
+
+    # Periods of 4 samples (T = 0.02 s at Ts = 5 ms); 2 complete periods and 3 samples of a third (dropped).
+    e = [1, -3, 2, 0, 0.5, 0.5, -0.5, 0.5, 9, 9, 9]
+    u_rc = [0, 0, 0.1, 0, -2, 1, 0, 0, 7, 7, 7]
+    theta = [0, 1.3, 0, -1.0, 0, 0, -1.25, 0, 5, 5, 5]
+    t_end, v = per_period(_trajectory(e, u_rc, theta, 0.02, 0.005, theta_max=1.2))
+    np.testing.assert_allclose(t_end, [0.02, 0.04])
+    np.testing.assert_allclose(v["max_abs_error"], [3, 0.5])
+    np.testing.assert_allclose(v["rms_error"], [math.sqrt((1 + 9 + 4 + 0) / 4), 0.5])
+    np.testing.assert_allclose(v["max_abs_u_rc"], [0.1, 2])
+    np.testing.assert_allclose(v["max_violation"], [0.1, 0.05], atol=1e-15)
+
+
+def test_per_period_short_or_unknown_period_is_empty():
+    from rcbf.metrics import per_period
+
+    short = _trajectory([1, 2, 3], [0] * 3, [0] * 3, 0.02, 0.005, 1.0)
+    assert per_period(short)[0].size == 0 and all(x.size == 0 for x in per_period(short)[1].values())
+    unknown = _trajectory([1] * 8, [0] * 8, [0] * 8, None, 0.005, 1.0)
+    assert per_period(unknown)[0].size == 0
