@@ -81,8 +81,10 @@ def _data_field(entity: str, descriptor: rr.ComponentDescriptor, arrow_type: pa.
     )
 
 
-def _series(traj: Trajectory, prefix: str, label: str) -> list[tuple[str, np.ndarray, np.ndarray, rr.SeriesLines]]:
-    """Every scalar series of a run as (entity, times in s, values, legend style); none for an empty run."""
+def _series(
+    traj: Trajectory, prefix: str, label: str
+) -> list[tuple[str, np.ndarray, np.ndarray, tuple[rr.AsComponents, ...]]]:
+    """Every scalar series of a run as (entity, times in s, values, legend styles); none for an empty run."""
     t = np.asarray(traj.t, dtype=float)
     arrays = traj.arrays()
 
@@ -150,7 +152,8 @@ def record_trajectory(
     one sample per control step, at ``{prefix}{path}``, with its legend and unit as a static
     ``rr.SeriesLines``. The CBF bounds ``u_lower``/``u_upper`` are logged only at the steps where they are
     finite (an infinite bound means "no constraint" and would flatten the plot); an all-infinite bound (no
-    CBF) is not logged at all. Booleans are logged as 0.0/1.0.
+    CBF) is not logged at all. Booleans are logged as 0.0/1.0. Also logged: :data:`CORRECTION` (u - u_nom, per
+    step) and :data:`PERIOD_SERIES` (one sample per complete reference period, at its end).
 
     The servo is drawn under ``{prefix}/servo`` from the MJCF (see :class:`rcbf.servo3d.ServoScene`): each
     body with visible geoms is an entity, the shaft's with a ``Transform3D`` per 3D frame (at most
