@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rcbf.design import q_bandwidth_hz, q_response  # noqa: E402 - the Q filter of the design, drawn here
+from rcbf.metrics import per_period  # noqa: E402
 from rcbf.trajectory import Trajectory  # noqa: E402
 
 # Panels of Fig. 9/11/12/13: (a) RC vs RC-CBF, (b) PD vs PD-CBF.
@@ -230,6 +231,32 @@ def plot_residual(
     return _save(fig, path)
 
 
+def plot_periods(cases: Mapping[str, Mapping[str, Trajectory]], path: str | os.PathLike) -> Path:
+    """How each controller's error evolves period by period: max |e| per complete period (deg, log scale).
+
+    Parameters
+    ----------
+    cases : mapping of panel title to runs by controller key
+        E.g. ``{"without disturbance": no_dist, "with disturbance": dist}``; one panel each.
+    """
+    fig, axes = plt.subplots(1, len(cases), sharey=True, figsize=(4.5 * len(cases), 3.8), squeeze=False)
+    for ax, (name, runs) in zip(axes[0], cases.items(), strict=True):
+        for k, tr in runs.items():
+            _, per = per_period(tr)
+            err = np.degrees(per["max_abs_error"])
+            k_period = np.arange(1, err.size + 1)
+            ax.semilogy(k_period, np.where(err > 0, err, np.nan), "o-", color=_color(k), lw=1.0, ms=3.5,
+                        label=_label(k))
+        ax.set_title(name, loc="left", fontsize=10)
+        ax.set_xlabel("period")
+        ax.grid(True, alpha=0.3, which="both")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[0, 0].set_ylabel("max |e| in the period [deg]")
+    fig.suptitle("Learning, period by period: max |e| in each complete reference period")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def render_all(
     out_dir: str | os.PathLike,
     q: Sequence[float],
@@ -274,6 +301,9 @@ def render_all(
         written.append(
             plot_errors(dist, out / "fig13_errors_disturbance.png", "Tracking errors with disturbance")
         )
+    cases = {name: runs for name, runs in (("without disturbance", no_dist), ("with disturbance", dist)) if runs}
+    if cases:
+        written.append(plot_periods(cases, out / "periods_max_error.png"))
     if mujoco:
         linear = linear_for_residual if linear_for_residual is not None else no_dist
         written.append(plot_residual(linear, mujoco, out / "residual_mujoco_linear.png"))

@@ -112,6 +112,7 @@ def test_render_all(tmp_path: Path) -> None:
             "fig11_errors.png",
             "fig12_outputs_disturbance.png",
             "fig13_errors_disturbance.png",
+            "periods_max_error.png",
             "residual_mujoco_linear.png",
         ]
     )
