@@ -63,6 +63,17 @@ def _finite_float(name: str) -> Callable[[str], float]:
     return parse
 
 
+def _seed(text: str) -> int:
+    """``--seed``: a whole number >= 0 (numpy's generators refuse negative seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be a whole number >= 0 (got {text!r})") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"--seed must be a whole number >= 0 (got {text!r})")
+    return value
+
+
 def _check_output_path(flag: str, path: str | None) -> None:
     """Refuse an output path whose folder does not exist or is not writable, before any work is done."""
     if not path:
@@ -173,7 +184,7 @@ def build_parser() -> _Parser:
     run.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the run")
     run.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
                      help="unmodeled effect (repeatable); see `rcbf effects`")
-    run.add_argument("--seed", type=int, default=0, help="seed for random effects (noise)")
+    run.add_argument("--seed", type=_seed, default=0, help="seed for random effects (noise)")
 
     paper = sub.add_parser("paper", help="the paper's Tables 2 and 3, ours beside theirs")
     paper.add_argument("--backend", default="linear", help="linear, mujoco or both")

@@ -49,6 +49,7 @@ def test_run_trace_and_json(tmp_path, capsys):
         (["run", "--effect", "encoder_cpr=1.5"], "encoder_cpr"),
         (["run", "--effect", "backlash_rad=0.01"], "backlash_rad"),
         (["run", "--physics-dt", "0.0003", "--backend", "mujoco"], "--physics-dt"),
+        (["run", "--seed", "-1", "--effect", "noise_rad=0.001"], "--seed"),  # numpy refuses negative seeds
         (["paper", "--backend", "gazebo"], "--backend"),
         (["run", "--bogus"], "--bogus"),
     ],
