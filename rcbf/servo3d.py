@@ -2,8 +2,9 @@
 
 A :class:`ServoScene` reads the model once; :meth:`ServoScene.record` then draws it for each run of a
 recording. Each body's geoms are batched, one Rerun primitive entity per kind (``boxes``, ``cylinders``,
-``capsules``, ``ellipsoids``) with one instance per geom, labelled with the geom's name; meshes are one
-entity each. Logging one entity per geom made the static geometry the largest part of a recording's cost.
+``capsules``, ``ellipsoids``) with one instance per geom, labelled with the geom's name; each mesh is one
+entity, ``meshes/{geom name}``. Logging one entity per geom made the static geometry the largest part of a
+recording's cost.
 """
 
 from __future__ import annotations
@@ -205,7 +206,7 @@ class ServoScene:
 
     Entities below the servo root (``{prefix}/servo``): one per body with drawn geoms (its pose: static,
     or on ``sim_time`` for the shaft's subtree), the body's geoms as children (see the module docstring),
-    ``{load body}/pointer`` (an arrow that turns with the load) and ``safe_set`` (the limits +-theta_max).
+    ``{shaft body}/pointer`` (an arrow that turns with the shaft) and ``safe_set`` (the limits +-theta_max).
     """
 
     model: mujoco.MjModel
@@ -257,7 +258,7 @@ class ServoScene:
                     mesh = rr.Mesh3D(
                         vertex_positions=f["vertices"], triangle_indices=f["faces"], albedo_factor=f["color"]
                     )
-                    scene.static.append((f"{entity}/{name}", (place, mesh)))
+                    scene.static.append((f"{entity}/meshes/{name}", (place, mesh)))
         scene.frame = _shaft_frame(model, data, jid)
         pointer = _pointer(data.xpos[shaft_body], data.xmat[shaft_body], scene.frame)
         scene.static.append((f"{body_entity[shaft_body]}/pointer", (pointer,)))

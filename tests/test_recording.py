@@ -442,3 +442,43 @@ def test_correction_and_period_series(tmp_path: Path, model_path: str) -> None:
     t, v = series["/rc/periods/max_abs_u_rc"]
     np.testing.assert_array_equal(v, [np.max(np.abs(traj.u_rc[:400])), np.max(np.abs(traj.u_rc[400:800]))])
     assert {"/rc/periods/rms_error", "/rc/periods/max_violation"} <= set(series)
+
+
+MESHED = """
+<mujoco model="meshed">
+  <asset>
+    <mesh name="tet" vertex="0 0 0  0.02 0 0  0 0.02 0  0 0 0.02"/>
+  </asset>
+  <worldbody>
+    <body name="load">
+      <joint name="load_shaft" type="hinge" axis="0 0 1"/>
+      <geom name="disc" type="cylinder" size="0.05 0.003"/>
+      <geom name="cylinders" type="mesh" mesh="tet" pos="0.03 0 0"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_mesh_geoms_get_their_own_entity(tmp_path: Path) -> None:
+    # A mesh named like a batched kind must not share (and move) the batched primitives' entity.
+    p = tmp_path / "meshed.xml"
+    p.write_text(MESHED)
+    record_to(tmp_path / "m.rrd", [("", synthetic(n=20))], str(p))
+    store = RrdReader(str(tmp_path / "m.rrd")).store()
+    mesh = _static_columns(store, "/servo/load/meshes/cylinders")
+    # MuJoCo stores a mesh about its own inertial frame; placed by the entity's transform, the vertices land
+    # where the MJCF puts them: the four vertices shifted by pos = (0.03, 0, 0).
+    x, y, z, w = mesh["Transform3D:quaternion"][0][0]
+    rot = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    placed = np.asarray(mesh["Mesh3D:vertex_positions"][0]) @ rot.T + mesh["Transform3D:translation"][0][0]
+    expected = np.array([[0.03, 0, 0], [0.05, 0, 0], [0.03, 0.02, 0], [0.03, 0, 0.02]])
+    assert len(placed) == 4
+    for v in expected:  # the same set of points, in any order (float32 in Rerun)
+        assert np.min(np.linalg.norm(placed - v, axis=1)) < 1e-6, v
+    cylinders = _static_columns(store, "/servo/load/cylinders")
+    assert cylinders["Cylinders3D:labels"] == [["disc"]] and "Transform3D:translation" not in cylinders
