@@ -94,12 +94,6 @@ def _batched(kind: str, geoms: list[tuple[str, dict]]) -> rr.AsComponents:
     raise ValueError(f"no batched primitive for geom kind {kind!r}")
 
 
-def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues rotation of vector ``v`` about unit ``axis`` by ``angle`` rad."""
-    c, s = math.cos(angle), math.sin(angle)
-    return v * c + np.cross(axis, v) * s + axis * np.dot(axis, v) * (1 - c)
-
-
 def _subtree(model: mujoco.MjModel, root: int) -> list[int]:
     out = []
     for b in range(model.nbody):
@@ -160,8 +154,8 @@ def _log_safe_set(
     centre, axis, ref, radius = frame
     a = np.linspace(-theta_max, theta_max, 64)[:, None]  # Rodrigues, vectorised over the arc (ref is _|_ axis)
     arc = centre + radius * (ref * np.cos(a) + np.cross(axis, ref) * np.sin(a))
-    lim_hi = [centre, centre + 1.1 * radius * _rotate(ref, axis, theta_max)]
-    lim_lo = [centre, centre + 1.1 * radius * _rotate(ref, axis, -theta_max)]
+    lim_hi = [centre, centre + 1.1 * (arc[-1] - centre)]  # the limit rays run through the arc's ends
+    lim_lo = [centre, centre + 1.1 * (arc[0] - centre)]
     deg = math.degrees(theta_max)
     rec.log(
         entity,
@@ -294,11 +288,6 @@ class ServoScene:
                 columns=rr.Transform3D.columns(translation=pos[i], quaternion=quat[i]),
                 recording=rec,
             )
-
-
-def record_servo(rec: rr.RecordingStream, traj: Trajectory, prefix: str, model_path: str, max_3d_frames: int) -> None:
-    """Draw the MJCF at ``model_path`` under ``{prefix}/servo`` (one-off; :class:`ServoScene` to reuse it)."""
-    ServoScene.load(model_path).record(rec, traj, prefix, max_3d_frames)
 
 
 def _shaft_poses(
