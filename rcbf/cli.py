@@ -68,14 +68,21 @@ def _seed(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be a whole number >= 0 (got {text!r})") from None
+        value = -1
     if value < 0:
         raise argparse.ArgumentTypeError(f"--seed must be a whole number >= 0 (got {text!r})")
     return value
 
 
+def _probe_writable(folder: str) -> None:
+    """Create and remove a temporary file in ``folder`` (``os.access`` says yes to root everywhere)."""
+    fd, probe = tempfile.mkstemp(prefix=".rcbf-probe.", dir=folder)
+    os.close(fd)
+    os.unlink(probe)
+
+
 def _check_output_path(flag: str, path: str | None) -> None:
-    """Refuse an output path whose folder does not exist or is not writable, before any work is done."""
+    """Refuse an output file whose folder does not exist or does not take a file, before any work is done."""
     if not path:
         return
     folder = os.path.dirname(os.path.abspath(path)) or "."
@@ -83,8 +90,10 @@ def _check_output_path(flag: str, path: str | None) -> None:
         raise UsageError(f"{flag} {path}: is a folder; give a file name")
     if not os.path.isdir(folder):
         raise UsageError(f"{flag} {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise UsageError(f"{flag} {path}: folder {folder} is not writable")
+    try:
+        _probe_writable(folder)
+    except OSError:
+        raise UsageError(f"{flag} {path}: folder {folder} is not writable") from None
 
 
 def check_rerun_path(path: str | None) -> None:
@@ -97,15 +106,20 @@ def check_rerun_path(path: str | None) -> None:
 DEFAULT_OUT_DIR = "out"  # default outputs go here; it is created on demand (and ignored by git)
 
 
+def _make_default_out(path: str) -> None:
+    """Create ``out/`` when ``path`` lies directly in it: the default outputs' folder exists on demand."""
+    if os.path.dirname(os.path.normpath(path)) == DEFAULT_OUT_DIR:
+        os.makedirs(DEFAULT_OUT_DIR, exist_ok=True)
+
+
 def check_output_folder(flag: str, path: str) -> None:
     """Refuse an output folder that could not be written, before any work is done; create nothing.
 
-    An existing folder must take a file; a missing one must be creatable (its parent exists). Both are probed
-    by creating and removing a temporary entry, since ``os.access`` says yes to root everywhere. The default
-    output folder ``out/`` is the exception: it is created on demand, as for files.
+    An existing folder must take a file; a missing one must be creatable (its parent exists). Both are
+    probed by creating and removing a temporary entry. The default output folder ``out/`` is the exception:
+    it is created on demand, as for files.
     """
-    if os.path.dirname(os.path.normpath(path)) == DEFAULT_OUT_DIR:
-        os.makedirs(DEFAULT_OUT_DIR, exist_ok=True)
+    _make_default_out(path)
     if os.path.exists(path) and not os.path.isdir(path):
         raise UsageError(f"{flag} {path}: exists and is not a folder")
     parent = os.path.dirname(os.path.abspath(path))
@@ -113,9 +127,7 @@ def check_output_folder(flag: str, path: str) -> None:
         raise UsageError(f"{flag} {path}: folder {parent} does not exist")
     try:
         if os.path.isdir(path):
-            fd, probe = tempfile.mkstemp(prefix=".rcbf-probe.", dir=path)
-            os.close(fd)
-            os.unlink(probe)
+            _probe_writable(path)
         else:
             os.mkdir(path)
             os.rmdir(path)
@@ -127,8 +139,7 @@ def _prepare_output(flag: str, path: str | None) -> None:
     """Create the default output folder, or refuse a user-given path whose folder is missing or read-only."""
     if not path:
         return
-    if os.path.dirname(os.path.normpath(path)) == DEFAULT_OUT_DIR:
-        os.makedirs(DEFAULT_OUT_DIR, exist_ok=True)
+    _make_default_out(path)
     _check_output_path(flag, path)
 
 

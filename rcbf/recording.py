@@ -6,7 +6,6 @@ import contextlib
 import os
 import shutil
 import sys
-import tempfile
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -286,17 +285,6 @@ def _target(path: str | os.PathLike) -> Path:
     if target.is_dir():
         raise IsADirectoryError(f"--rerun path is a directory: {target}")
     return target
-
-
-def check_recording_path(path: str | os.PathLike) -> None:
-    """Raise OSError now if :func:`save_recording` could not write ``path`` (call before a long run).
-
-    Creates and removes a temporary file beside ``path``; ``path`` itself is not touched.
-    """
-    target = _target(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    os.close(fd)
-    os.unlink(tmp)
 
 
 def save_recording(

@@ -200,12 +200,11 @@ def run_dask(cases: list[dict], client) -> Iterator[dict]:
 
 
 def _check_out(path: str) -> None:
-    folder = os.path.dirname(os.path.abspath(path)) or "."
-    if os.path.isdir(path):
-        raise ConfigError(f"--out {path}: is a folder; give a file name")
-    if not os.path.isdir(folder):
-        raise ConfigError(f"--out {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
+    """``--out``: the CLI's output-file check, and an existing file (resumed, so appended to) must be writable."""
+    from rcbf.cli import _check_output_path
+
+    _check_output_path("--out", path)
+    if os.path.exists(path) and not os.access(path, os.W_OK):
         raise ConfigError(f"--out {path}: not writable")
 
 

@@ -11,6 +11,7 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from rcbf import recording, servo3d
+from rcbf.cli import UsageError, _check_output_path
 from rcbf.recording import SERIES, read_back, read_back_series, record_trajectory, save_recording
 from rcbf.trajectory import Trajectory
 
@@ -261,8 +262,8 @@ def test_unwritable_path_raises_and_leaves_nothing(
     with pytest.raises(OSError):
         save_recording(str(target), [("/a", synthetic(n=10))], model_path=model_path)
     assert calls == []  # raised before any recording work
-    with pytest.raises(OSError):
-        recording.check_recording_path(target)  # the same check, for the CLI to call before simulating
+    with pytest.raises(UsageError):
+        _check_output_path("--rerun", str(target))  # the CLI's check, made before simulating
     assert sorted(tmp_path.rglob("*")) == before
     if kind == "is_directory":
         assert list(target.iterdir()) == []
@@ -362,8 +363,8 @@ def test_tiny_runs(tmp_path: Path, model_path: str, n: int) -> None:
     np.testing.assert_array_equal(got.get("/a/signals/u", np.empty(0)), traj.u)
 
 
-def test_check_recording_path_leaves_nothing(tmp_path: Path) -> None:
-    recording.check_recording_path(tmp_path / "ok.rrd")
+def test_output_path_check_leaves_nothing(tmp_path: Path) -> None:
+    _check_output_path("--rerun", str(tmp_path / "ok.rrd"))  # probes the folder with a temporary file
     assert list(tmp_path.iterdir()) == []
 
 
@@ -469,12 +470,12 @@ def test_mesh_geoms_get_their_own_entity(tmp_path: Path) -> None:
     mesh = _static_columns(store, "/servo/load/meshes/cylinders")
     # MuJoCo stores a mesh about its own inertial frame; placed by the entity's transform, the vertices land
     # where the MJCF puts them: the four vertices shifted by pos = (0.03, 0, 0).
+    import mujoco
+
     x, y, z, w = mesh["Transform3D:quaternion"][0][0]
-    rot = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    rot = np.empty(9)
+    mujoco.mju_quat2Mat(rot, np.array([w, x, y, z]))
+    rot = rot.reshape(3, 3)
     placed = np.asarray(mesh["Mesh3D:vertex_positions"][0]) @ rot.T + mesh["Transform3D:translation"][0][0]
     expected = np.array([[0.03, 0, 0], [0.05, 0, 0], [0.03, 0.02, 0], [0.03, 0, 0.02]])
     assert len(placed) == 4
