@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -119,12 +119,30 @@ def _theta_max(runs: Mapping[str, Trajectory]) -> float | None:
     return None
 
 
+def _panel_figure(
+    runs: Mapping[str, Trajectory], path: str | os.PathLike, title: str, panel_height: float, ylabel: str,
+    legend_loc: str, draw: Callable[[plt.Axes, list[str]], None],
+) -> Path:
+    """One axes per panel of :func:`_panels`, stacked over a shared time axis; ``draw(ax, keys)`` fills each."""
+    panels = _panels(runs)
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(8, panel_height * len(panels)), squeeze=False)
+    for ax, (name, keys) in zip(axes[:, 0], panels, strict=True):
+        draw(ax, keys)
+        ax.set_ylabel(ylabel)
+        ax.set_title(name, loc="left", fontsize=10)
+        ax.legend(loc=legend_loc, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def plot_outputs(runs: Mapping[str, Trajectory], path: str | os.PathLike, title: str) -> Path:
     """Fig. 9 / 12: output y against the reference r (rad), limits +-theta_max, per panel of PANELS."""
-    panels = _panels(runs)
     theta_max = _theta_max(runs)
-    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 3.2 * len(panels)), squeeze=False)
-    for ax, (name, keys) in zip(axes[:, 0], panels, strict=True):
+
+    def draw(ax: plt.Axes, keys: list[str]) -> None:
         ref = runs[keys[0]]
         ax.plot(ref.t, ref.r, color="black", ls="--", lw=1.2, label="reference r")
         for k in keys:
@@ -132,32 +150,19 @@ def plot_outputs(runs: Mapping[str, Trajectory], path: str | os.PathLike, title:
         if theta_max is not None:
             ax.axhline(theta_max, color="gray", ls=":", lw=1.2, label=f"±θmax = ±{theta_max:g} rad")
             ax.axhline(-theta_max, color="gray", ls=":", lw=1.2)
-        ax.set_ylabel("angle [rad]")
-        ax.set_title(name, loc="left", fontsize=10)
-        ax.legend(loc="lower right", fontsize=8)
-        ax.grid(True, alpha=0.3)
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
-    return _save(fig, path)
+
+    return _panel_figure(runs, path, title, 3.2, "angle [rad]", "lower right", draw)
 
 
 def plot_errors(runs: Mapping[str, Trajectory], path: str | os.PathLike, title: str) -> Path:
     """Fig. 11 / 13: tracking error e = r - y in degrees, per panel of PANELS."""
-    panels = _panels(runs)
-    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 3.0 * len(panels)), squeeze=False)
-    for ax, (name, keys) in zip(axes[:, 0], panels, strict=True):
+
+    def draw(ax: plt.Axes, keys: list[str]) -> None:
         for k in keys:
             ax.plot(runs[k].t, np.degrees(runs[k].e), color=_color(k), lw=1.0, label=f"{_label(k)} error")
         ax.axhline(0.0, color="black", lw=0.6)
-        ax.set_ylabel("error e [deg]")
-        ax.set_title(name, loc="left", fontsize=10)
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(True, alpha=0.3)
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
-    return _save(fig, path)
+
+    return _panel_figure(runs, path, title, 3.0, "error e [deg]", "upper right", draw)
 
 
 def plot_controls(runs: Mapping[str, Trajectory], path: str | os.PathLike, title: str) -> Path:
