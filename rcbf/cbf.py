@@ -13,6 +13,10 @@ import proxsuite
 from rcbf.config import CBFParams
 from rcbf.plant import StateSpace
 
+# The per-step QP status codes live with Trajectory.qp_status, so that metrics and recordings can read
+# them without importing the solver and python-control.
+from rcbf.trajectory import STATUS_FALLBACK, STATUS_INFEASIBLE, STATUS_NONE, STATUS_SOLVED  # noqa: F401
+
 # proxsuite tolerance. Constraint rows are normalised to unit input coefficient, so the primal residual is in
 # volts: eps_abs = 1e-11 puts the returned u within ~1e-11 V of its bounds, far inside the 1e-9 V check below.
 QP_EPS_ABS = 1e-11
@@ -24,10 +28,6 @@ QP_MAX_ITER = 1000
 # projection is used instead and the step is marked STATUS_FALLBACK.
 QP_INPUT_LIMIT = 1e9
 
-STATUS_SOLVED = 0  # proxsuite solved and the answer passed the check
-STATUS_FALLBACK = 1  # proxsuite's answer failed the status or constraint check; closed-form projection applied
-STATUS_INFEASIBLE = 2  # the CBF interval and the input bounds do not intersect; input bounds won
-STATUS_NONE = -1  # no safety filter
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -10,6 +11,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from rcbf.config import (
     CONTROLLERS,
@@ -30,6 +32,9 @@ from rcbf.config import (
     PlantParams,
     Scenario,
 )
+
+if TYPE_CHECKING:
+    from rcbf.recorder import BackgroundRecording
 
 EXIT_USAGE = 2
 PAPER_VARIANTS = ("stated", "simulink-pd")
@@ -296,11 +301,6 @@ def _progress_bar(total: int, desc: str, enabled: bool):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from rcbf.effects import build_effects
-    from rcbf.metrics import compute_metrics
-    from rcbf.runner import n_steps_for, simulate
-    from rcbf.trajectory import write_trace_csv
-
     if args.backend not in ("linear", "mujoco"):
         raise UsageError(f"--backend must be one of linear, mujoco (got {args.backend!r})")
     plant, ctrl, cbf = _params(args)
@@ -314,6 +314,29 @@ def cmd_run(args: argparse.Namespace) -> int:
             check_viewer()
         except (FileNotFoundError, RuntimeError) as ex:
             raise UsageError(f"--spawn: {ex}") from None
+    # A single run logs at the root: /signals, /cbf, /servo (DESIGN.md). The recorder starts before the
+    # imports below, so that it imports Rerun and opens the file while this process imports and simulates.
+    from rcbf.recorder import BackgroundRecording
+
+    with BackgroundRecording(args.rerun, [""]) if args.rerun else contextlib.nullcontext() as recorder:
+        return _run_and_report(args, plant, ctrl, cbf, scenario, recorder)
+
+
+def _run_and_report(
+    args: argparse.Namespace,
+    plant: PlantParams,
+    ctrl: ControllerParams,
+    cbf: CBFParams,
+    scenario: Scenario,
+    recorder: BackgroundRecording | None,
+) -> int:
+    """The body of ``rcbf run`` once its inputs are checked; ``recorder`` (if any) is given the run."""
+    from rcbf.effects import build_effects
+    from rcbf.metrics import compute_metrics
+    from rcbf.recorder import RecordingError
+    from rcbf.runner import n_steps_for, simulate
+    from rcbf.trajectory import write_trace_csv
+
     fx = build_effects(args.effect, args.backend, seed=args.seed, plant=plant, ts=ctrl.ts, cbf=cbf)
     n = n_steps_for(scenario.duration_s, ctrl.ts)
     progress, bar = _progress_bar(n, f"{args.controller} on {args.backend}", enabled=n >= 20000)
@@ -326,17 +349,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     traj.meta["effects"] = fx.describe()
     if args.trace:
         write_trace_csv(traj, args.trace)
-    runs = [("", traj)]  # a single run logs at the root: /signals, /cbf, /servo (DESIGN.md)
-    if args.rerun:
-        from rcbf import recording
-
-        recording.save_recording(args.rerun, runs)
+    runs = [("", traj)]
     metrics = compute_metrics(traj)
     metrics["interrupted"] = interrupted
     if args.json:
         print(json.dumps(jsonable(metrics)))
     else:
         _print_metrics(metrics)
+    if recorder is not None:  # after the metrics: the child writes while they are computed and printed
+        try:
+            recorder.finish(runs)
+        except RecordingError as ex:
+            print(f"rcbf: error: --rerun {args.rerun}: {ex}", file=sys.stderr)
+            return 1
     if args.spawn:  # last: the run's files and metrics are out even if the viewer fails
         from rcbf import recording
 

@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 
-from rcbf.cbf import STATUS_FALLBACK, STATUS_NONE
-from rcbf.trajectory import Trajectory
+from rcbf.trajectory import STATUS_FALLBACK, STATUS_NONE, Trajectory
 
 SETTLE_FRACTION = 0.05  # t_ss: |e| stays within 5 % of the reference peak (paper, after eq. 50)
 

@@ -7,7 +7,7 @@ import os
 import shutil
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -272,8 +272,8 @@ def default_blueprint(prefixes: Sequence[str], eye: rrb.EyeControls3D | None = N
     return rrb.Blueprint(rrb.Horizontal(left, plots, column_shares=[2, 3]), collapse_panels=True)
 
 
-def _check_unique(runs: Sequence[tuple[str, Trajectory]]) -> list[str]:
-    prefixes = [_norm_prefix(p) for p, _ in runs]
+def _check_unique(prefixes: Sequence[str]) -> list[str]:
+    prefixes = [_norm_prefix(p) for p in prefixes]
     if len(set(prefixes)) != len(prefixes):
         raise ValueError(f"run prefixes must be distinct (got {prefixes})")
     return prefixes
@@ -318,21 +318,52 @@ def save_recording(
         If ``path`` is a directory or its folder does not exist or is not writable; raised before any
         recording work, and nothing is left behind.
     """
-    prefixes = _check_unique(runs)
+    with open_recording(path, [prefix for prefix, _ in runs], application_id, model_path, max_3d_frames) as add:
+        for prefix, traj in runs:
+            add(prefix, traj)
+
+
+@contextlib.contextmanager
+def open_recording(
+    path: str | os.PathLike,
+    prefixes: Sequence[str],
+    application_id: str = "rcbf",
+    model_path: str | None = None,
+    max_3d_frames: int = 2000,
+) -> Iterator[Callable[[str, Trajectory], None]]:
+    """Open the .rrd at ``path`` for runs under ``prefixes``; yield ``add(prefix, traj)`` to record each.
+
+    Everything that does not need a run is done on entry: the MJCF is read, the file opened under a
+    temporary name and the blueprint sent. The file is renamed onto ``path`` when the block ends without an
+    error, and removed otherwise. :func:`save_recording` is this for runs already made; ``rcbf run`` opens it
+    in a child process before the run (:mod:`rcbf.recorder`).
+
+    Raises
+    ------
+    ValueError
+        If ``prefixes`` are not distinct.
+    OSError
+        As :func:`save_recording`.
+    """
+    prefixes = _check_unique(prefixes)
     # atomic_path raises OSError before any recording work if the folder cannot take a file.
     with atomic_path(_target(path)) as tmp:
         rec = rr.RecordingStream(application_id)
         try:
             scene = load_scene(model_path)  # read once for every run
             rec.save(tmp, default_blueprint=default_blueprint(prefixes, scene.eye() if scene else None))
-            for prefix, traj in zip(prefixes, (t for _, t in runs), strict=True):
+
+            def add(prefix: str, traj: Trajectory) -> None:
+                if _norm_prefix(prefix) not in prefixes:
+                    raise ValueError(f"prefix {prefix!r} was not opened (opened: {prefixes})")
                 record_trajectory(rec, traj, prefix, model_path, max_3d_frames, scene=scene)
-            rec.flush()
+
+            yield add
         except BaseException:
             with contextlib.suppress(Exception):  # the original error matters more
                 rec.disconnect()
             raise
-        rec.disconnect()
+        rec.disconnect()  # flushes: the file is complete when this returns
 
 
 def viewer_executable() -> str:
@@ -385,7 +416,7 @@ def spawn_viewer(
     max_3d_frames: int = 2000,
 ) -> None:
     """Spawn a Rerun Viewer and stream every run to it, each under its prefix (interactive use only)."""
-    prefixes = _check_unique(runs)
+    prefixes = _check_unique([prefix for prefix, _ in runs])
     viewer = check_viewer()
     rec = rr.RecordingStream(application_id)
     scene = load_scene(model_path)

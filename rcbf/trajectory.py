@@ -9,6 +9,12 @@ import numpy as np
 
 from rcbf.atomic import atomic_path
 
+# Trajectory.qp_status, per control step (set by rcbf.cbf.SafetyFilter).
+STATUS_SOLVED = 0  # proxsuite solved and the answer passed the check
+STATUS_FALLBACK = 1  # proxsuite's answer failed the status or constraint check; closed-form projection applied
+STATUS_INFEASIBLE = 2  # the CBF interval and the input bounds do not intersect; input bounds won
+STATUS_NONE = -1  # no safety filter
+
 # Columns written to the CSV trace, in order. The first six are the command-line contract (DESIGN.md).
 TRACE_COLUMNS = (
     "t",
@@ -54,7 +60,7 @@ class Trajectory:
     u_lower, u_upper : CBF bounds on u in V (-inf/inf without CBF).
     h_upper, h_lower : barrier values theta_max - theta and theta + theta_max (true angle) in rad.
     active_upper, active_lower : whether the filter moved u onto that bound.
-    qp_status : 0 solved and verified, 1 fallback used, -1 no QP.
+    qp_status : STATUS_SOLVED (0), STATUS_FALLBACK (1), STATUS_INFEASIBLE (2) or STATUS_NONE (-1, no QP).
     qp_infeasible : the constraints could not all hold (input bounds won).
     qp_time_s : QP wall time per step in s (0 without CBF).
     meta : run description (controller, backend, reference, amplitude_rad, period_s, ts, theta_max_rad, ...).
