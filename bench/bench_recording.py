@@ -3,14 +3,20 @@
 Every case times a run alone and a run followed by ``save_recording`` to a temporary .rrd (headless), the two
 interleaved in every repeat so that background load affects both alike; medians are kept. The recording's
 time is split into a fixed part and a part per control step by a least-squares line through the linear-backend
-cases (their recordings differ only in length). With ``--cli``, the same comparison is made end to end on
-``rcbf run`` in a fresh process, which also pays for importing the Rerun SDK.
+cases (their recordings differ only in length).
+
+With ``--cli``, the same comparison is made end to end on ``rcbf run`` in a fresh process. There the recording
+also pays for importing the Rerun SDK, but ``rcbf run --rerun`` does that, reads the MJCF and opens the file in
+a child process while the run imports python-control and simulates (rcbf.recorder): on a machine with a free
+core, most of it does not add to the wall time. The CPU time of the process and its children is reported
+beside the wall time, since the work is moved, not removed.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -46,17 +52,24 @@ def _time_case(backend: str, duration: float, repeats: int, max_frames: int, tmp
     return {"backend": backend, "duration": duration, "steps": steps, "sim": sim, "rec": rec, "size": size}
 
 
-def _time_cli(backend: str, repeats: int, tmp: Path) -> tuple[float, float]:
-    """Median wall time of ``rcbf run`` (20 s rc-cbf with the disturbance) without and with ``--rerun``."""
+def _time_cli(backend: str, repeats: int, tmp: Path) -> dict[str, tuple[float, float]]:
+    """Medians of ``rcbf run`` (20 s rc-cbf with the disturbance) without and with ``--rerun``: (wall, CPU) in s.
+
+    CPU time is user + system of the process and every descendant it waited for (the recorder child).
+    """
     base = [sys.executable, "-m", "rcbf", "run", "--controller", "rc-cbf", "--disturbance", "paper",
             "--backend", backend, "--json"]
-    plain, rec = [], []
+    samples: dict[str, list[tuple[float, float]]] = {"plain": [], "rerun": []}
     for i in range(repeats):
-        for cmd, out in ((base, plain), (base + ["--rerun", str(tmp / f"cli{i}.rrd")], rec)):
+        for key, cmd in (("plain", base), ("rerun", base + ["--rerun", str(tmp / f"cli{i}.rrd")])):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "PYTHONWARNINGS": "ignore"})
-            out.append(time.perf_counter() - t0)
-    return statistics.median(plain), statistics.median(rec)
+            wall = time.perf_counter() - t0
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            samples[key].append((wall, cpu))
+    return {key: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v)) for key, v in samples.items()}
 
 
 def _verdict(overhead: float) -> str:
@@ -104,11 +117,13 @@ def main(argv: list[str] | None = None) -> int:
         f"\nrecording = {fixed * 1e3:.1f} ms fixed + {slope * 1e6:.2f} µs per step; the linear run costs"
         f" {sim_slope * 1e6:.1f} µs per step, so the overhead tends to {slope / sim_slope * 100:.1f} % on long runs"
     )
-    for backend, (plain, rec) in cli.items():
+    for backend, times in cli.items():
+        (plain, plain_cpu), (rec, rec_cpu) = times["plain"], times["rerun"]
         overhead = rec / plain - 1.0
         print(
             f"rcbf run --backend {backend} (fresh process): {plain:.2f} s alone, {rec:.2f} s with --rerun:"
-            f" {overhead * 100:+.1f} % ({_verdict(overhead)})"
+            f" {overhead * 100:+.1f} % wall time ({_verdict(overhead)}); CPU time {plain_cpu:.2f} s ->"
+            f" {rec_cpu:.2f} s ({(rec_cpu / plain_cpu - 1.0) * 100:+.0f} %)"
         )
     return 0
 

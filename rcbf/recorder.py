@@ -131,4 +131,8 @@ class _Cancelled(Exception):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    sys.stderr.flush()
+    # The file is complete and renamed (or removed): skip the interpreter's tear-down, which unloads Rerun,
+    # pyarrow and MuJoCo and would keep the parent waiting for 50-100 ms more.
+    os._exit(status)
