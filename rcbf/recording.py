@@ -36,7 +36,7 @@ SERIES: tuple[tuple[str, str, str, str], ...] = (
     ("/cbf/u_upper", "u_upper", "CBF upper bound on u", "V"),
     ("/cbf/active_upper", "active_upper", "upper bound active", "0/1"),
     ("/cbf/active_lower", "active_lower", "lower bound active", "0/1"),
-    ("/cbf/qp_status", "qp_status", "QP status (0 ok, 1 fallback, -1 none)", ""),
+    ("/cbf/qp_status", "qp_status", "QP status (0 ok, 1 fallback, 2 infeasible, -1 none)", ""),
     ("/cbf/qp_infeasible", "qp_infeasible", "QP infeasible", "0/1"),
     ("/cbf/qp_time_s", "qp_time_s", "QP solve time", "s"),
 )
