@@ -68,6 +68,15 @@ def test_child_error_is_one_line_and_leaves_nothing(tmp_path: Path, run) -> None
     assert list(tmp_path.iterdir()) == []
 
 
+def test_child_that_failed_before_reading_its_input_still_reports(tmp_path: Path, run) -> None:
+    # The child cannot open its temporary file and exits before reading stdin: sending the run to a closed
+    # pipe must not hide its error.
+    bg = BackgroundRecording(tmp_path / "gone" / "run.rrd", [""])
+    with pytest.raises(RecordingError, match=r"^FileNotFoundError: .*gone"):
+        bg.finish([("", run)])
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_parent_killed_the_child_removes_its_temporary(tmp_path: Path) -> None:
     # The parent dies (SIGKILL: no clean-up of its own) before sending a run; the child then reads an empty
