@@ -314,8 +314,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             check_viewer()
         except (FileNotFoundError, RuntimeError) as ex:
             raise UsageError(f"--spawn: {ex}") from None
-    # A single run logs at the root: /signals, /cbf, /servo (DESIGN.md). The recorder starts before the
-    # imports below, so that it imports Rerun and opens the file while this process imports and simulates.
+    # A single run logs at the root: /signals, /cbf, /servo (DESIGN.md). The recorder starts before
+    # _run_and_report imports python-control, so that it imports Rerun and opens the file meanwhile.
     from rcbf.recorder import BackgroundRecording
 
     with BackgroundRecording(args.rerun, [""]) if args.rerun else contextlib.nullcontext() as recorder:
