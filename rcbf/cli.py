@@ -356,7 +356,7 @@ def _run_and_report(
         print(json.dumps(jsonable(metrics)))
     else:
         _print_metrics(metrics)
-    if recorder is not None:  # after the metrics: the child writes while they are computed and printed
+    if recorder is not None:  # after the metrics, which are out even if the recording fails
         try:
             recorder.finish(runs)
         except RecordingError as ex:
