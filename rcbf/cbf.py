@@ -12,10 +12,7 @@ import proxsuite
 
 from rcbf.config import CBFParams
 from rcbf.plant import StateSpace
-
-# The per-step QP status codes live with Trajectory.qp_status, so that metrics and recordings can read
-# them without importing the solver and python-control.
-from rcbf.trajectory import STATUS_FALLBACK, STATUS_INFEASIBLE, STATUS_NONE, STATUS_SOLVED  # noqa: F401
+from rcbf.trajectory import STATUS_FALLBACK, STATUS_INFEASIBLE, STATUS_SOLVED  # the codes of Trajectory.qp_status
 
 # proxsuite tolerance. Constraint rows are normalised to unit input coefficient, so the primal residual is in
 # volts: eps_abs = 1e-11 puts the returned u within ~1e-11 V of its bounds, far inside the 1e-9 V check below.
@@ -27,7 +24,6 @@ QP_MAX_ITER = 1000
 # Inputs beyond this magnitude (a diverging loop) skip proxsuite, which can stall on them; the closed-form
 # projection is used instead and the step is marked STATUS_FALLBACK.
 QP_INPUT_LIMIT = 1e9
-
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,9 @@ from collections.abc import Callable
 import numpy as np
 
 from rcbf.backends.base import Backend, Measurement
-from rcbf.cbf import STATUS_INFEASIBLE, STATUS_NONE, SafetyFilter
+from rcbf.cbf import SafetyFilter
 from rcbf.controllers import Nominal
-from rcbf.trajectory import Trajectory
+from rcbf.trajectory import STATUS_INFEASIBLE, STATUS_NONE, Trajectory
 
 
 class Sensor:

@@ -61,7 +61,6 @@ class BackgroundRecording:
             stderr=subprocess.PIPE,
             **_OWN_SESSION,
         )
-        self._status: int | None = None
 
     def finish(self, runs: Sequence[tuple[str, Trajectory]]) -> None:
         """Send ``runs`` as (prefix, Trajectory) pairs and wait until the file is complete at its path.
@@ -73,24 +72,24 @@ class BackgroundRecording:
         RecordingError
             With the child's one-line error; nothing is left at the path.
         """
-        err = self._close(pickle.dumps(list(runs), protocol=pickle.HIGHEST_PROTOCOL))
-        if self._status != 0:
+        status, err = self._close(pickle.dumps(list(runs), protocol=pickle.HIGHEST_PROTOCOL))
+        if status != 0:
             lines = err.decode(errors="replace").strip().splitlines()
-            raise RecordingError(lines[-1] if lines else f"the recorder stopped with exit status {self._status}")
+            raise RecordingError(lines[-1] if lines else f"the recorder stopped with exit status {status}")
         if err:
             sys.stderr.write(err.decode(errors="replace"))
 
-    def cancel(self) -> None:
-        """Tell the child that no run is coming; it removes its temporary file and exits."""
-        self._close(b"")
+    def cancel(self) -> int:
+        """Tell the child that no run is coming; it removes its temporary file and exits. Returns its status."""
+        return self._close(b"")[0]
 
-    def _close(self, payload: bytes) -> bytes:
+    def _close(self, payload: bytes) -> tuple[int, bytes]:
+        """Send ``payload`` (empty: cancel), wait for the child; its (exit status, stderr)."""
         if self._proc is None:
             raise RuntimeError("this recording was already finished or cancelled")
         proc, self._proc = self._proc, None
         _, err = proc.communicate(payload)  # a child that already failed has closed its stdin: ignored here
-        self._status = proc.returncode
-        return err
+        return proc.returncode, err
 
     def __enter__(self) -> BackgroundRecording:
         return self
@@ -121,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _Cancelled:
         return EXIT_CANCELLED
     except Exception as ex:  # one line for the parent to print
-        print(f"{type(ex).__name__}: {str(ex).splitlines()[0] if str(ex) else ''}", file=sys.stderr)
+        print(f"{type(ex).__name__}: {(str(ex).splitlines() or [''])[0]}", file=sys.stderr)
         return 1
     return 0
 

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from rcbf.cbf import STATUS_SOLVED, project
+from rcbf.cbf import project
 from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
 from rcbf.plant import continuous_model, discretize_zoh
 from rcbf.runner import simulate
+from rcbf.trajectory import STATUS_SOLVED
 
 
 def _freq_response_P(w_ts: float) -> complex:

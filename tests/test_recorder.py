@@ -48,8 +48,7 @@ def test_child_writes_what_save_recording_writes(tmp_path: Path, run) -> None:
 
 def test_cancel_leaves_nothing(tmp_path: Path) -> None:
     bg = BackgroundRecording(tmp_path / "never.rrd", [""])
-    bg.cancel()
-    assert bg._status == EXIT_CANCELLED
+    assert bg.cancel() == EXIT_CANCELLED
     assert list(tmp_path.iterdir()) == []
 
 
