@@ -182,15 +182,20 @@ def record_trajectory(
     ValueError
         If the model has no hinge joint ``load_shaft`` or ``max_3d_frames`` < 1.
     """
-    prefix = _norm_prefix(prefix)
+    _record_run(rec, traj, prefix, scene if scene is not None else load_scene(model_path), max_3d_frames)
+
+
+def _record_run(
+    rec: rr.RecordingStream, traj: Trajectory, prefix: str, scene: ServoScene | None, max_3d_frames: int
+) -> None:
+    """:func:`record_trajectory` once the model is read; ``scene`` None draws no servo (no second attempt)."""
     if max_3d_frames < 1:
         raise ValueError(f"max_3d_frames must be >= 1 (got {max_3d_frames})")
+    prefix = _norm_prefix(prefix)
     _log_series(rec, traj, prefix, _label(prefix, traj))
     if traj.meta:
         text = "\n".join(f"- **{k}**: {v}" for k, v in traj.meta.items())
         rec.log(f"{prefix}/run_info", rr.TextDocument(text, media_type="text/markdown"), static=True)
-    if scene is None:
-        scene = load_scene(model_path)
     if scene is not None:
         scene.record(rec, traj, prefix, max_3d_frames)
 
@@ -356,7 +361,7 @@ def open_recording(
             def add(prefix: str, traj: Trajectory) -> None:
                 if _norm_prefix(prefix) not in prefixes:
                     raise ValueError(f"prefix {prefix!r} was not opened (opened: {prefixes})")
-                record_trajectory(rec, traj, prefix, model_path, max_3d_frames, scene=scene)
+                _record_run(rec, traj, prefix, scene, max_3d_frames)
 
             yield add
         except BaseException:
@@ -423,7 +428,7 @@ def spawn_viewer(
     blueprint = default_blueprint(prefixes, scene.eye() if scene else None)
     rr.spawn(executable_path=viewer, recording=rec, default_blueprint=blueprint)
     for prefix, (_, traj) in zip(prefixes, runs, strict=True):
-        record_trajectory(rec, traj, prefix, model_path, max_3d_frames, scene=scene)
+        _record_run(rec, traj, prefix, scene, max_3d_frames)
     rec.flush()
 
 

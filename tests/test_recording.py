@@ -257,7 +257,7 @@ def test_unwritable_path_raises_and_leaves_nothing(
     if kind == "is_directory":
         target.mkdir()
     calls = []
-    monkeypatch.setattr(recording, "record_trajectory", lambda *a, **k: calls.append(a))
+    monkeypatch.setattr(recording, "_record_run", lambda *a, **k: calls.append(a))
     before = sorted(tmp_path.rglob("*"))
     with pytest.raises(OSError):
         save_recording(str(target), [("/a", synthetic(n=10))], model_path=model_path)
@@ -272,14 +272,14 @@ def test_unwritable_path_raises_and_leaves_nothing(
 def test_no_partial_file_at_target_during_write(tmp_path: Path, model_path: str, monkeypatch) -> None:
     target = tmp_path / "run.rrd"
     seen: list[tuple[bool, list[str]]] = []
-    real = recording.record_trajectory
+    real = recording._record_run  # what save_recording calls for each run
 
     def spy(rec, traj, prefix, *a, **k):
         real(rec, traj, prefix, *a, **k)
         rec.flush()
         seen.append((target.exists(), sorted(p.name for p in tmp_path.iterdir())))
 
-    monkeypatch.setattr(recording, "record_trajectory", spy)
+    monkeypatch.setattr(recording, "_record_run", spy)
     save_recording(target, [("/a", synthetic(n=50)), ("/b", synthetic(n=50))], model_path=model_path)
     assert len(seen) == 2
     for exists, names in seen:
@@ -294,7 +294,7 @@ def test_failure_midway_leaves_nothing(tmp_path: Path, model_path: str, monkeypa
     def boom(*a, **k):
         raise RuntimeError("simulated failure")
 
-    monkeypatch.setattr(recording, "record_trajectory", boom)
+    monkeypatch.setattr(recording, "_record_run", boom)
     with pytest.raises(RuntimeError):
         save_recording(target, [("/a", synthetic(n=10))], model_path=model_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mini_servo.xml"]
