@@ -1,18 +1,19 @@
 """Property test: how far sampled-data effects and an unmodeled input disturbance push the CBF's plant out.
 
-Claims (stated in README "Safety of the sampled-data filter"):
-1. With no disturbance and lambda Ts <= 0.5, the linear plant never leaves |theta| <= theta_max at the
-   samples: the continuous-time exponential-CBF condition enforced at the sample instants is enough when the
-   barrier dynamics (poles at -lambda) are slow against the 5 ms hold.
-2. With an input disturbance of peak D volts, the continuous-time barrier dynamics
-   h'' + 2 lambda h' + lambda^2 h >= -(K/tau) D settle no lower than h = -K D / (tau lambda^2); adding one hold
-   of travel at the largest speed, the violation is at most K D / (tau lambda^2) + max|omega| Ts.
+The claim (stated in README "Safety of the sampled-data filter"): with an input disturbance of peak D volts
+(D = 0 included), the continuous-time barrier dynamics h'' + 2 lambda h' + lambda^2 h >= -(K/tau) D settle no
+lower than h = -K D / (tau lambda^2); adding one hold of travel at the largest speed, the violation is at most
+K D / (tau lambda^2) + max|omega| Ts.
+
+A stronger claim stood here until 2026-12-12: with no disturbance and lambda Ts <= 0.5, no violation at all.
+Hypothesis falsified it (the example below: 39 urad at lambda = 6 on a trapezoid beyond theta_max);
+bench/sampled_data_grid.py maps where it fails. The held input, not the barrier, lets the shaft past the limit.
 """
 
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
@@ -41,15 +42,20 @@ common = dict(
 )
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lam=st.floats(5.0, 100.0), **common)
-def test_no_disturbance_slow_barrier_stays_inside(controller, reference, amplitude, period, lam):
-    violation, _ = _violation(controller, reference, amplitude, period, lam, 0.0)
-    assert violation <= 1e-9
+# The counterexample hypothesis found to "no violation without a disturbance when lambda Ts <= 0.5".
+FALSIFIED = dict(controller="rc-cbf", reference="trapezoid", amplitude=1.25, period=4.0, lam=6.0)
+
+
+def test_slow_barrier_without_disturbance_can_leave_the_safe_set():
+    # Documents why the stronger claim was withdrawn; if a change to the filter closes this gap, the README's
+    # section on the sampled-data filter should say so.
+    violation, _ = _violation(**FALSIFIED, D=0.0)
+    assert violation > 1e-9
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(lam=st.floats(5.0, 300.0), D=st.floats(0.0, 2.0), **common)
+@example(**FALSIFIED, D=0.0)
 def test_violation_within_disturbance_and_hold_bound(controller, reference, amplitude, period, lam, D):
     violation, omega_max = _violation(controller, reference, amplitude, period, lam, D)
     p = PlantParams()
