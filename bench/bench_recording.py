@@ -7,7 +7,7 @@ cases (their recordings differ only in length).
 
 With ``--cli``, the same comparison is made end to end on ``rcbf run`` in a fresh process. There the recording
 also pays for importing the Rerun SDK, but ``rcbf run --rerun`` does that, reads the MJCF and opens the file in
-a child process while the run imports python-control and simulates (rcbf.recorder): on a machine with a free
+a child process while the run imports python-control and simulates (rcbf.cli.recorder): on a machine with a free
 core, most of it does not add to the wall time. The CPU time of the process and its children is reported
 beside the wall time, since the work is moved, not removed.
 """
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rcbf.config import Scenario
-from rcbf.recording import save_recording
+from rcbf.core.config import Scenario
 from rcbf.runner import simulate
+from rcbf.views.recording import save_recording
 
 TARGET_OVERHEAD = 0.20  # recording may add at most 20 % to the run
 CASES = (("linear", 20.0), ("linear", 100.0), ("linear", 400.0), ("mujoco", 20.0))

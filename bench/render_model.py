@@ -18,8 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import mujoco  # noqa: E402
 
-from rcbf.config import PAPER_THETA_MAX  # noqa: E402
-from rcbf.parameters import MODEL_PATH  # noqa: E402
+from rcbf.backends.mujoco.srv02 import MODEL_PATH  # noqa: E402
+from rcbf.core.config import PAPER_THETA_MAX  # noqa: E402
 
 
 def render(theta: float, width: int = 640, height: int = 480):

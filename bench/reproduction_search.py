@@ -36,7 +36,7 @@ SIM-VARIANT ("how the paper probably simulated it"; each changes the simulation,
                  i.e. L designed from the unfiltered Ps of eq. 32 as the paper prints it (design/plant mismatch).
 METRIC-VARIANT (the definitions of eq. 49, max |e| and eq. 50 with the 5 % t_ss rule are never changed; only
   WHICH samples they are computed on):
-  samples        the control samples t = k Ts from t = 0 (rcbf.metrics.compute_metrics, the repo's convention).
+  samples        the control samples t = k Ts from t = 0 (rcbf.core.metrics.compute_metrics, the repo's convention).
   from<t0>       the same definitions on the samples with t >= t0, t0 in 0.05, 0.1, 0.25, 0.5 s: the paper may
                  have started its metrics after the initial step of a reference that starts at -A.
   continuous     the same definitions on the continuous-time output between samples (exact ZOH intersample
@@ -66,18 +66,18 @@ from pathlib import Path
 import numpy as np
 
 from rcbf.backends.linear import LinearBackend
-from rcbf.cbf import SafetyFilter
-from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
-from rcbf.controllers import Nominal
-from rcbf.design import design_rc
-from rcbf.loop import run
-from rcbf.metrics import compute_metrics, overshoot_pct, rms_ess, settling_index
-from rcbf.plant import continuous_model
-from rcbf.references import paper_disturbance, smooth_square, trapezoid, triangle
+from rcbf.core.cbf import SafetyFilter
+from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.core.controllers import Nominal
+from rcbf.core.design import design_rc
+from rcbf.core.loop import run
+from rcbf.core.metrics import compute_metrics, overshoot_pct, rms_ess, settling_index
+from rcbf.core.plant import continuous_model
+from rcbf.core.references import paper_disturbance, smooth_square, trapezoid, triangle
 from rcbf.runner import simulate
 
 HERE = Path(__file__).resolve().parent
-TABLES = Path("/work/shared/paper/tables.json")
+TABLES = Path(__file__).resolve().parents[1] / "rcbf" / "paper" / "paper_tables.json"
 A = 1.134
 T = 2.0
 TS = 0.005
@@ -153,7 +153,7 @@ def simulate_run(ref_fn, controller: str, disturbance: str, duration: float, sim
 
 
 def _metrics(e: np.ndarray, y: np.ndarray, r: np.ndarray) -> dict[str, float]:
-    """max |e|, eq. 50 with the 5 % rule and eq. 49, via rcbf.metrics' own functions."""
+    """max |e|, eq. 50 with the 5 % rule and eq. 49, via rcbf.core.metrics' own functions."""
     k_ss = settling_index(e, float(np.max(np.abs(r))))
     return {
         "max_error_deg": math.degrees(float(np.max(np.abs(e)))),

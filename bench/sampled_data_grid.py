@@ -14,7 +14,7 @@ from collections import Counter
 
 import numpy as np
 
-from rcbf.config import CBFParams, ControllerParams, Scenario
+from rcbf.core.config import CBFParams, ControllerParams, Scenario
 from rcbf.runner import simulate
 
 THETA_MAX = 1.14  # the default CBFParams().theta_max_rad, as in the property test

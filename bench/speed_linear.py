@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from rcbf.config import Scenario
+from rcbf.core.config import Scenario
 from rcbf.runner import simulate
 
 

@@ -14,8 +14,8 @@ import time
 
 import mujoco
 
-from rcbf.backends.mujoco import MujocoBackend, MujocoConfig
-from rcbf.config import Scenario
+from rcbf.backends.mujoco.backend import MujocoBackend, MujocoConfig
+from rcbf.core.config import Scenario
 from rcbf.runner import simulate
 
 

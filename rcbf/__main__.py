@@ -2,6 +2,6 @@
 
 import sys
 
-from rcbf.cli import main
+from rcbf.cli.main import main
 
 sys.exit(main())

@@ -8,14 +8,14 @@ import numpy as np
 
 from rcbf.backends.base import Backend
 from rcbf.backends.linear import LinearBackend
-from rcbf.cbf import SafetyFilter
-from rcbf.config import CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
-from rcbf.controllers import Nominal
-from rcbf.design import design_rc
-from rcbf.loop import Actuator, ProgressFn, Sensor, run
-from rcbf.plant import continuous_model
-from rcbf.references import make_disturbance, make_reference
-from rcbf.trajectory import Trajectory
+from rcbf.core.cbf import SafetyFilter
+from rcbf.core.config import CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
+from rcbf.core.controllers import Nominal
+from rcbf.core.design import design_rc
+from rcbf.core.loop import Actuator, ProgressFn, Sensor, run
+from rcbf.core.plant import continuous_model
+from rcbf.core.references import make_disturbance, make_reference
+from rcbf.core.trajectory import Trajectory
 
 BACKENDS = ("linear", "mujoco")
 
@@ -25,7 +25,7 @@ def make_backend(name: str, plant: PlantParams, ts: float, **mujoco_kwargs) -> B
     if name == "linear":
         return LinearBackend(plant, ts)
     if name == "mujoco":
-        from rcbf.backends.mujoco import MujocoBackend, MujocoConfig
+        from rcbf.backends.mujoco.backend import MujocoBackend, MujocoConfig
 
         return MujocoBackend(MujocoConfig(ts=ts, **mujoco_kwargs))
     raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)} (got {name!r})")
@@ -63,7 +63,7 @@ def simulate(
     controller, cbf : PD/RC and CBF parameters (paper values by default).
     backend : ``linear``, ``mujoco`` or a ready Backend instance.
     design_plant : the model the controllers are designed on, if it differs from ``plant`` (model mismatch).
-    nominal_hook, wrap_filter, design_P : remedy hooks (see :mod:`rcbf.remedies`); ``design_P`` replaces the
+    nominal_hook, wrap_filter, design_P : remedy hooks (see :mod:`rcbf.robustness.remedies`); ``design_P`` replaces the
         discrete plant the RC is designed on.
     """
     plant = plant or PlantParams()

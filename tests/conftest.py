@@ -2,8 +2,8 @@
 
 import pytest
 
-from rcbf.config import ControllerParams, PlantParams
-from rcbf.design import design_rc
+from rcbf.core.config import ControllerParams, PlantParams
+from rcbf.core.design import design_rc
 
 
 @pytest.fixture(scope="session")

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from rcbf.cli import main
-from rcbf.trajectory import read_trace_csv
+from rcbf.cli.main import main
+from rcbf.core.trajectory import read_trace_csv
 
 CONTRACT = ["--controller", "rc-cbf", "--backend", "linear", "--reference", "cosine", "--amplitude", "1.134",
             "--period", "2", "--disturbance", "paper", "--duration", "2", "--lambda", "65", "--theta-max", "1.14"]
@@ -96,7 +96,7 @@ def test_paper_json_shape(tmp_path, capsys):
 
 
 def test_run_rerun_records_at_the_root_and_reads_back(tmp_path, capsys):
-    from rcbf.recording import read_back
+    from rcbf.views.recording import read_back
 
     rrd = tmp_path / "run.rrd"
     trace = tmp_path / "t.csv"
@@ -145,12 +145,12 @@ def test_interrupted_run_keeps_what_was_computed(tmp_path, capsys, monkeypatch):
 @pytest.mark.parametrize("command", ["figures", "recordings"])
 @pytest.mark.parametrize("where", ["missing-parent", "is-a-file", "cannot-create"])
 def test_output_folder_refused_before_any_work(tmp_path, capsys, monkeypatch, command, where):
-    import rcbf.figures_cli
+    import rcbf.cli.figures
 
     def no_work(*a, **k):
         raise AssertionError("simulated before the output folder was checked")
 
-    monkeypatch.setattr(rcbf.figures_cli, "_runs", no_work)
+    monkeypatch.setattr(rcbf.cli.figures, "_runs", no_work)
     (tmp_path / "afile").write_text("x")
     out = {"missing-parent": tmp_path / "no" / "figs", "is-a-file": tmp_path / "afile",
            "cannot-create": "/proc/rcbf-test"}[where]  # /proc takes no new folder, even for root
@@ -162,7 +162,7 @@ def test_output_folder_refused_before_any_work(tmp_path, capsys, monkeypatch, co
 
 
 def test_output_folder_check_creates_nothing(tmp_path, monkeypatch):
-    from rcbf.cli import check_output_folder
+    from rcbf.cli.main import check_output_folder
 
     check_output_folder("--out", str(tmp_path / "new"))  # creatable: probed, then removed
     check_output_folder("--out", str(tmp_path))  # existing and writable
@@ -187,7 +187,7 @@ def test_viewer_found_beside_python_without_path(tmp_path, monkeypatch):
     # `.venv/bin/rcbf --spawn` run without activating the venv: rerun-sdk's viewer is beside the venv's python.
     from pathlib import Path
 
-    from rcbf.recording import viewer_executable
+    from rcbf.views.recording import viewer_executable
 
     monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: nothing on PATH
     found = Path(viewer_executable())
@@ -198,7 +198,7 @@ def test_viewer_found_beside_python_without_path(tmp_path, monkeypatch):
 
 
 def test_spawn_failure_after_the_run_keeps_outputs(tmp_path, capsys, monkeypatch):
-    from rcbf import recording
+    from rcbf.views import recording
 
     def viewer_gone(runs):
         raise RuntimeError("gRPC has been unable to connect for 6s\nmore detail")

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from rcbf.cbf import project
-from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
-from rcbf.plant import continuous_model, discretize_zoh
+from rcbf.core.cbf import project
+from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.core.plant import continuous_model, discretize_zoh
+from rcbf.core.trajectory import STATUS_SOLVED
 from rcbf.runner import simulate
-from rcbf.trajectory import STATUS_SOLVED
 
 
 def _freq_response_P(w_ts: float) -> complex:

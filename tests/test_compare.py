@@ -2,9 +2,9 @@
 
 import pytest
 
-from rcbf.cli import main
-from rcbf.compare import TARGET_RAD, compare_backends
-from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.cli.main import main
+from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.paper.compare import TARGET_RAD, compare_backends
 
 
 def test_mujoco_and_linear_closed_loops_agree_for_every_controller():

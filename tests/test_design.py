@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from rcbf.config import ConfigError, ControllerParams, PlantParams
-from rcbf.design import (
+from rcbf.core.config import ConfigError, ControllerParams, PlantParams
+from rcbf.core.design import (
     design_rc,
     pd_controller,
     q_bandwidth_hz,
@@ -15,7 +15,7 @@ from rcbf.design import (
     validate_q,
     validate_symmetric,
 )
-from rcbf.plant import continuous_model, discretize_zoh, plant_tf_discrete
+from rcbf.core.plant import continuous_model, discretize_zoh, plant_tf_discrete
 
 
 def test_zoh_matches_eq30():

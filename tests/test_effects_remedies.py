@@ -6,11 +6,11 @@ import control as ct
 import numpy as np
 import pytest
 
-from rcbf.cases import run_case
-from rcbf.config import CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
-from rcbf.design import design_rc, q_response
-from rcbf.effects import EFFECTS, build_effects, parse_effect
-from rcbf.prediction import rc_margin
+from rcbf.core.config import CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
+from rcbf.core.design import design_rc, q_response
+from rcbf.robustness.cases import run_case
+from rcbf.robustness.effects import EFFECTS, build_effects, parse_effect
+from rcbf.robustness.prediction import rc_margin
 from rcbf.runner import simulate
 
 PLANT, CTRL = PlantParams(), ControllerParams()
@@ -70,8 +70,8 @@ def test_noise_is_seeded_and_gaussian():
 def test_velocity_diff_is_backward_difference():
     traj = _run({"velocity": "diff", "encoder_cpr": 4096})
     # The CBF bounds use the estimate: rebuild them from the quantised y and its backward difference.
-    from rcbf.cbf import SafetyFilter
-    from rcbf.plant import continuous_model
+    from rcbf.core.cbf import SafetyFilter
+    from rcbf.core.plant import continuous_model
 
     f = SafetyFilter(continuous_model(PLANT), CBFParams())
     w = np.concatenate([[0.0], np.diff(traj.y) / CTRL.ts])
@@ -126,8 +126,8 @@ def test_rc_margin_nominal_and_pure_delay_against_transfer_functions():
 
 def test_delay_aware_rc_design_cancels_the_delayed_plant():
     # Designing L on P z^-d makes L Ps~ = 1 for the delayed loop: the RC norm is 0 again (closed form).
-    from rcbf.design import rc_stability_norm
-    from rcbf.remedies import delayed_design_plant
+    from rcbf.core.design import rc_stability_norm
+    from rcbf.robustness.remedies import delayed_design_plant
 
     d = 2
     Pd = delayed_design_plant(PLANT, CTRL.ts, d)

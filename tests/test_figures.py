@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rcbf import figures
-from rcbf.design import q_bandwidth_hz, q_response
-from rcbf.trajectory import Trajectory
+from rcbf.core.design import q_bandwidth_hz, q_response
+from rcbf.core.trajectory import Trajectory
+from rcbf.views import figures
 
 TS = 0.005
 THETA_MAX = 1.14

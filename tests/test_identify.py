@@ -7,9 +7,9 @@ import pytest
 import scipy.linalg
 
 from rcbf.backends.base import Measurement
-from rcbf.backends.mujoco import MujocoBackend
-from rcbf.config import PAPER_K, PAPER_TAU
-from rcbf.identify import identify, plot_bode
+from rcbf.backends.mujoco.backend import MujocoBackend
+from rcbf.core.config import PAPER_K, PAPER_TAU
+from rcbf.paper.identify import identify, plot_bode
 
 
 class ExactPlant:

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from rcbf.backends.mujoco import EFFECT_NEUTRAL, MESH_JOINT, MujocoBackend, MujocoConfig
-from rcbf.config import PAPER_K, PAPER_TAU, PAPER_TS, ConfigError
+from rcbf.backends.mujoco.backend import EFFECT_NEUTRAL, MESH_JOINT, MujocoBackend, MujocoConfig
+from rcbf.core.config import PAPER_K, PAPER_TAU, PAPER_TS, ConfigError
 
 
 def exact_zoh(u: np.ndarray, K: float = PAPER_K, tau: float = PAPER_TAU, ts: float = PAPER_TS) -> np.ndarray:
@@ -62,7 +62,7 @@ def test_neutral_effects_are_bit_for_bit_identical() -> None:
 
 
 def test_load_effect_changes_the_inertia() -> None:
-    from rcbf import parameters as P
+    from rcbf.backends.mujoco import srv02 as P
 
     b = MujocoBackend(MujocoConfig(effects={"load": "bar"}))
     mujoco.mj_forward(b.model, b.data)

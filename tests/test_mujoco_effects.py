@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from rcbf.backends.mujoco import MESH_JOINT, MujocoBackend, MujocoConfig
-from rcbf.parameters import derive_params
+from rcbf.backends.mujoco.backend import MESH_JOINT, MujocoBackend, MujocoConfig
+from rcbf.backends.mujoco.srv02 import derive_params
 
 
 def _mesh_angle(be: MujocoBackend) -> float:

@@ -7,7 +7,8 @@ import math
 import mujoco
 import pytest
 
-from rcbf import parameters as P
+from rcbf.backends.mujoco import mjcf
+from rcbf.backends.mujoco import srv02 as P
 
 # The manual's rounded table values (DESIGN.md): K ~ 1.53, tau ~ 0.0254, so compare to their last digit.
 ROUNDED = 0.5e-2
@@ -52,7 +53,7 @@ def test_paper_retune_stays_inside_datasheet_tolerances() -> None:
 
 
 def test_committed_xml_matches_the_derivation() -> None:
-    assert P.check_model(P.MODEL_PATH) == []
+    assert mjcf.check_model(P.MODEL_PATH) == []
 
 
 def test_check_model_reports_a_drifted_value(tmp_path) -> None:
@@ -60,7 +61,7 @@ def test_check_model_reports_a_drifted_value(tmp_path) -> None:
     damping = repr(P.derive_params().damping)
     drifted = tmp_path / "srv02.xml"
     drifted.write_text(text.replace(f'damping="{damping}"', 'damping="0.015"'))
-    problems = P.check_model(drifted)
+    problems = mjcf.check_model(drifted)
     assert len(problems) == 1 and "damping" in problems[0]
 
 

@@ -1,4 +1,4 @@
-"""The recording child process of ``rcbf run --rerun`` (rcbf.recorder): same file, no partial file, one-line errors."""
+"""The recording child of ``rcbf run --rerun`` (rcbf.cli.recorder): same file, no partial file, one-line errors."""
 
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from rcbf.config import Scenario
-from rcbf.recorder import EXIT_CANCELLED, BackgroundRecording, RecordingError
-from rcbf.recording import read_back_series, save_recording
+from rcbf.cli.recorder import EXIT_CANCELLED, BackgroundRecording, RecordingError
+from rcbf.core.config import Scenario
+from rcbf.core.trajectory import read_trace_csv
 from rcbf.runner import simulate
-from rcbf.trajectory import read_trace_csv
+from rcbf.views.recording import read_back_series, save_recording
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_parent_killed_the_child_removes_its_temporary(tmp_path: Path) -> None:
     # stdin and must remove the temporary file it opened.
     script = textwrap.dedent(f"""
         import os, signal, sys, time
-        from rcbf.recorder import BackgroundRecording
+        from rcbf.cli.recorder import BackgroundRecording
         bg = BackgroundRecording({str(tmp_path / "orphan.rrd")!r}, [""])
         print(bg._proc.pid, flush=True)
         folder = {str(tmp_path)!r}
@@ -116,7 +116,7 @@ def test_ctrl_c_keeps_the_partial_run_in_the_recording(tmp_path: Path) -> None:
     script = textwrap.dedent(f"""
         import os, signal, sys
         from rcbf.backends.linear import LinearBackend
-        from rcbf.cli import main
+        from rcbf.cli.main import main
         original, calls = LinearBackend.step, [0]
         def step(self, voltage_V):
             calls[0] += 1
@@ -138,7 +138,7 @@ def test_ctrl_c_keeps_the_partial_run_in_the_recording(tmp_path: Path) -> None:
 
 
 def test_bad_input_found_after_the_recorder_started_leaves_nothing(tmp_path: Path, capsys) -> None:
-    from rcbf.cli import main
+    from rcbf.cli.main import main
 
     # --effect is checked by build_effects, after the recorder has started (it needs python-control).
     args = ["run", "--duration", "1", "--effect", "backlash_rad=-1", "--rerun", str(tmp_path / "run.rrd")]

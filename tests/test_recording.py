@@ -10,10 +10,10 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from rcbf import recording, servo3d
-from rcbf.cli import UsageError, _check_output_path
-from rcbf.recording import SERIES, read_back, read_back_series, record_trajectory, save_recording
-from rcbf.trajectory import Trajectory
+from rcbf.cli.main import UsageError, _check_output_path
+from rcbf.core.trajectory import Trajectory
+from rcbf.views import recording, servo3d
+from rcbf.views.recording import SERIES, read_back, read_back_series, record_trajectory, save_recording
 
 # A servo-like MJCF of our own, so these tests do not depend on models/srv02.xml: a base box, a motor
 # cylinder, and a load (bar box, disc cylinder, sphere, capsule, ellipsoid) on the hinge "load_shaft" (z).
@@ -422,7 +422,7 @@ def test_shipped_recordings_open_with_layout_and_fit() -> None:
 
 def test_shipped_recording_is_what_rcbf_recordings_makes_now() -> None:
     # A stale file (recorded before a change to the model or the controllers) fails here: rerun `rcbf recordings`.
-    from rcbf.figures_cli import _runs
+    from rcbf.cli.figures import _runs
 
     shipped = read_back(SHIPPED / "paper-mujoco-disturbance.rrd")
     fresh = _runs("mujoco", "paper", 20.0, controllers=("rc-cbf",))["rc-cbf"]

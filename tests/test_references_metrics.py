@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from rcbf.config import ConfigError
-from rcbf.metrics import overshoot_pct, rms_ess, settling_index
-from rcbf.references import (
+from rcbf.core.config import ConfigError
+from rcbf.core.metrics import overshoot_pct, rms_ess, settling_index
+from rcbf.core.references import (
     cosine,
     from_samples,
     load_samples_csv,
@@ -78,7 +78,7 @@ def test_settling_and_rms():
 
 
 def _trajectory(e, u_rc, theta, period_s, ts, theta_max):
-    from rcbf.trajectory import Trajectory
+    from rcbf.core.trajectory import Trajectory
 
     n = len(e)
     zeros = np.zeros(n)
@@ -92,7 +92,7 @@ def _trajectory(e, u_rc, theta, period_s, ts, theta_max):
 
 
 def test_per_period_closed_form():
-    from rcbf.metrics import per_period
+    from rcbf.core.metrics import per_period
 
     # Periods of 4 samples (T = 0.02 s at Ts = 5 ms); 2 complete periods and 3 samples of a third (dropped).
     e = [1, -3, 2, 0, 0.5, 0.5, -0.5, 0.5, 9, 9, 9]
@@ -107,7 +107,7 @@ def test_per_period_closed_form():
 
 
 def test_per_period_short_or_unknown_period_is_empty():
-    from rcbf.metrics import per_period
+    from rcbf.core.metrics import per_period
 
     short = _trajectory([1, 2, 3], [0] * 3, [0] * 3, 0.02, 0.005, 1.0)
     assert per_period(short)[0].size == 0 and all(x.size == 0 for x in per_period(short)[1].values())

@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from rcbf.cases import effect_columns
-from rcbf.cli import main
-from rcbf.report import PRACTICAL_RAD, STRICT_RAD, first_violations, make_report
-from rcbf.sweep import result_columns
+from rcbf.cli.main import main
+from rcbf.robustness.cases import effect_columns
+from rcbf.robustness.report import PRACTICAL_RAD, STRICT_RAD, first_violations, make_report
+from rcbf.robustness.sweep import result_columns
 
 CONTROLLERS = ("pd", "pd-cbf", "rc", "rc-cbf")
 
@@ -48,7 +48,7 @@ def _table() -> list[dict]:
 @pytest.fixture(autouse=True)
 def no_prediction(monkeypatch):
     """The real predictor simulates stepped sines for every value (minutes); these tests check the table."""
-    monkeypatch.setattr("rcbf.report._predictor", lambda: None)
+    monkeypatch.setattr("rcbf.robustness.report._predictor", lambda: None)
 
 
 @pytest.fixture
@@ -62,7 +62,7 @@ def results_csv(tmp_path):
 
 
 def _findings(path) -> dict:
-    from rcbf.report import read_results
+    from rcbf.robustness.report import read_results
 
     return {(f.effect, f.side, f.threshold_rad): f for f in first_violations(read_results(path), "rc-cbf")}
 
@@ -95,11 +95,11 @@ def test_report_files_and_text(results_csv, tmp_path):
 
 
 def test_prediction_column_when_a_predictor_exists(results_csv, tmp_path, monkeypatch):
-    from rcbf.report import PREDICTED
+    from rcbf.robustness.report import PREDICTED
 
     assert PREDICTED not in make_report(results_csv, tmp_path / "a").read_text()
     fake = {("delay_samples", 3): 1.5}
-    monkeypatch.setattr("rcbf.report._predictor", lambda: lambda name, value: fake.get((name, value), 0.25))
+    monkeypatch.setattr("rcbf.robustness.report._predictor", lambda: lambda name, value: fake.get((name, value), 0.25))
     md = make_report(results_csv, tmp_path / "b").read_text()
     assert PREDICTED in md
     line = next(x for x in md.splitlines() if x.startswith("| 3 control steps |"))

@@ -16,7 +16,7 @@ import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from rcbf.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
 from rcbf.runner import simulate
 
 THETA_MAX = 1.14
@@ -24,7 +24,7 @@ TS = 0.005
 
 
 def _violation(controller, reference, amplitude, period, lam, D, duration=6.0):
-    from rcbf.references import paper_disturbance
+    from rcbf.core.references import paper_disturbance
 
     t = np.arange(round(duration / TS)) * TS
     gain = D / float(np.max(np.abs(paper_disturbance(t))))  # the paper's d(t) scaled to peak D volts

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from rcbf.cli import main
-from rcbf.effects import EFFECTS
-from rcbf.sweep import _safe_run, case_id, expand, recover_results, result_columns
+from rcbf.cli.main import main
+from rcbf.robustness.effects import EFFECTS
+from rcbf.robustness.sweep import _safe_run, case_id, expand, recover_results, result_columns
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -207,7 +207,7 @@ def test_dask_executor(tmp_path, processes):
 
 
 def test_dask_unreachable_is_one_line(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr("rcbf.sweep.DASK_CONNECT_TIMEOUT", "0.5s")  # nothing listens on port 9: fail fast
+    monkeypatch.setattr("rcbf.robustness.sweep.DASK_CONNECT_TIMEOUT", "0.5s")  # nothing listens on port 9: fail fast
     out = tmp_path / "out.csv"
     scen = write(tmp_path, LINEAR)
     assert main(["sweep", str(scen), "--out", str(out), "--dask", "tcp://127.0.0.1:9"]) == 2

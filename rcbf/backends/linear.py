@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from rcbf.backends.base import Measurement
-from rcbf.config import PlantParams
-from rcbf.plant import continuous_model, discretize_zoh
+from rcbf.core.config import PlantParams
+from rcbf.core.plant import continuous_model, discretize_zoh
 
 
 class LinearBackend:

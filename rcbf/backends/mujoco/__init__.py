@@ -1,0 +1,1 @@
+"""The MuJoCo multibody SRV02: datasheet derivation, the MJCF writer, model edits for effects, the backend."""

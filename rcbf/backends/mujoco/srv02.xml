@@ -1,0 +1,1 @@
+../../../models/srv02.xml

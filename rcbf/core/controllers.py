@@ -1,0 +1,118 @@
+"""PD and plug-in repetitive controllers: small stateful objects with reset() and step()."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rcbf.core.design import RCDesign
+
+
+class PD:
+    """C(z) as a difference equation: u[k] = (b0 x[k] + b1 x[k-1] - a1 u[k-1]) / a0.
+
+    For the paper's C(z) = Kp + Kd (1 - z^-1)/Ts this is u = Kp x + Kd (x[k] - x[k-1])/Ts, with zero initial
+    state (the previous input at k = 0 is 0, DESIGN.md).
+    """
+
+    def __init__(self, design: RCDesign) -> None:
+        num = np.atleast_1d(np.squeeze(design.C.num[0][0]))
+        den = np.atleast_1d(np.squeeze(design.C.den[0][0]))
+        if len(num) != 2 or len(den) != 2:
+            raise ValueError("PD expects a first-order C(z)")
+        a0 = float(den[0])
+        self._b0, self._b1 = float(num[0]) / a0, float(num[1]) / a0
+        self._a1 = float(den[1]) / a0
+        self.reset()
+
+    def reset(self) -> None:
+        self._x_prev = 0.0
+        self._u_prev = 0.0
+
+    def step(self, x: float) -> float:
+        """One sample: input x (rad), output voltage (V)."""
+        u = self._b0 * x + self._b1 * self._x_prev - self._a1 * self._u_prev
+        self._x_prev, self._u_prev = x, u
+        return u
+
+
+class PluginRC:
+    """The plug-in repetitive controller of eq. 14, with zero initial memory.
+
+    v = z^-nL L(z) e (a proper IIR filter), then the internal model with the z^nL absorbed:
+    w[k] = sum_{j=-n..n} q_|j| (w[k - N + j] + v[k - N + nL + j]), and u_rc = w. Both delay lines hold the past
+    N + n + nL samples; every index read is strictly in the past because N > n + nL (checked in the design).
+    """
+
+    def __init__(self, design: RCDesign) -> None:
+        self._N = design.n_period
+        self._n_L = design.n_L
+        self._q_taps = [(j, design.q[abs(j)]) for j in range(-(len(design.q) - 1), len(design.q))]
+        a0 = float(design.L_den[0])
+        self._b = [float(c) / a0 for c in design.L_num]
+        self._a = [float(c) / a0 for c in design.L_den[1:]]
+        if len(self._b) != len(self._a) + 1:
+            raise ValueError("z^-nL L(z) must have equal numerator and denominator orders")
+        self._size = self._N + len(design.q) + self._n_L + 1
+        self.learning = True
+        self.reset()
+
+    def reset(self) -> None:
+        self._k = 0
+        self._w = [0.0] * self._size
+        self._v = [0.0] * self._size
+        self._state = [0.0] * len(self._a)
+
+    def _filter_L(self, e: float) -> float:
+        """v = z^-nL L(z) e in transposed direct form II (state s, one multiply-add per coefficient)."""
+        b, a, st = self._b, self._a, self._state
+        v = b[0] * e + st[0]
+        n = len(st)
+        for i in range(n - 1):
+            st[i] = st[i + 1] + b[i + 1] * e - a[i] * v
+        st[n - 1] = b[n] * e - a[n - 1] * v
+        return v
+
+    def forget_last(self) -> None:
+        """Zero the learning input v of the sample just stepped (the ``rc-freeze`` remedy).
+
+        The internal model then repeats, one period later, only its own previous output at that sample.
+        """
+        if self._k > 0:
+            self._v[(self._k - 1) % self._size] = 0.0
+
+    def step(self, e: float) -> float:
+        """One sample: tracking error e[k] in rad in, RC correction u_rc[k] in rad out."""
+        k, N, size, n_L = self._k, self._N, self._size, self._n_L
+        w_buf, v_buf = self._w, self._v
+        w = 0.0
+        for j, qj in self._q_taps:
+            # Indices before k = 0 read the zero-initialised memory (they were never written).
+            iw = k - N + j
+            iv = iw + n_L
+            if iw >= 0:
+                w += qj * w_buf[iw % size]
+            if iv >= 0:
+                w += qj * v_buf[iv % size]
+        v = self._filter_L(e)
+        w_buf[k % size] = w
+        v_buf[k % size] = v
+        self._k = k + 1
+        return w
+
+
+class Nominal:
+    """The nominal controller: u_nom = C(z)[e + u_rc] (plug-in RC ahead of the PD), or plain PD without RC."""
+
+    def __init__(self, design: RCDesign, use_rc: bool) -> None:
+        self.pd = PD(design)
+        self.rc = PluginRC(design) if use_rc else None
+
+    def reset(self) -> None:
+        self.pd.reset()
+        if self.rc is not None:
+            self.rc.reset()
+
+    def step(self, e: float) -> tuple[float, float]:
+        """Return (u_nom in V, u_rc in rad) for the error e in rad."""
+        u_rc = self.rc.step(e) if self.rc is not None else 0.0
+        return self.pd.step(e + u_rc), u_rc

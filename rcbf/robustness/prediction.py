@@ -1,0 +1,98 @@
+"""Predict RC divergence: the stability norm ||(1 - L Ps~) Q||inf with the stabilized plant measured, effect on.
+
+The paper's RC stability condition (eq. 12) uses the stabilized plant Ps = C P / (1 + C P). With an unmodeled
+effect the real Ps~ differs from the design's, and L = 1/Ps no longer cancels it. We measure Ps~ the way a
+test engineer would on the bench: close the PD loop (no RC, no CBF) around the backend with the effect on and
+excite the reference with stepped sines; at each frequency Ps~(e^{jw Ts}) = Y(w)/R(w) from a DFT over whole
+cycles in steady state. The norm is then evaluated on that frequency grid. Norm >= 1 predicts divergence.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from rcbf.core.config import CBFParams, ControllerParams, PlantParams
+from rcbf.core.controllers import Nominal
+from rcbf.core.design import design_rc, q_response
+from rcbf.core.loop import run
+from rcbf.robustness.effects import EFFECTS, build_effects
+
+# Stepped-sine grid: f = m / WINDOW_S Hz, whole cycles in the 2 s window; geometric-ish spacing to 95 Hz
+# (Nyquist is 100 Hz at Ts = 5 ms).
+WINDOW_S = 2.0
+SETTLE_S = 1.0
+HARMONICS = (1, 2, 4, 8, 16, 24, 32, 48, 64, 80, 96, 112, 128, 144, 160, 170, 180, 190)
+AMPLITUDE_RAD = 0.2  # reference amplitude: small, inside the safe set, large against Coulomb friction
+
+
+@dataclass(frozen=True)
+class MarginResult:
+    """Measured Ps~ on the grid and the RC stability norm it implies."""
+
+    freq_hz: np.ndarray
+    Ps_measured: np.ndarray
+    norm: float
+    freq_at_max_hz: float
+
+
+def measure_stabilized_plant(
+    effects: dict, backend: str = "mujoco", ctrl: ControllerParams | None = None, seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ps~(e^{jw Ts}) = Y/R of the PD loop with the effects on, at the grid frequencies (Hz, complex)."""
+    ctrl = ctrl or ControllerParams()
+    plant = PlantParams()
+    design = design_rc(plant, ctrl)
+    fx = build_effects(effects, backend, seed=seed, plant=plant, ts=ctrl.ts, cbf=CBFParams())
+    n_settle = round(SETTLE_S / ctrl.ts)
+    n_win = round(WINDOW_S / ctrl.ts)
+    t = np.arange(n_settle + n_win) * ctrl.ts
+    freqs, resp = [], []
+    for m in HARMONICS:
+        f = m / WINDOW_S
+        r = AMPLITUDE_RAD * np.sin(2 * math.pi * f * t)
+        be = fx.backend(backend, plant, ctrl.ts, 1e-4)
+        traj = run(be, Nominal(design, use_rc=False), None, r, np.zeros_like(r), math.inf, "input",
+                   fx.sensor, fx.actuator)
+        if traj.n_steps < t.size:  # the PD loop itself diverged with this effect
+            freqs.append(f)
+            resp.append(complex(math.inf, 0))
+            continue
+        k = np.arange(n_win)
+        basis = np.exp(-2j * math.pi * m * k / n_win)
+        Y = np.sum(traj.y[n_settle:] * basis)
+        R = np.sum(r[n_settle:] * basis)
+        freqs.append(f)
+        resp.append(Y / R)
+    return np.asarray(freqs), np.asarray(resp)
+
+
+def rc_margin(effects: dict, backend: str = "mujoco") -> MarginResult:
+    """||(1 - L Ps~) Q||inf on the measured grid, for the paper's L and Q."""
+    ctrl = ControllerParams()
+    design = design_rc(PlantParams(), ctrl)
+    f, Ps = measure_stabilized_plant(effects, backend, ctrl)
+    w_ts = 2 * math.pi * f * ctrl.ts
+    z = np.exp(1j * w_ts)
+    with np.errstate(invalid="ignore"):
+        vals = np.abs((1.0 - design.L(z) * Ps) * q_response(design.q, w_ts))
+    vals = np.where(np.isfinite(vals), vals, math.inf)
+    i = int(np.argmax(vals))
+    return MarginResult(f, Ps, float(vals[i]), float(f[i]))
+
+
+@lru_cache(maxsize=256)
+def _cached(effect_name: str, value: object, backend: str) -> float:
+    return rc_margin({effect_name: value}, backend).norm
+
+
+def predict_rc_margin(effect_name: str, value: object, backend: str = "mujoco") -> float:
+    """The predicted RC stability norm with one effect at ``value`` (>= 1 predicts RC divergence)."""
+    if effect_name not in EFFECTS:
+        raise ValueError(f"unknown effect {effect_name!r}")
+    if effect_name in ("noise_rad",):
+        return math.nan  # a random input has no frequency response; not predicted
+    return _cached(effect_name, value, backend)
