@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
-from rcbf.backends.base import Measurement
 from rcbf.core.config import PlantParams
+from rcbf.core.hold import HoldModel
 from rcbf.core.plant import continuous_model, discretize_zoh
+from rcbf.core.protocols import Measurement, at_rest
 
 
 class LinearBackend:
     """Exact ZOH stepping: x[k+1] = Ad x[k] + Bd u[k], from rest at theta = 0.
+
+    The extremes of the angle within each hold are exact too: the velocity is monotone over a hold, so the
+    angle has an interior extremum only where the velocity changes sign, found in closed form
+    (:mod:`rcbf.core.hold`).
 
     Parameters
     ----------
@@ -25,15 +30,26 @@ class LinearBackend:
         # Scalars: a 2x2 update in plain floats is several times cheaper than numpy for one step.
         (self._a11, self._a12), (self._a21, self._a22) = d.A.tolist()
         self._b1, self._b2 = d.B[:, 0].tolist()
+        self._hold = HoldModel(plant.K, plant.tau, ts)
         self.reset()
 
     def reset(self) -> Measurement:
         self._theta = 0.0
         self._omega = 0.0
-        return Measurement(0.0, 0.0)
+        return at_rest()
 
     def step(self, voltage_V: float) -> Measurement:
         th, om = self._theta, self._omega
-        self._theta = self._a11 * th + self._a12 * om + self._b1 * voltage_V
-        self._omega = self._a21 * th + self._a22 * om + self._b2 * voltage_V
-        return Measurement(self._theta, self._omega)
+        th1 = self._a11 * th + self._a12 * om + self._b1 * voltage_V
+        om1 = self._a21 * th + self._a22 * om + self._b2 * voltage_V
+        self._theta, self._omega = th1, om1
+        if th1 < th:
+            t_lo, t_hi = th1, th
+        else:
+            t_lo, t_hi = th, th1
+        if (om > 0.0 and om1 < 0.0) or (om < 0.0 and om1 > 0.0):
+            # The velocity changes sign inside the hold: the angle peaks (or dips) there.
+            h_lo, h_hi = self._hold.theta_extremes(th, om, voltage_V)
+            t_lo, t_hi = min(t_lo, h_lo), max(t_hi, h_hi)
+        w_lo, w_hi = (om1, om) if om1 < om else (om, om1)
+        return Measurement(th1, om1, t_lo, t_hi, w_lo, w_hi)

@@ -1,18 +1,18 @@
-"""Exponential CBF constraints from the plant (eq. 36-47) and the proxsuite safety filter (eq. 48)."""
+"""The CBF safety filter (eq. 48): any affine barriers and input bounds in one proxsuite QP, verified every step."""
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from typing import NamedTuple
+from collections.abc import Sequence
 
 import numpy as np
 import proxsuite
 
-from rcbf.core.config import CBFParams
+from rcbf.core.barriers import AffineBarrier, BarrierConstraint, constraint_for, safe_set_barriers
+from rcbf.core.config import CBFParams, ConfigError
 from rcbf.core.plant import StateSpace
-from rcbf.core.trajectory import STATUS_FALLBACK, STATUS_INFEASIBLE, STATUS_SOLVED  # the codes of Trajectory.qp_status
+from rcbf.core.protocols import STATUS_FALLBACK, STATUS_INFEASIBLE, STATUS_SOLVED, FilterResult, Observation
 
 # proxsuite tolerance. Constraint rows are normalised to unit input coefficient, so the primal residual is in
 # volts: eps_abs = 1e-11 puts the returned u within ~1e-11 V of its bounds, far inside the 1e-9 V check below.
@@ -24,191 +24,169 @@ QP_MAX_ITER = 1000
 # Inputs beyond this magnitude (a diverging loop) skip proxsuite, which can stall on them; the closed-form
 # projection is used instead and the step is marked STATUS_FALLBACK.
 QP_INPUT_LIMIT = 1e9
-
-
-@dataclass(frozen=True)
-class BarrierConstraint:
-    """One exponential-CBF constraint, affine in u: g u + m . x + c >= 0.
-
-    For h(x) = ch . x + dh with relative degree r and poles p_i, the condition
-    h^(r) + alpha_{r-1} h^(r-1) + ... + alpha_0 h >= 0, with prod (s + p_i) = s^r + ... + alpha_0, reads
-    ch A^(r-1) B u + (ch A^r + sum_k alpha_k ch A^k) x + alpha_0 dh >= 0 (Lie derivatives of a linear plant).
-    """
-
-    name: str
-    g: float
-    m: np.ndarray
-    c: float
-    relative_degree: int
-
-
-def relative_degree(ch: np.ndarray, model: StateSpace, max_degree: int = 10) -> int:
-    """The smallest r with ch A^(r-1) B != 0 (L_g L_f^(r-1) h != 0, eq. 19)."""
-    Ak = np.eye(model.A.shape[0])
-    for r in range(1, max_degree + 1):
-        if abs(float(ch @ Ak @ model.B[:, 0])) > 1e-12:
-            return r
-        Ak = Ak @ model.A
-    raise ValueError("barrier has no finite relative degree with respect to u")
-
-
-def barrier_constraint(
-    name: str, ch: np.ndarray, dh: float, model: StateSpace, poles: tuple[float, ...]
-) -> BarrierConstraint:
-    """Build the exponential-CBF constraint of h(x) = ch . x + dh for the continuous plant ``model``.
-
-    Parameters
-    ----------
-    ch, dh : the barrier h(x) = ch . x + dh (e.g. [-1, 0], theta_max for the upper barrier).
-    model : continuous-time plant x' = A x + B u.
-    poles : p_1 .. p_r (> 0); their count must equal the relative degree.
-    """
-    ch = np.asarray(ch, dtype=float)
-    r = relative_degree(ch, model)
-    if len(poles) != r:
-        raise ValueError(f"barrier {name} has relative degree {r}; {len(poles)} poles given")
-    alpha = np.poly([-p for p in poles])[::-1]  # alpha[k] multiplies s^k; alpha[r] = 1
-    A = model.A
-    m = np.zeros_like(ch)
-    Ak = np.eye(A.shape[0])
-    for k in range(r + 1):
-        m = m + alpha[k] * (ch @ Ak)
-        if k < r:
-            Ak = Ak @ A
-    g = float(ch @ np.linalg.matrix_power(A, r - 1) @ model.B[:, 0])
-    return BarrierConstraint(name=name, g=g, m=m, c=float(alpha[0] * dh), relative_degree=r)
-
-
-def position_barriers(model: StateSpace, cbf: CBFParams) -> tuple[BarrierConstraint, BarrierConstraint]:
-    """h_upper = theta_max - theta and h_lower = theta + theta_max (eq. 36), tightened by ``margin_rad``."""
-    limit = cbf.theta_max_rad - cbf.margin_rad
-    upper = barrier_constraint("upper", np.array([-1.0, 0.0]), limit, model, cbf.poles)
-    lower = barrier_constraint("lower", np.array([1.0, 0.0]), limit, model, cbf.poles)
-    return upper, lower
-
-
-class FilterResult(NamedTuple):
-    """What the safety filter did at one step.
-
-    Attributes
-    ----------
-    u : applied voltage in V.
-    u_lower, u_upper : the CBF bounds on u in V at this state.
-    active_lower, active_upper : whether u sits on that bound (the filter changed u_nom).
-    status : STATUS_SOLVED, STATUS_FALLBACK or STATUS_INFEASIBLE.
-    qp_time_s : wall time of the proxsuite update + solve, in s.
-    """
-
-    u: float
-    u_lower: float
-    u_upper: float
-    active_lower: bool
-    active_upper: bool
-    status: int
-    qp_time_s: float
+_NO_BOUND = 1e20  # proxsuite's stand-in for an absent bound
 
 
 def project(u_nom: float, lo: float, hi: float, u_min: float, u_max: float) -> tuple[float, bool]:
     """Closed-form answer of the scalar QP: clip u_nom to [lo, hi] ∩ [u_min, u_max].
 
     Returns (u, feasible). When the intersection is empty the input bounds win (the amplifier cannot exceed
-    them anyway): u is the input bound nearest the CBF interval.
+    them anyway): u is the input bound nearest the safe interval. When the constraints conflict among
+    themselves (lo > hi, no input bound in the way), u stays between the two bounds it cannot both meet.
     """
     a, b = max(lo, u_min), min(hi, u_max)
     if a <= b:
         return min(max(u_nom, a), b), True
-    return (u_min if hi < u_min else u_max), False
+    return min(max(min(max(u_nom, b), a), u_min), u_max), False
 
 
-class SafetyFilter:
-    """The CBF-QP of eq. 48, set up once in proxsuite and solved each control step.
+class ScalarQP:
+    """minimise 1/2 (u - u_nom)^2 subject to rows s_i u >= b_i (s_i = +-1) and u_min <= u <= u_max, in proxsuite.
 
-    minimise 1/2 (u - u_nom)^2 subject to each barrier constraint (normalised to unit |g|) and optional
-    u_min <= u <= u_max. Every answer is checked against the constraints; see STATUS_* for the policy.
+    The QP is set up once and solved cold every step (warm starts were measured to return wrong answers marked
+    solved); every answer is checked against the rows and the box, and a failed check falls back to the
+    closed-form projection. The rows are normalised to unit input coefficient, so residuals are in volts.
+
+    Parameters
+    ----------
+    signs : +1 for a row bounding u from below, -1 for one bounding it from above.
+    u_min_V, u_max_V : input bounds (infinite when absent).
     """
 
-    def __init__(self, model: StateSpace, cbf: CBFParams) -> None:
-        self.cbf = cbf
-        self.barriers = position_barriers(model, cbf)
-        for b in self.barriers:
-            if b.g == 0:
-                raise ValueError("barrier input coefficient is zero")
-        self._coef = [(float(b.m[0]), float(b.m[1]), b.c, b.g) for b in self.barriers]
-        self._has_box = math.isfinite(cbf.u_min_V) or math.isfinite(cbf.u_max_V)
-        n_in = len(self.barriers) + (1 if self._has_box else 0)
-        # Row i: sign(g_i) u >= -(m_i x + c_i)/|g_i|.
+    def __init__(self, signs: Sequence[float], u_min_V: float = -math.inf, u_max_V: float = math.inf) -> None:
+        self.u_min, self.u_max = u_min_V, u_max_V
+        self._has_box = math.isfinite(u_min_V) or math.isfinite(u_max_V)
+        n_rows = len(signs)
+        n_in = n_rows + (1 if self._has_box else 0)
         self._C = np.zeros((n_in, 1))
-        for i, b in enumerate(self.barriers):
-            self._C[i, 0] = math.copysign(1.0, b.g)
-        self._l = np.full(n_in, -1e20)
-        self._u = np.full(n_in, 1e20)
+        self._C[:n_rows, 0] = signs
+        self._l = np.full(n_in, -_NO_BOUND)
+        self._u = np.full(n_in, _NO_BOUND)
         if self._has_box:
             self._C[-1, 0] = 1.0
-            self._l[-1] = cbf.u_min_V if math.isfinite(cbf.u_min_V) else -1e20
-            self._u[-1] = cbf.u_max_V if math.isfinite(cbf.u_max_V) else 1e20
+            self._l[-1] = u_min_V if math.isfinite(u_min_V) else -_NO_BOUND
+            self._u[-1] = u_max_V if math.isfinite(u_max_V) else _NO_BOUND
         self._g = np.zeros(1)
         qp = proxsuite.proxqp.dense.QP(1, 0, n_in)
         qp.settings.eps_abs = QP_EPS_ABS
         qp.settings.eps_rel = 0.0
         qp.settings.verbose = False
         qp.settings.max_iter = QP_MAX_ITER
-        # Cold start every solve: warm starts returned wrong answers marked solved (DESIGN.md, measured).
         qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         qp.init(np.eye(1), self._g, None, None, self._C, self._l, self._u, compute_preconditioner=False)
-        qp.solve()  # solve once right after init (DESIGN.md: update+solve before any solve can crash)
+        qp.solve()  # solve once right after init: update + solve before any solve can crash (proxsuite 0.8)
         self._qp = qp
+        # A view onto proxsuite's solution vector: it is updated in place by every solve (checked by the tests
+        # through the closed-form clip), which saves building a new array each step.
+        self._x = qp.results.x
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 
-    def bounds(self, theta: float, omega: float) -> tuple[float, float]:
-        """The CBF interval [lo, hi] for u at the state (theta, omega)."""
-        lo, hi = -math.inf, math.inf
-        for m0, m1, c, g in self._coef:
-            rhs = -(m0 * theta + m1 * omega + c) / g
-            if g > 0:
-                lo = max(lo, rhs)
-            else:
-                hi = min(hi, rhs)
-        return lo, hi
+    def solve(self, u_nom: float, row_bounds: Sequence[float], lo: float, hi: float) -> tuple[float, int, float]:
+        """Solve with row i reading s_i u >= row_bounds[i]; [lo, hi] is the rows' interval, for the check.
 
-    def filter(self, u_nom: float, theta: float, omega: float) -> FilterResult:
-        """Solve the QP at the state (theta, omega) for the nominal input u_nom (V)."""
-        cbf = self.cbf
-        lo, hi = self.bounds(theta, omega)
+        Returns (u, status, solve time in s).
+        """
+        u_min, u_max = self.u_min, self.u_max
         if not (abs(u_nom) < QP_INPUT_LIMIT and abs(lo) < QP_INPUT_LIMIT and abs(hi) < QP_INPUT_LIMIT):
             # Diverged or non-finite: no QP. NaN anywhere gives u = 0 (then the input bounds).
             if math.isnan(u_nom) or math.isnan(lo) or math.isnan(hi):
-                u = min(max(0.0, cbf.u_min_V), cbf.u_max_V)
-            else:
-                u = project(u_nom, lo, hi, cbf.u_min_V, cbf.u_max_V)[0]
-            return FilterResult(u, lo, hi, False, False, STATUS_FALLBACK, 0.0)
-        u_proj, feasible = project(u_nom, lo, hi, cbf.u_min_V, cbf.u_max_V)
+                return min(max(0.0, u_min), u_max), STATUS_FALLBACK, 0.0
+            return project(u_nom, lo, hi, u_min, u_max)[0], STATUS_FALLBACK, 0.0
+        u_proj, feasible = project(u_nom, lo, hi, u_min, u_max)
         if not feasible:
-            return FilterResult(u_proj, lo, hi, False, False, STATUS_INFEASIBLE, 0.0)
-        for i, (m0, m1, c, g) in enumerate(self._coef):
-            self._l[i] = -(m0 * theta + m1 * omega + c) / abs(g)
+            return u_proj, STATUS_INFEASIBLE, 0.0
+        lvec = self._l
+        for i, b in enumerate(row_bounds):
+            lvec[i] = b
         self._g[0] = -u_nom
         qp = self._qp
         t0 = time.perf_counter()
-        qp.update(g=self._g, l=self._l, update_preconditioner=False)
+        qp.update(g=self._g, l=lvec, update_preconditioner=False)
         qp.solve()
         dt = time.perf_counter() - t0
-        u = float(qp.results.x[0])
+        u = float(self._x[0])
         ok = (
             qp.results.info.status == self._solved
             and math.isfinite(u)
             and u >= lo - VERIFY_TOL_V
             and u <= hi + VERIFY_TOL_V
-            and u >= cbf.u_min_V - VERIFY_TOL_V
-            and u <= cbf.u_max_V + VERIFY_TOL_V
+            and u >= u_min - VERIFY_TOL_V
+            and u <= u_max + VERIFY_TOL_V
         )
-        status = STATUS_SOLVED
         if not ok:
-            u, status = u_proj, STATUS_FALLBACK
-        else:
-            # A verified answer may sit up to eps_abs outside a hard input bound; the amplifier cannot exceed
-            # it, so clamp (a change of at most VERIFY_TOL_V).
-            u = min(max(u, cbf.u_min_V), cbf.u_max_V)
-        # Active: the nominal input was outside the bound and u sits on it (within the check tolerance).
-        active_upper = u_nom > hi and abs(u - hi) <= VERIFY_TOL_V
-        active_lower = u_nom < lo and abs(u - lo) <= VERIFY_TOL_V
-        return FilterResult(u, lo, hi, active_lower, active_upper, status, dt)
+            return u_proj, STATUS_FALLBACK, dt
+        # A verified answer may sit up to eps_abs outside a hard input bound; the amplifier cannot exceed it,
+        # so clamp (a change of at most VERIFY_TOL_V).
+        return min(max(u, u_min), u_max), STATUS_SOLVED, dt
+
+
+def _result(u: float, u_nom: float, lo: float, hi: float, status: int, dt: float) -> FilterResult:
+    # Active: the nominal input was outside the bound and u sits on it (within the check tolerance).
+    active_upper = u_nom > hi and abs(u - hi) <= VERIFY_TOL_V
+    active_lower = u_nom < lo and abs(u - lo) <= VERIFY_TOL_V
+    return FilterResult(u, lo, hi, active_lower, active_upper, status, dt)
+
+
+class CBFFilter:
+    """The exponential-CBF QP of eq. 48 for any affine barriers, at the measured state (y, omega).
+
+    minimise 1/2 (u - u_nom)^2 subject to every barrier's constraint g u + m . x + c >= 0 (normalised to unit
+    |g|) and optional u_min <= u <= u_max, solved by proxsuite each control step and verified.
+
+    Parameters
+    ----------
+    model : the continuous design model x' = A x + B u the constraints are derived from.
+    cbf : limits, poles, input bounds (the paper's by default).
+    barriers : the barriers; default: |theta| <= theta_max - margin, plus |omega| <= omega_max when finite.
+    extra : further barriers added to the default ones.
+    """
+
+    def __init__(
+        self,
+        model: StateSpace,
+        cbf: CBFParams | None = None,
+        barriers: Sequence[AffineBarrier] | None = None,
+        extra: Sequence[AffineBarrier] = (),
+    ) -> None:
+        self.cbf = cbf = cbf or CBFParams()
+        self.barriers = tuple(barriers) if barriers is not None else safe_set_barriers(cbf, extra)
+        self.constraints: tuple[BarrierConstraint, ...] = tuple(constraint_for(b, model, cbf) for b in self.barriers)
+        for con in self.constraints:
+            if con.g == 0:
+                raise ConfigError(f"barrier {con.name}: input coefficient is zero")
+        # Row i: sign(g_i) u >= -(m_i x + c_i) / |g_i|.
+        self._coef = [(float(k.m[0]), float(k.m[1]), k.c, abs(k.g), k.g > 0) for k in self.constraints]
+        self._qp = ScalarQP([math.copysign(1.0, k.g) for k in self.constraints], cbf.u_min_V, cbf.u_max_V)
+        self._rows = [0.0] * len(self._coef)
+
+    def reset(self) -> None:
+        """Nothing to forget: the filter is memoryless (the QP is solved cold)."""
+
+    def bounds(self, theta: float, omega: float) -> tuple[float, float]:
+        """The CBF interval [lo, hi] for u at the state (theta, omega)."""
+        lo, hi = -math.inf, math.inf
+        for m0, m1, c, g_abs, lower in self._coef:
+            v = -(m0 * theta + m1 * omega + c) / g_abs
+            if lower:
+                lo = max(lo, v)
+            else:
+                hi = min(hi, -v)
+        return lo, hi
+
+    def filter(self, u_nom: float, obs: Observation) -> FilterResult:
+        """Solve the QP at the measured state (obs.y, obs.omega) for the nominal input u_nom (V)."""
+        return self.filter_state(u_nom, obs.y, obs.omega)
+
+    def filter_state(self, u_nom: float, theta: float, omega: float) -> FilterResult:
+        """Solve the QP at the state (theta, omega) (used by filters that predict the state, e.g. under delay)."""
+        rows = self._rows
+        lo, hi = -math.inf, math.inf
+        for i, (m0, m1, c, g_abs, lower) in enumerate(self._coef):
+            v = -(m0 * theta + m1 * omega + c) / g_abs
+            rows[i] = v
+            if lower:
+                lo = max(lo, v)
+            else:
+                hi = min(hi, -v)
+        u, status, dt = self._qp.solve(u_nom, rows, lo, hi)
+        return _result(u, u_nom, lo, hi, status, dt)

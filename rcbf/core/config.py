@@ -1,4 +1,4 @@
-"""Frozen, validated configuration: plant, controller, CBF and scenario (SI units throughout)."""
+"""Frozen, validated configuration: plant, the paper's controller gains, the safety limits, the scenario (SI units)."""
 
 from __future__ import annotations
 
@@ -18,9 +18,13 @@ def _require(ok: bool, message: str) -> None:
         raise ConfigError(message)
 
 
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _finite_positive(name: str, value: float) -> None:
     _require(
-        isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
+        _is_number(value) and math.isfinite(value) and value > 0,
         f"{name} must be a finite number > 0 (got {value!r})",
     )
 
@@ -62,7 +66,7 @@ class PlantParams:
 
 @dataclass(frozen=True)
 class ControllerParams:
-    """PD gains, sampling period and the plug-in RC's period and Q filter.
+    """Gains of the paper's PD and plug-in RC (the built-in controllers; a user's controller may ignore them).
 
     Parameters
     ----------
@@ -70,10 +74,6 @@ class ControllerParams:
         Proportional gain in V/rad.
     kd : float
         Derivative gain in V s/rad, applied to the backward difference (1 - z^-1)/Ts.
-    ts : float
-        Control (sampling) period in s.
-    period_s : float
-        Reference period Tr in s; N = Tr/Ts must be a whole number.
     q : tuple of float
         Symmetric Q-filter coefficients (q0, q1, ..., qn) of eq. 9; q0 + 2 sum(qj) = 1 (eq. 10).
     pd_filter_s : float
@@ -83,47 +83,45 @@ class ControllerParams:
 
     kp: float = PAPER_KP
     kd: float = PAPER_KD
-    ts: float = PAPER_TS
-    period_s: float = PAPER_PERIOD
     q: tuple[float, ...] = PAPER_Q
     pd_filter_s: float = 0.0
 
     def __post_init__(self) -> None:
-        _require(math.isfinite(self.kp) and self.kp > 0, f"--kp must be a finite number > 0 (got {self.kp!r})")
-        _require(math.isfinite(self.kd) and self.kd >= 0, f"--kd must be a finite number >= 0 (got {self.kd!r})")
-        _finite_positive("--ts", self.ts)
-        _finite_positive("--period", self.period_s)
+        _require(_is_number(self.kp) and math.isfinite(self.kp) and self.kp > 0,
+                 f"--kp must be a finite number > 0 (got {self.kp!r})")
+        _require(_is_number(self.kd) and math.isfinite(self.kd) and self.kd >= 0,
+                 f"--kd must be a finite number >= 0 (got {self.kd!r})")
         _require(
-            math.isfinite(self.pd_filter_s) and self.pd_filter_s >= 0,
+            _is_number(self.pd_filter_s) and math.isfinite(self.pd_filter_s) and self.pd_filter_s >= 0,
             f"--pd-filter must be a finite number >= 0 s (got {self.pd_filter_s!r})",
         )
-        ratio = self.period_s / self.ts
-        _require(
-            abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio) and round(ratio) >= 1,
-            f"--period must be a whole number of --ts (Tr/Ts = {ratio:.6g}; N = Tr/Ts must be an integer)",
-        )
-        _require(len(self.q) >= 1, "Q coefficients must hold at least q0")
-
-    @property
-    def n_period(self) -> int:
-        """Samples per reference period, N = Tr/Ts."""
-        return round(self.period_s / self.ts)
+        _require(len(self.q) >= 1 and all(_is_number(c) and math.isfinite(c) for c in self.q),
+                 "Q coefficients must be finite numbers, at least q0")
 
 
 @dataclass(frozen=True)
 class CBFParams:
-    """Exponential CBF on |theta| <= theta_max with poles p_i, and optional input bounds.
+    """The safe set |theta| <= theta_max (and optionally |omega| <= omega_max), and how the CBF filters enforce it.
+
+    The limits define safety for every run, filtered or not: the metrics measure violations against them.
 
     Parameters
     ----------
     lambda_ : float
-        Repeated real pole p1 = p2 = lambda in 1/s.
+        Repeated real pole p1 = p2 = lambda of the position barriers, in 1/s.
     theta_max_rad : float
         Position limit in rad; the safe set is |theta| <= theta_max.
     u_min_V, u_max_V : float
         Optional input bounds in V (-inf, inf when absent).
     margin_rad : float
-        Extra tightening of the barrier, h = theta_max - margin - |theta|; 0 is the paper's filter.
+        Extra tightening of the position barriers, h = theta_max - margin - |theta|; 0 is the paper's filter.
+    omega_max_rad_s : float
+        Optional velocity limit in rad/s (inf: none). A velocity barrier has relative degree 1.
+    lambda_omega : float or None
+        Pole of the velocity barriers in 1/s; None means ``lambda_``.
+    disturbance_bound_V : float
+        Peak D of an input disturbance (V, held with the control) that ``sampled-cbf`` keeps the servo safe
+        against; 0 assumes none.
     """
 
     lambda_: float = PAPER_LAMBDA
@@ -131,26 +129,47 @@ class CBFParams:
     u_min_V: float = -math.inf
     u_max_V: float = math.inf
     margin_rad: float = 0.0
+    omega_max_rad_s: float = math.inf
+    lambda_omega: float | None = None
+    disturbance_bound_V: float = 0.0
 
     def __post_init__(self) -> None:
         _finite_positive("--lambda", self.lambda_)
         _finite_positive("--theta-max", self.theta_max_rad)
+        for name, value in (("--u-min", self.u_min_V), ("--u-max", self.u_max_V)):
+            _require(_is_number(value) and not math.isnan(value), f"{name} must be a number (got {value!r})")
         _require(
             self.u_min_V < self.u_max_V,
-            f"input bounds need u_min < u_max (got {self.u_min_V!r}, {self.u_max_V!r})",
+            f"--u-min must be below --u-max (got {self.u_min_V!r}, {self.u_max_V!r})",
         )
         _require(
-            math.isfinite(self.margin_rad) and 0 <= self.margin_rad < self.theta_max_rad,
+            _is_number(self.margin_rad) and math.isfinite(self.margin_rad)
+            and 0 <= self.margin_rad < self.theta_max_rad,
             f"CBF margin must be in [0, theta_max) rad (got {self.margin_rad!r})",
+        )
+        _require(
+            _is_number(self.omega_max_rad_s) and self.omega_max_rad_s > 0,
+            f"--omega-max must be a number > 0 rad/s (inf: no limit; got {self.omega_max_rad_s!r})",
+        )
+        if self.lambda_omega is not None:
+            _finite_positive("--lambda-omega", self.lambda_omega)
+        _require(
+            _is_number(self.disturbance_bound_V) and math.isfinite(self.disturbance_bound_V)
+            and self.disturbance_bound_V >= 0,
+            f"--disturbance-bound must be a finite number >= 0 V (got {self.disturbance_bound_V!r})",
         )
 
     @property
     def poles(self) -> tuple[float, float]:
-        """The CBF poles p1, p2 (relative degree 2)."""
+        """The position-barrier poles p1, p2 (relative degree 2)."""
         return (self.lambda_, self.lambda_)
 
+    @property
+    def omega_pole(self) -> float:
+        """The velocity-barrier pole (relative degree 1), 1/s."""
+        return self.lambda_ if self.lambda_omega is None else self.lambda_omega
 
-CONTROLLERS = ("pd", "pd-cbf", "rc", "rc-cbf")
+
 REFERENCES = ("sine", "cosine", "triangle", "trapezoid", "smooth-square", "paper", "csv")
 DISTURBANCES = ("none", "paper")
 INJECTIONS = ("input", "output")
@@ -158,16 +177,16 @@ INJECTIONS = ("input", "output")
 
 @dataclass(frozen=True)
 class Scenario:
-    """One closed-loop run: which controller, what to track, what disturbs it, for how long.
+    """What the servo tracks, what disturbs it, how often the controller acts, and for how long.
 
     Parameters
     ----------
-    controller : str
-        One of ``pd``, ``pd-cbf``, ``rc``, ``rc-cbf``.
     reference : str
         Reference kind (see :mod:`rcbf.core.references`).
     amplitude_rad : float
         Reference amplitude A in rad.
+    period_s : float
+        Reference period Tr in s.
     disturbance : str
         ``none`` or ``paper`` (d(t) = 0.25 sin(pi t) + 0.25 sin(2 pi t)).
     injection : str
@@ -175,6 +194,8 @@ class Scenario:
         added to the measured angle).
     duration_s : float
         Simulated time in s; the run has round(duration/Ts) control steps.
+    ts : float
+        Control period Ts in s (the zero-order hold's length).
     ramp_fraction : float
         For ``trapezoid``: fraction of the half period spent ramping.
     csv_path : str
@@ -183,21 +204,18 @@ class Scenario:
         Multiplies the disturbance (1 = the paper's d(t)).
     """
 
-    controller: str = "rc-cbf"
     reference: str = "paper"
     amplitude_rad: float = PAPER_AMPLITUDE
+    period_s: float = PAPER_PERIOD
     disturbance: str = "none"
     injection: str = "input"
     duration_s: float = PAPER_DURATION
+    ts: float = PAPER_TS
     ramp_fraction: float = 0.25
     csv_path: str = ""
     disturbance_gain: float = 1.0
 
     def __post_init__(self) -> None:
-        _require(
-            self.controller in CONTROLLERS,
-            f"--controller must be one of {', '.join(CONTROLLERS)} (got {self.controller!r})",
-        )
         _require(
             self.reference in REFERENCES,
             f"--reference must be one of {', '.join(REFERENCES)} (got {self.reference!r})",
@@ -211,16 +229,23 @@ class Scenario:
             f"--injection must be one of {', '.join(INJECTIONS)} (got {self.injection!r})",
         )
         _require(
-            math.isfinite(self.amplitude_rad) and self.amplitude_rad > 0,
+            _is_number(self.amplitude_rad) and math.isfinite(self.amplitude_rad) and self.amplitude_rad > 0,
             f"--amplitude must be a finite number > 0 rad (got {self.amplitude_rad!r})",
         )
+        _finite_positive("--period", self.period_s)
         _finite_positive("--duration", self.duration_s)
+        _finite_positive("--ts", self.ts)
         _require(
-            math.isfinite(self.disturbance_gain) and self.disturbance_gain >= 0,
+            self.duration_s >= self.ts,
+            f"--duration must be at least one control period --ts {self.ts:g} s (got {self.duration_s!r})",
+        )
+        _require(
+            _is_number(self.disturbance_gain) and math.isfinite(self.disturbance_gain)
+            and self.disturbance_gain >= 0,
             f"disturbance gain must be a finite number >= 0 (got {self.disturbance_gain!r})",
         )
         _require(
-            0 < self.ramp_fraction <= 1,
+            _is_number(self.ramp_fraction) and 0 < self.ramp_fraction <= 1,
             f"--ramp-fraction must be in (0, 1] (got {self.ramp_fraction!r})",
         )
         _require(
@@ -229,9 +254,13 @@ class Scenario:
         )
 
     @property
-    def uses_rc(self) -> bool:
-        return self.controller.startswith("rc")
+    def n_steps(self) -> int:
+        """Control steps in the run: round(duration / Ts)."""
+        return max(1, round(self.duration_s / self.ts))
 
     @property
-    def uses_cbf(self) -> bool:
-        return self.controller.endswith("cbf")
+    def n_period(self) -> int | None:
+        """Samples per reference period N = Tr/Ts when that is a whole number, else None."""
+        ratio = self.period_s / self.ts
+        n = round(ratio)
+        return n if n >= 1 and abs(ratio - n) < 1e-9 * max(1.0, ratio) else None

@@ -1,10 +1,18 @@
-"""PD and plug-in repetitive controllers: small stateful objects with reset() and step()."""
+"""The paper's controllers: PD and the plug-in RC (eq. 14) as building blocks, and as Controller implementations."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from rcbf.core.design import RCDesign
+from rcbf.core.protocols import Controller, Observation
+from rcbf.core.registry import Registry
+
+if TYPE_CHECKING:
+    from rcbf.core.context import Context
+    from rcbf.core.design import RCDesign
 
 
 class PD:
@@ -100,19 +108,62 @@ class PluginRC:
         return w
 
 
-class Nominal:
-    """The nominal controller: u_nom = C(z)[e + u_rc] (plug-in RC ahead of the PD), or plain PD without RC."""
+class PDController:
+    """The paper's PD as a :class:`~rcbf.core.protocols.Controller`: u_nom = C(z) e."""
 
-    def __init__(self, design: RCDesign, use_rc: bool) -> None:
+    signals: tuple[str, ...] = ()
+
+    def __init__(self, design: RCDesign) -> None:
         self.pd = PD(design)
-        self.rc = PluginRC(design) if use_rc else None
+
+    @classmethod
+    def from_context(cls, ctx: Context) -> PDController:
+        """Designed from the run's context (its C(z) from the PD gains and Ts)."""
+        return cls(ctx.design)
 
     def reset(self) -> None:
         self.pd.reset()
-        if self.rc is not None:
-            self.rc.reset()
 
-    def step(self, e: float) -> tuple[float, float]:
-        """Return (u_nom in V, u_rc in rad) for the error e in rad."""
-        u_rc = self.rc.step(e) if self.rc is not None else 0.0
-        return self.pd.step(e + u_rc), u_rc
+    def step(self, obs: Observation) -> float:
+        return self.pd.step(obs.e)
+
+
+class RCController:
+    """The paper's plug-in RC ahead of the PD (eq. 14): u_nom = C(z)[e + u_rc]; records ``u_rc`` (rad)."""
+
+    signals: tuple[str, ...] = ("u_rc",)
+
+    def __init__(self, design: RCDesign) -> None:
+        self.pd = PD(design)
+        self.rc = PluginRC(design)
+        self.u_rc = 0.0
+
+    @classmethod
+    def from_context(cls, ctx: Context) -> RCController:
+        """Designed from the run's context: Table 1 on its design model (and known delay, for ``delay-rc``)."""
+        return cls(ctx.design)
+
+    def reset(self) -> None:
+        self.pd.reset()
+        self.rc.reset()
+        self.u_rc = 0.0
+
+    def step(self, obs: Observation) -> float:
+        e = obs.e
+        u_rc = self.rc.step(e)
+        self.u_rc = u_rc
+        return self.pd.step(e + u_rc)
+
+
+# The controller registry: name -> factory called with the run's Context. The paper's two are registered here;
+# `register_controller` adds more. Names ending in "-cbf" are the paper's shorthands for a controller with
+# the CBF filter (see CONTROLLER_ALIASES).
+CONTROLLERS: Registry[Callable[[Context], Controller]] = Registry("controller", "--controller")
+CONTROLLERS.register("pd", PDController.from_context, "the paper's PD, C(z) = Kp + Kd (1 - z^-1)/Ts")
+CONTROLLERS.register("rc", RCController.from_context, "the paper's plug-in repetitive controller ahead of the PD")
+CONTROLLER_ALIASES: dict[str, tuple[str, str]] = {"pd-cbf": ("pd", "cbf"), "rc-cbf": ("rc", "cbf")}
+
+
+def register_controller(name: str, factory: Callable[[Context], Controller], help: str = "") -> None:
+    """Make ``factory`` (called with the run's :class:`~rcbf.core.context.Context`) available by ``name``."""
+    CONTROLLERS.register(name, factory, help)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
-from rcbf.core.config import ConfigError, ControllerParams, PlantParams
+from rcbf.core.config import PAPER_PERIOD, PAPER_TS, ConfigError, ControllerParams, PlantParams
 from rcbf.core.plant import plant_tf_discrete
 
 # A pole or zero this close to (or beyond) the unit circle is refused: Ps must be strictly stable and
@@ -100,13 +100,13 @@ def q_bandwidth_hz(q: tuple[float, ...], ts: float) -> float:
     return 0.5 * (lo + hi) / (2.0 * math.pi * ts)
 
 
-def pd_controller(ctrl: ControllerParams) -> ct.TransferFunction:
+def pd_controller(ctrl: ControllerParams, ts: float) -> ct.TransferFunction:
     """C(z) = Kp + Kd (1 - z^-1)/Ts; with a derivative filter Tf: Kp + Kd (1 - z^-1)/(Ts + Tf (1 - z^-1)).
 
     The filtered form is the backward-Euler discretization of Kd s / (Tf s + 1), as block-diagram PID blocks
     do by default; Tf = 0 (the paper's stated design) gives the zero Kd/(Kp Ts + Kd) = 0.833 of eq. 32.
     """
-    ts, kp, kd, tf = ctrl.ts, ctrl.kp, ctrl.kd, ctrl.pd_filter_s
+    kp, kd, tf = ctrl.kp, ctrl.kd, ctrl.pd_filter_s
     # Derivative part Kd (z - 1) / ((Ts + Tf) z - Tf), over the common denominator.
     den = np.array([ts + tf, -tf])
     num = kp * den + kd * np.array([1.0, -1.0])
@@ -121,24 +121,44 @@ def _fmt(values: list[complex]) -> str:
     return ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" if abs(v.imag) > 1e-12 else f"{v.real:.4g}" for v in values)
 
 
+def n_period_for(period_s: float, ts: float) -> int:
+    """N = Tr/Ts, which the RC's delay line needs to be a whole number of samples."""
+    ratio = period_s / ts
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) >= 1e-9 * max(1.0, ratio):
+        raise ConfigError(f"--period must be a whole number of --ts for the RC (Tr/Ts = {ratio:.6g})")
+    return n
+
+
 def design_rc(
-    plant: PlantParams, ctrl: ControllerParams, P: ct.TransferFunction | None = None
+    plant: PlantParams,
+    ctrl: ControllerParams | None = None,
+    ts: float = PAPER_TS,
+    period_s: float = PAPER_PERIOD,
+    P: ct.TransferFunction | None = None,
 ) -> RCDesign:
     """Run Table 1, steps 1-7: P(z), C(z), Ps(z) (eq. 11), L = 1/Ps (eq. 13) with nL, N, Q.
 
-    ``P`` overrides the discrete plant (default: the ZOH of K/(s(tau s+1)) from ``plant``), e.g. for a plant
-    identified from MuJoCo.
+    Parameters
+    ----------
+    plant : the design model K/(s(tau s+1)).
+    ctrl : PD gains and Q (the paper's by default).
+    ts : control period in s.
+    period_s : reference period Tr in s; N = Tr/Ts must be a whole number.
+    P : overrides the discrete plant (default: the ZOH of K/(s(tau s+1)) from ``plant``), e.g. a plant with a
+        known delay (the ``delay-rc`` remedy).
 
     Raises
     ------
     ConfigError
         If Ps is unstable or non-minimum-phase (the offending poles or zeros are named), or Q violates eq. 10.
     """
+    ctrl = ctrl or ControllerParams()
     validate_q(ctrl.q)
-    n_period = ctrl.n_period
+    n_period = n_period_for(period_s, ts)
     n_q = len(ctrl.q) - 1
-    P = plant_tf_discrete(plant, ctrl.ts) if P is None else P
-    C = pd_controller(ctrl)
+    P = plant_tf_discrete(plant, ts) if P is None else P
+    C = pd_controller(ctrl, ts)
     Ps = ct.minreal(ct.feedback(C * P, 1), tol=1e-10, verbose=False)
     bad_poles = _roots_outside(Ps.poles())
     if bad_poles:
@@ -158,7 +178,7 @@ def design_rc(
         raise ConfigError(
             f"N = Tr/Ts = {n_period} must exceed the Q order plus nL ({n_q} + {n_L}) for a causal RC"
         )
-    L = ct.tf(den, num, ctrl.ts)
+    L = ct.tf(den, num, ts)
     # z^-nL L(z) = den(z) / (num(z) z^nL): both polynomials have degree len(den)-1; in powers of z^-1 the
     # coefficient lists are den and num padded with nL trailing zeros.
     L_num = den / num[0]
@@ -184,3 +204,8 @@ def rc_stability_norm(
     L = design.L(z)
     Pt = Ps_true(z)
     return float(np.max(np.abs((1.0 - L * Pt) * q_response(design.q, w))))
+
+
+def plant_with_delay(plant: PlantParams, ts: float, delay_samples: int) -> ct.TransferFunction:
+    """P(z) z^-d: the ZOH plant seen through d samples of computation/actuation delay."""
+    return plant_tf_discrete(plant, ts) * ct.tf([1.0], [1.0] + [0.0] * delay_samples, ts)

@@ -1,33 +1,68 @@
-"""The one closed-loop simulation: joins a backend, the nominal controller and the safety filter. No I/O."""
+"""The one closed-loop simulation: sensor, controller, safety filter, actuator and plant, joined step by step."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from rcbf.backends.base import Backend, Measurement
-from rcbf.core.cbf import SafetyFilter
-from rcbf.core.controllers import Nominal
-from rcbf.core.trajectory import STATUS_INFEASIBLE, STATUS_NONE, Trajectory
+from rcbf.core.protocols import (
+    STATUS_INFEASIBLE,
+    STATUS_NONE,
+    Backend,
+    Controller,
+    FilterResult,
+    Measurement,
+    Observation,
+    SafetyFilter,
+    UnstableError,
+)
+from rcbf.core.trajectory import Trajectory
 
 
 class Sensor:
-    """Turns the true state into what the controller measures: (y, omega used by the CBF). Ideal by default."""
+    """Turns the true state into what the controller measures: (y, omega). Ideal: the true state.
+
+    Sensor effects (encoder, noise, velocity estimates) are subclasses, composed in order by :class:`Sensors`.
+    """
 
     def reset(self) -> None:
         pass
 
-    def measure(self, m: Measurement, k: int) -> tuple[float, float]:
-        return m.theta_rad, m.omega_rad_s
+    def measure(self, m: Measurement, y: float, omega: float, k: int) -> tuple[float, float]:
+        """Map the (y, omega) of the previous stage (the true state for the first) to this stage's output."""
+        return y, omega
 
     def record_input(self, voltage_V: float) -> None:
-        """The voltage the plant received this step (for observers); ignored by the ideal sensor."""
+        """The voltage the plant received this step (for observers)."""
+
+
+class Sensors(Sensor):
+    """A chain of sensor stages applied in order (e.g. encoder, then noise, then a velocity estimate)."""
+
+    def __init__(self, stages: Sequence[Sensor]) -> None:
+        self.stages = tuple(stages)
+
+    def reset(self) -> None:
+        for s in self.stages:
+            s.reset()
+
+    def measure(self, m: Measurement, y: float, omega: float, k: int) -> tuple[float, float]:
+        for s in self.stages:
+            y, omega = s.measure(m, y, omega, k)
+        return y, omega
+
+    def record_input(self, voltage_V: float) -> None:
+        for s in self.stages:
+            s.record_input(voltage_V)
 
 
 class Actuator:
-    """Turns the filtered command into the voltage the plant receives. Ideal by default."""
+    """Turns the filtered command into the voltage the plant receives. Ideal: unchanged.
+
+    Actuator effects (delay, amplifier saturation) are subclasses, composed in order by :class:`Actuators`.
+    """
 
     def reset(self) -> None:
         pass
@@ -36,127 +71,242 @@ class Actuator:
         return u
 
 
+class Actuators(Actuator):
+    """A chain of actuator stages applied in order (e.g. a delay, then the amplifier's saturation)."""
+
+    def __init__(self, stages: Sequence[Actuator]) -> None:
+        self.stages = tuple(stages)
+
+    def reset(self) -> None:
+        for s in self.stages:
+            s.reset()
+
+    def apply(self, u: float) -> float:
+        for s in self.stages:
+            u = s.apply(u)
+        return u
+
+    def find(self, kind: type) -> Actuator | None:
+        """The first stage of type ``kind`` (e.g. the delay, for a filter that predicts through it)."""
+        return next((s for s in self.stages if isinstance(s, kind)), None)
+
+
+class RunError(RuntimeError):
+    """User code failed during a run (a controller's or filter's exception, or a step that returned no number).
+
+    Attributes
+    ----------
+    trajectory : the steps computed before the failure.
+    step : the control step at which it happened.
+    """
+
+    def __init__(self, message: str, trajectory: Trajectory, step: int) -> None:
+        super().__init__(message)
+        self.trajectory = trajectory
+        self.step = step
+
+
 ProgressFn = Callable[[int, int], None]
 
 # A run whose shaft angle passes this (or goes non-finite) has diverged: it stops there, keeps the steps
-# computed, and says so in meta["diverged"] (a diverging RC would otherwise overflow to inf and NaN).
+# computed, and says so in Trajectory.stop_reason (a diverging RC would otherwise overflow to inf and NaN).
 DIVERGED_RAD = 1e3
+_NUMBER_TYPES = (int, float, np.floating, np.integer)
+_ROW_NAMES = ("y", "omega_meas", "e", "u_nom", "u", "theta", "omega", "u_lower", "u_upper", "qp_time_s",
+              "theta_hold_min", "theta_hold_max", "omega_hold_min", "omega_hold_max")
+
+
+def _as_volts(value: object) -> float:
+    """A step's return value as a float, or a ValueError saying what came back."""
+    if isinstance(value, _NUMBER_TYPES) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(value, np.ndarray) and value.size == 1 and np.issubdtype(value.dtype, np.number):
+        return float(value.reshape(()))
+    raise ValueError(f"step returned {type(value).__name__} {value!r:.60}, not a number of volts")
+
+
+def _as_result(value: object) -> FilterResult:
+    """A filter's return value as a FilterResult: a FilterResult-like tuple, or a number (the applied volts)."""
+    if isinstance(value, tuple):
+        return FilterResult(*value)
+    return FilterResult(_as_volts(value))
 
 
 def run(
     backend: Backend,
-    nominal: Nominal,
+    controller: Controller,
     safety: SafetyFilter | None,
     r: np.ndarray,
     d: np.ndarray,
+    *,
     theta_max_rad: float,
+    omega_max_rad_s: float = math.inf,
+    amplitude_rad: float | None = None,
+    period_s: float | None = None,
     injection: str = "input",
     sensor: Sensor | None = None,
     actuator: Actuator | None = None,
     progress: ProgressFn | None = None,
     meta: dict | None = None,
-    nominal_hook=None,
 ) -> Trajectory:
     """Simulate len(r) control steps and return the trajectory.
+
+    Each step k: the sensor reads the plant, the controller gets ``Observation(k, t, r, y, omega, e)`` and
+    returns u_nom, the filter (if any) returns the applied command, the actuator turns it into the plant's
+    voltage u, and the plant holds u (+ the input disturbance) for one control period.
 
     Parameters
     ----------
     backend : the plant, reset here to rest at theta = 0.
-    nominal : PD or RC-PD; reset here.
-    safety : the CBF filter, or None for the unfiltered controllers.
+    controller : reset here (if it has ``reset``).
+    safety : the safety filter, or None.
     r : reference at t_k = k Ts, rad, shape (n,).
     d : disturbance at t_k, shape (n,): V added to the plant input (``injection="input"``, held with the
         control for the step) or rad added to the measured angle (``injection="output"``).
-    theta_max_rad : limit used for the barrier values h_upper, h_lower in the trajectory.
+    theta_max_rad, omega_max_rad_s : the safe set the trajectory is judged against.
+    amplitude_rad, period_s : the reference's amplitude and period, kept in the trajectory for its metrics.
     sensor, actuator : measurement and actuation effects (ideal when None).
     progress : called as progress(k, n) every 1 % of the run.
     meta : run description stored in the trajectory.
-    nominal_hook : called as nominal_hook(nominal, u_nom, u_filtered, res) after the safety filter (remedies).
 
-    A KeyboardInterrupt stops the run and returns the steps computed so far, with ``meta["interrupted"]``.
+    The run stops early, keeping the steps computed, when the shaft diverges, when the backend raises
+    :class:`UnstableError`, or on KeyboardInterrupt (``Trajectory.stop_reason`` says which).
+
+    Raises
+    ------
+    RunError
+        When the controller or the filter raises, or a step returns something that is not a number; it carries
+        the steps computed so far.
     """
     n = int(r.shape[0])
     ts = backend.ts
     sensor = sensor or Sensor()
     actuator = actuator or Actuator()
     # Per-step values go to plain lists (cheaper than numpy element writes) and become arrays at the end.
-    names = ("y", "e", "u_nom", "u", "theta", "omega", "u_rc", "u_lower", "u_upper", "qp_time_s",
-             "active_upper", "active_lower", "qp_status")
-    rows: dict[str, list] = {name: [] for name in names}
-    y_l, e_l, un_l, u_l = rows["y"], rows["e"], rows["u_nom"], rows["u"]
-    th_l, om_l, rc_l = rows["theta"], rows["omega"], rows["u_rc"]
+    rows: dict[str, list] = {name: [] for name in _ROW_NAMES}
+    y_l, ym_l, e_l, un_l, u_l = rows["y"], rows["omega_meas"], rows["e"], rows["u_nom"], rows["u"]
+    th_l, om_l = rows["theta"], rows["omega"]
     lo_l, hi_l, qt_l = rows["u_lower"], rows["u_upper"], rows["qp_time_s"]
-    au_l, al_l, st_l = rows["active_upper"], rows["active_lower"], rows["qp_status"]
+    tmin_l, tmax_l = rows["theta_hold_min"], rows["theta_hold_max"]
+    wmin_l, wmax_l = rows["omega_hold_min"], rows["omega_hold_max"]
+    au_l: list[bool] = []
+    al_l: list[bool] = []
+    st_l: list[int] = []
+    signal_names = tuple(getattr(controller, "signals", ()))
+    sig_l: dict[str, list] = {name: [] for name in signal_names}
+    after_filter = getattr(controller, "after_filter", None)
     r_list, d_list = r.tolist(), d.tolist()
     out_inject = injection == "output"
     every = max(1, n // 100)
     inf = math.inf
+    stop_reason = ""
+    failure: tuple[str, int] | None = None
 
     meas = backend.reset()
-    nominal.reset()
+    for part in (controller, safety):
+        reset = getattr(part, "reset", None)
+        if reset is not None:
+            reset()
     sensor.reset()
     actuator.reset()
     done = 0
+    k = 0
     try:
         for k in range(n):
-            y, omega_used = sensor.measure(meas, k)
+            y, omega_meas = sensor.measure(meas, meas.theta_rad, meas.omega_rad_s, k)
             dk = d_list[k]
             if out_inject:
                 y += dk
-            e = r_list[k] - y
-            u_nom, u_rc = nominal.step(e)
-            if safety is not None:
-                res = safety.filter(u_nom, y, omega_used)
-                u_cmd = res.u
-                lo_l.append(res.u_lower)
-                hi_l.append(res.u_upper)
-                au_l.append(res.active_upper)
-                al_l.append(res.active_lower)
-                st_l.append(res.status)
-                qt_l.append(res.qp_time_s)
-                if nominal_hook is not None:
-                    nominal_hook(nominal, u_nom, u_cmd, res)
-            else:
-                u_cmd = u_nom
-                lo_l.append(-inf)
-                hi_l.append(inf)
-                au_l.append(False)
-                al_l.append(False)
-                st_l.append(STATUS_NONE)
-                qt_l.append(0.0)
+            rk = r_list[k]
+            e = rk - y
+            obs = Observation(k, k * ts, rk, y, omega_meas, e)
+            try:
+                u_nom = controller.step(obs)
+                if type(u_nom) is not float:
+                    u_nom = _as_volts(u_nom)
+                if safety is not None:
+                    res = safety.filter(u_nom, obs)
+                    if type(res) is not FilterResult:
+                        res = _as_result(res)
+                    u_cmd = res.u
+                    lo_l.append(res.u_lower)
+                    hi_l.append(res.u_upper)
+                    au_l.append(res.active_upper)
+                    al_l.append(res.active_lower)
+                    st_l.append(res.status)
+                    qt_l.append(res.qp_time_s)
+                else:
+                    u_cmd = u_nom
+                    res = None
+                    lo_l.append(-inf)
+                    hi_l.append(inf)
+                    au_l.append(False)
+                    al_l.append(False)
+                    st_l.append(STATUS_NONE)
+                    qt_l.append(0.0)
+                if after_filter is not None:
+                    after_filter(res if res is not None else FilterResult(u_nom, status=STATUS_NONE))
+            except Exception as ex:
+                failure = (f"{type(ex).__name__}: {ex}", k)
+                break
             u = actuator.apply(u_cmd)
             sensor.record_input(u)
             y_l.append(y)
+            ym_l.append(omega_meas)
             e_l.append(e)
             un_l.append(u_nom)
             u_l.append(u)
-            rc_l.append(u_rc)
             th_l.append(meas.theta_rad)
             om_l.append(meas.omega_rad_s)
-            meas = backend.step(u + (0.0 if out_inject else dk))
+            for name in signal_names:
+                sig_l[name].append(getattr(controller, name))
+            try:
+                meas = backend.step(u + (0.0 if out_inject else dk))
+            except UnstableError as ex:
+                stop_reason = f"unstable: {ex}"
+                break
+            tmin_l.append(meas.theta_hold_min)
+            tmax_l.append(meas.theta_hold_max)
+            wmin_l.append(meas.omega_hold_min)
+            wmax_l.append(meas.omega_hold_max)
             done = k + 1
             if not abs(meas.theta_rad) < DIVERGED_RAD:
-                meta = dict(meta or {}, diverged=True)
+                stop_reason = "diverged"
                 break
             if progress is not None and done % every == 0:
                 progress(done, n)
     except KeyboardInterrupt:
-        meta = dict(meta or {}, interrupted=True)
+        stop_reason = "interrupted"
+    if failure is not None:
+        stop_reason = "error"
     # A step interrupted half-way may have appended to some lists only: keep the `done` complete rows.
-    cols = {name: np.asarray(rows[name][:done], dtype=float) for name in names[:10]}
+    cols = {name: np.asarray(rows[name][:done], dtype=float) for name in _ROW_NAMES}
     status = np.asarray(st_l[:done], dtype=np.int8)
+    signals = {name: np.asarray(values[:done], dtype=float) for name, values in sig_l.items()}
     theta = cols["theta"]
     traj = Trajectory(
         t=np.arange(done) * ts,
         r=np.asarray(r[:done], dtype=float),
         d=np.asarray(d[:done], dtype=float),
+        u_rc=signals["u_rc"] if "u_rc" in signals else np.zeros(done),
         h_upper=theta_max_rad - theta,
         h_lower=theta + theta_max_rad,
         active_upper=np.asarray(au_l[:done], dtype=bool),
         active_lower=np.asarray(al_l[:done], dtype=bool),
         qp_status=status,
         qp_infeasible=status == STATUS_INFEASIBLE,
+        signals=signals,
+        ts=ts,
+        theta_max_rad=float(theta_max_rad),
+        omega_max_rad_s=float(omega_max_rad_s),
+        amplitude_rad=float(amplitude_rad) if amplitude_rad is not None else float(np.max(np.abs(r), initial=0.0)),
+        period_s=period_s,
+        n_planned=n,
+        stop_reason=stop_reason,
         meta=dict(meta or {}),
         **cols,
     )
+    if failure is not None:
+        message, step = failure
+        raise RunError(f"at step {step} (t = {step * ts:g} s): {message}", traj, step)
     return traj

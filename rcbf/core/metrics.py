@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from rcbf.core.trajectory import STATUS_FALLBACK, STATUS_NONE, Trajectory
+from rcbf.core.protocols import STATUS_FALLBACK, STATUS_NONE
+from rcbf.core.trajectory import Trajectory
 
 SETTLE_FRACTION = 0.05  # t_ss: |e| stays within 5 % of the reference peak (paper, after eq. 50)
 
@@ -34,41 +35,89 @@ def rms_ess(e: np.ndarray, k_ss: int | None) -> float:
     return float(np.sqrt(np.mean(tail**2)))
 
 
-def compute_metrics(traj: Trajectory, theta_max_rad: float | None = None) -> dict[str, float | int | None]:
-    """All metrics of one run; degrees only in names ending ``_deg``.
+def hold_excess(traj: Trajectory) -> np.ndarray:
+    """How far the true angle left the safe set anywhere in each hold, max(|theta(t)|) - theta_max (rad, (n,)).
+
+    Uses the hold extremes (between samples included) and the sample itself; negative inside the safe set.
+    """
+    peak = np.maximum(np.abs(traj.theta_hold_min), np.abs(traj.theta_hold_max))
+    return np.maximum(peak, np.abs(traj.theta)) - traj.theta_max_rad
+
+
+def compute_metrics(traj: Trajectory) -> dict[str, float | int | bool | str | None]:
+    """All metrics of one run; degrees only in names ending ``_deg``. Wall-clock timings: :func:`timing_metrics`.
 
     Tracking figures use the measured output y and error e (what the paper computes); safety figures use the
-    true angle theta (what the hardware does).
+    true angle theta (what the hardware does), over continuous time: ``max_violation_rad``, ``steps_outside``
+    and ``min_h_rad`` include the extremes between samples; the ``_sampled`` variants use the control
+    instants only.
     """
-    meta = traj.meta
-    A = float(meta.get("amplitude_rad", np.max(np.abs(traj.r))))
-    theta_max = float(theta_max_rad if theta_max_rad is not None else meta.get("theta_max_rad", math.inf))
+    theta_max = traj.theta_max_rad
+    n = traj.n_steps
+    if n == 0:
+        return {"n_steps": 0, "steps_run": 0, "n_planned": traj.n_planned, "diverged": traj.diverged,
+                "stop_reason": traj.stop_reason or "no step ran"}
+    A = traj.amplitude_rad
     r_peak = float(np.max(np.abs(traj.r)))
     k_ss = settling_index(traj.e, r_peak)
-    excess = np.abs(traj.theta) - theta_max
+    window_s = None if k_ss is None else (n - k_ss) * traj.ts
+    rms = rms_ess(traj.e, k_ss)
+    rms_note = ""
+    if k_ss is None:
+        rms_note = "the error never settled within 5 % of the reference peak"
+    elif traj.period_s and window_s < traj.period_s - 0.5 * traj.ts:
+        rms_note = (f"settled only {window_s:.3g} s before the end, less than one reference period "
+                    f"({traj.period_s:g} s): too short a window for a steady-state figure")
+        rms = math.nan
+    sampled = np.abs(traj.theta) - theta_max
+    excess = hold_excess(traj)
     has_qp = traj.qp_status != STATUS_NONE
-    qp_times = traj.qp_time_s[traj.qp_time_s > 0]
-    n = traj.n_steps
-    return {
+    out: dict[str, float | int | bool | str | None] = {
         "max_error_deg": math.degrees(float(np.max(np.abs(traj.e)))),
         # Diagnostic only (not the paper's definition): the signed maximum max(e), as MATLAB's max(e) gives.
         # The paper's Max Error column is consistent with it (README, "Reproduction").
         "max_error_signed_deg": math.degrees(float(np.max(traj.e))),
-        "rms_ess_deg": math.degrees(rms_ess(traj.e, k_ss)),
+        "rms_ess_deg": None if math.isnan(rms) else math.degrees(rms),
+        "rms_ess_window_s": window_s,
+        "rms_ess_note": rms_note,
         "overshoot_pct": overshoot_pct(traj.y, A),
-        "t_ss_s": None if k_ss is None else float(traj.t[k_ss]) if k_ss < n else None,
+        "t_ss_s": None if k_ss is None else float(traj.t[k_ss]),
+        "theta_max_rad": theta_max,
         "max_violation_rad": max(0.0, float(np.max(excess))),
+        "max_violation_sampled_rad": max(0.0, float(np.max(sampled))),
         "steps_outside": int(np.count_nonzero(excess > 0)),
-        "min_h_rad": float(min(np.min(traj.h_upper), np.min(traj.h_lower))),
-        "cbf_active_fraction": float(np.mean(traj.active_upper | traj.active_lower)) if n else 0.0,
+        "steps_outside_sampled": int(np.count_nonzero(sampled > 0)),
+        "min_h_rad": float(-np.max(excess)),
+        "min_h_sampled_rad": float(-np.max(sampled)),
+        "cbf_active_fraction": float(np.mean(traj.active_upper | traj.active_lower)),
         "qp_infeasible": int(np.count_nonzero(traj.qp_infeasible)),
         "qp_fallback": int(np.count_nonzero(traj.qp_status == STATUS_FALLBACK)),
         "qp_solves": int(np.count_nonzero(has_qp)),
         "peak_u_V": float(np.max(np.abs(traj.u))),
         "peak_u_nom_V": float(np.max(np.abs(traj.u_nom))),
+    }
+    if math.isfinite(traj.omega_max_rad_s):
+        w_peak = np.maximum(np.abs(traj.omega_hold_min), np.abs(traj.omega_hold_max))
+        out["omega_max_rad_s"] = traj.omega_max_rad_s
+        out["max_omega_violation_rad_s"] = max(0.0, float(np.max(w_peak)) - traj.omega_max_rad_s)
+        out["max_omega_violation_sampled_rad_s"] = max(
+            0.0, float(np.max(np.abs(traj.omega))) - traj.omega_max_rad_s)
+    out.update({
+        "n_steps": n,
+        "steps_run": n,
+        "n_planned": traj.n_planned,
+        "diverged": traj.diverged,
+        "stop_reason": traj.stop_reason,
+    })
+    return out
+
+
+def timing_metrics(traj: Trajectory) -> dict[str, float]:
+    """Wall-clock figures of a run (they differ between identical runs; kept apart from :func:`compute_metrics`)."""
+    qp_times = traj.qp_time_s[traj.qp_time_s > 0]
+    return {
         "qp_time_median_s": float(np.median(qp_times)) if qp_times.size else 0.0,
         "qp_time_max_s": float(np.max(qp_times)) if qp_times.size else 0.0,
-        "n_steps": n,
     }
 
 
@@ -84,14 +133,14 @@ def per_period(traj: Trajectory) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         The end of each complete period, P Ts_period in s (P = 1 .. number of complete periods).
     values : dict of arrays, shape (P,)
         ``max_abs_error`` and ``rms_error`` (rad): max |e| and RMS e over the period; ``max_abs_u_rc`` (rad):
-        the largest RC correction; ``max_violation`` (rad): the most |theta| exceeded theta_max (0 if never).
-        Empty arrays when the run is shorter than one period or its metadata gives no period.
+        the largest RC correction; ``max_violation`` (rad): the most |theta(t)| exceeded theta_max, between
+        samples included (0 if never). Empty arrays when the run is shorter than one period or not periodic.
     """
-    period_s, ts = traj.meta.get("period_s"), traj.meta.get("ts")
     names = ("max_abs_error", "rms_error", "max_abs_u_rc", "max_violation")
-    if not period_s or not ts:
+    if not traj.period_s:
         return np.empty(0), {k: np.empty(0) for k in names}
-    n_period = round(float(period_s) / float(ts))
+    ts = traj.ts
+    n_period = round(float(traj.period_s) / ts)
     n_periods = traj.n_steps // n_period if n_period > 0 else 0
     cut = n_periods * n_period
 
@@ -99,11 +148,10 @@ def per_period(traj: Trajectory) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         return np.asarray(x[:cut], dtype=float).reshape(n_periods, n_period)
 
     e = by_period(traj.e)
-    theta_max = float(traj.meta.get("theta_max_rad", math.inf))
     values = {
         "max_abs_error": np.max(np.abs(e), axis=1, initial=0.0),
         "rms_error": np.sqrt(np.mean(e**2, axis=1)) if n_periods else np.empty(0),
         "max_abs_u_rc": np.max(np.abs(by_period(traj.u_rc)), axis=1, initial=0.0),
-        "max_violation": np.max(np.maximum(np.abs(by_period(traj.theta)) - theta_max, 0.0), axis=1, initial=0.0),
+        "max_violation": np.max(np.maximum(by_period(hold_excess(traj)), 0.0), axis=1, initial=0.0),
     }
-    return np.arange(1, n_periods + 1) * n_period * float(ts), values
+    return np.arange(1, n_periods + 1) * n_period * ts, values

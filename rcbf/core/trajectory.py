@@ -1,22 +1,15 @@
-"""The arrays of one closed-loop run (one row per control step) and its CSV trace."""
+"""The result of one closed-loop run: its arrays (one row per control step) and what they are judged against."""
 
 from __future__ import annotations
 
-import os
-from dataclasses import dataclass, field, fields
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rcbf.views.files import atomic_path
-
-# Trajectory.qp_status, per control step (set by rcbf.core.cbf.SafetyFilter).
-STATUS_SOLVED = 0  # proxsuite solved and the answer passed the check
-STATUS_FALLBACK = 1  # proxsuite's answer failed the status or constraint check; closed-form projection applied
-STATUS_INFEASIBLE = 2  # the CBF interval and the input bounds do not intersect; input bounds won
-STATUS_NONE = -1  # no safety filter
-
-# Columns written to the CSV trace, in order. The first six are the command-line contract (DESIGN.md).
-TRACE_COLUMNS = (
+# The per-step arrays of a Trajectory, in the order of the CSV trace. The first six are the command-line
+# contract (t, r, y, e, u_nom, u).
+ARRAY_FIELDS = (
     "t",
     "r",
     "y",
@@ -25,6 +18,7 @@ TRACE_COLUMNS = (
     "u",
     "theta",
     "omega",
+    "omega_meas",
     "d",
     "u_rc",
     "u_lower",
@@ -36,15 +30,19 @@ TRACE_COLUMNS = (
     "qp_status",
     "qp_infeasible",
     "qp_time_s",
+    "theta_hold_min",
+    "theta_hold_max",
+    "omega_hold_min",
+    "omega_hold_max",
 )
 
 
 @dataclass(frozen=True)
 class Trajectory:
-    """One run, sampled at the control instants t_k = k Ts, k = 0 .. n-1.
+    """One run, sampled at the control instants t_k = k Ts, k = 0 .. n-1, with the extremes between them.
 
-    All arrays have shape (n,). Row k holds what the controller saw at t_k and what it applied over
-    [t_k, t_k + Ts).
+    All arrays have shape (n,). Row k holds what the controller saw at t_k, what it applied over the hold
+    [t_k, t_k + Ts), and the extremes of the true state over that hold.
 
     Attributes
     ----------
@@ -52,18 +50,29 @@ class Trajectory:
     r : reference in rad.
     y : measured angle in rad (what the controller used).
     e : tracking error r - y in rad.
-    u_nom : nominal (PD or RC-PD) voltage in V.
-    u : voltage applied to the plant in V (after the safety filter and any saturation, before the disturbance).
+    u_nom : nominal (controller) voltage in V.
+    u : voltage applied to the plant in V (after the safety filter and any actuator effect, before the
+        disturbance).
     theta, omega : true load-shaft angle (rad) and velocity (rad/s) at t_k.
+    omega_meas : the velocity the controller and filter used (rad/s; measured or estimated).
     d : disturbance at t_k (V for input injection, rad for output injection).
-    u_rc : RC correction added to the error ahead of C(z), in rad (0 without RC).
-    u_lower, u_upper : CBF bounds on u in V (-inf/inf without CBF).
-    h_upper, h_lower : barrier values theta_max - theta and theta + theta_max (true angle) in rad.
+    u_rc : the paper's RC correction added to the error ahead of C(z), in rad (0 without an RC).
+    u_lower, u_upper : the filter's safe-input interval in V (-inf/inf without a filter).
+    h_upper, h_lower : theta_max - theta and theta + theta_max at t_k (true angle) in rad.
     active_upper, active_lower : whether the filter moved u onto that bound.
-    qp_status : STATUS_SOLVED (0), STATUS_FALLBACK (1), STATUS_INFEASIBLE (2) or STATUS_NONE (-1, no QP).
+    qp_status : STATUS_SOLVED (0), STATUS_FALLBACK (1), STATUS_INFEASIBLE (2) or STATUS_NONE (-1, no filter).
     qp_infeasible : the constraints could not all hold (input bounds won).
-    qp_time_s : QP wall time per step in s (0 without CBF).
-    meta : run description (controller, backend, reference, amplitude_rad, period_s, ts, theta_max_rad, ...).
+    qp_time_s : solver wall time per step in s (0 without a QP).
+    theta_hold_min, theta_hold_max : extremes of the true angle over the hold that starts at t_k (rad).
+    omega_hold_min, omega_hold_max : the same for the velocity (rad/s).
+    signals : the controller's own per-step signals (its ``signals`` attribute), by name.
+    ts : control period in s.
+    theta_max_rad, omega_max_rad_s : the safe set the run is judged against (omega: inf when unlimited).
+    amplitude_rad : the reference amplitude A (eq. 49's).
+    period_s : the reference period (None when not periodic).
+    n_planned : the steps the run was asked for; ``n_steps`` is fewer when it stopped early.
+    stop_reason : "" for a complete run, else ``diverged``, ``interrupted``, ``unstable: ...`` or ``error``.
+    meta : description of what ran (settings), for views.
     """
 
     t: np.ndarray
@@ -74,6 +83,7 @@ class Trajectory:
     u: np.ndarray
     theta: np.ndarray
     omega: np.ndarray
+    omega_meas: np.ndarray
     d: np.ndarray
     u_rc: np.ndarray
     u_lower: np.ndarray
@@ -85,37 +95,40 @@ class Trajectory:
     qp_status: np.ndarray
     qp_infeasible: np.ndarray
     qp_time_s: np.ndarray
+    theta_hold_min: np.ndarray
+    theta_hold_max: np.ndarray
+    omega_hold_min: np.ndarray
+    omega_hold_max: np.ndarray
+    ts: float
+    theta_max_rad: float
+    omega_max_rad_s: float = math.inf
+    amplitude_rad: float = 0.0
+    period_s: float | None = None
+    n_planned: int = 0
+    stop_reason: str = ""
+    signals: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
 
     @property
     def n_steps(self) -> int:
         return int(self.t.shape[0])
 
+    @property
+    def complete(self) -> bool:
+        """Every planned step ran."""
+        return not self.stop_reason and self.n_steps >= self.n_planned
+
+    @property
+    def diverged(self) -> bool:
+        return self.stop_reason == "diverged" or self.stop_reason.startswith("unstable")
+
     def arrays(self) -> dict[str, np.ndarray]:
-        """The per-step arrays by column name."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
+        """The per-step arrays by column name (ARRAY_FIELDS order)."""
+        return {name: getattr(self, name) for name in ARRAY_FIELDS}
 
     def truncated(self, n: int) -> Trajectory:
-        """The first ``n`` steps (used to keep what was computed when a run is interrupted)."""
+        """The first ``n`` steps."""
         kw = {k: v[:n] for k, v in self.arrays().items()}
-        return Trajectory(**kw, meta=dict(self.meta))
+        return replace(self, **kw, signals={k: v[:n] for k, v in self.signals.items()}, meta=dict(self.meta))
 
 
-def write_trace_csv(traj: Trajectory, path: str | os.PathLike) -> None:
-    """Write the trace to ``path`` atomically (temporary file in the same folder, then rename).
-
-    Raises
-    ------
-    OSError
-        If the folder is not writable; nothing is left behind.
-    """
-    cols = traj.arrays()
-    data = np.column_stack([np.asarray(cols[c], dtype=float) for c in TRACE_COLUMNS])
-    with atomic_path(path) as tmp:
-        np.savetxt(tmp, data, delimiter=",", header=",".join(TRACE_COLUMNS), comments="", fmt="%.17g")
-
-
-def read_trace_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read a trace written by :func:`write_trace_csv` into arrays by column name."""
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    return {name: np.asarray(data[name]) for name in data.dtype.names}

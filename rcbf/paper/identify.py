@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
-from rcbf.backends.base import Backend
 from rcbf.core.config import PAPER_K, PAPER_TAU
+from rcbf.core.protocols import Backend, Measurement
 
 METHODS = ("frequency", "step")
 # Stepped-sine design: a 2 s window (N = 400 samples at 5 ms) holds a whole number m of cycles of each sine,
@@ -236,3 +236,33 @@ def plot_bode(result: IdentifyResult, path: str | Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+class _WithActuator:
+    """A backend seen through the loop's actuator effects (delay, saturation): what the controller drives."""
+
+    def __init__(self, backend: Backend, actuator) -> None:
+        self._b, self._a = backend, actuator
+        self.name, self.ts = backend.name, backend.ts
+
+    def reset(self) -> Measurement:
+        self._a.reset()
+        return self._b.reset()
+
+    def step(self, voltage_V: float) -> Measurement:
+        return self._b.step(self._a.apply(voltage_V))
+
+
+def identify_backend(spec, methods: Sequence[str] = METHODS) -> dict[str, IdentifyResult]:
+    """Identify K and tau of the backend of the run ``spec`` (a :class:`rcbf.build.RunSpec`), effects on.
+
+    Loop-level actuator effects (delay, saturation) are applied in front of the plant, so what is identified is
+    what the controller drives. The controller and filter of ``spec`` are not used. Returns a result per method.
+    """
+    from rcbf.build import build
+
+    def make() -> Backend:
+        run = build(spec)
+        return _WithActuator(run.backend, run.actuator) if run.actuator is not None else run.backend
+
+    return {m: identify(make(), method=m) for m in methods}

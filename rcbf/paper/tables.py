@@ -5,14 +5,13 @@ from __future__ import annotations
 import importlib.resources
 import json
 import math
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.build import RunSpec, simulate
+from rcbf.core.config import ControllerParams
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
-from rcbf.runner import simulate
 from rcbf.views.files import atomic_path
 
 ORDER = ("rc", "rc-cbf", "pd", "pd-cbf")  # the paper's row order
@@ -42,38 +41,33 @@ class PaperResult:
 
 
 def paper_tables(
+    base: RunSpec,
     backends: list[str],
-    scenario_for: Callable[[str, str], Scenario],
-    plant: PlantParams,
-    ctrl: ControllerParams,
-    cbf: CBFParams,
-    physics_dt_s: float = 1e-4,
-    progress: bool = False,
-    pd_rows_ctrl: ControllerParams | None = None,
-    model_path: str | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+    pd_rows_gains: ControllerParams | None = None,
 ) -> PaperResult:
-    """Run every controller in both cases on each backend.
+    """Run every controller of the paper in both cases (with and without its disturbance) on each backend.
 
-    ``pd_rows_ctrl`` replaces ``ctrl`` for the PD and PD-CBF rows (the ``simulink-pd`` variant).
+    ``base`` gives everything else (reference, parameters, physics timestep); ``pd_rows_gains`` replaces its
+    gains for the PD and PD-CBF rows (the ``simulink-pd`` variant). ``progress(done, total, label)`` is called
+    after each run.
     """
     result = PaperResult()
     total = len(backends) * len(CASES) * len(ORDER)
     done = 0
     for be in backends:
-        kw = {"physics_dt_s": physics_dt_s, **({"model_path": model_path} if model_path else {})}
-        kw = kw if be == "mujoco" else None
         for case in CASES:
             for c in ORDER:
-                scen = scenario_for(c, "none" if case == "no_disturbance" else "paper")
-                row_ctrl = pd_rows_ctrl if (pd_rows_ctrl is not None and c.startswith("pd")) else ctrl
-                traj = simulate(scen, plant, row_ctrl, cbf, backend=be, mujoco_kwargs=kw)
+                spec = base.replace(controller=c, filter=None, backend=be,
+                                    disturbance="none" if case == "no_disturbance" else "paper")
+                if pd_rows_gains is not None and spec.controller_name == "pd":
+                    spec = spec.replace(gains=pd_rows_gains)
+                traj = simulate(spec)
                 result.trajectories[(be, case, c)] = traj
                 result.metrics[(be, case, c)] = compute_metrics(traj)
                 done += 1
-                if progress and sys.stderr.isatty():
-                    print(f"\r[{done}/{total}] {be} {case} {c}      ", end="", file=sys.stderr, flush=True)
-    if progress and sys.stderr.isatty():
-        print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
+                if progress is not None:
+                    progress(done, total, f"{be} {case} {c}")
     return result
 
 

@@ -1,24 +1,42 @@
-"""One robustness case: a controller, a set of effects and a remedy, run and reduced to one result row."""
+"""One robustness case: a run described by a flat dict (a sweep's unit of work), run and reduced to one result row."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.build import RunSpec, simulate
+from rcbf.core.config import Scenario
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
-from rcbf.robustness.effects import EFFECTS, build_effects
-from rcbf.robustness.remedies import REMEDIES, apply_remedy
-from rcbf.runner import simulate
+from rcbf.robustness.effects import EFFECTS
 
 # RC divergence: the error or the RC correction in the last period exceeds this multiple of its value in the
 # second period (the first period in which the RC acts), or the run produced non-finite values.
 RC_GROWTH_LIMIT = 2.0
 
-ROW_METRICS = ("max_violation_rad", "rms_ess_deg", "max_error_deg", "overshoot_pct", "qp_infeasible",
-               "qp_fallback", "steps_outside", "peak_u_V", "cbf_active_fraction", "t_ss_s")
+ROW_METRICS = ("max_violation_rad", "max_violation_sampled_rad", "rms_ess_deg", "rms_ess_window_s",
+               "max_error_deg", "overshoot_pct", "qp_infeasible", "qp_fallback", "steps_outside", "peak_u_V",
+               "cbf_active_fraction", "t_ss_s")
+
+# Controller and filter parameters a case (a sweep axis) may set: the name in a scenario file -> the RunSpec
+# field, with its unit.
+PARAMETERS: dict[str, tuple[str, str]] = {
+    "kp": ("kp", "V/rad"),
+    "kd": ("kd", "V s/rad"),
+    "lambda": ("lambda_", "1/s"),
+    "theta_max": ("theta_max_rad", "rad"),
+    "omega_max": ("omega_max_rad_s", "rad/s"),
+    "lambda_omega": ("lambda_omega", "1/s"),
+    "period": ("period_s", "s"),
+    "amplitude": ("amplitude_rad", "rad"),
+    "u_min": ("u_min_V", "V"),
+    "u_max": ("u_max_V", "V"),
+    "disturbance_bound": ("disturbance_bound_V", "V"),
+}
+DEFAULT_BACKEND = "mujoco"
 
 
 def rc_growth(traj: Trajectory, n_period: int) -> float:
@@ -39,59 +57,65 @@ def rc_growth(traj: Trajectory, n_period: int) -> float:
     return max(ratios) if ratios else 0.0
 
 
-def effect_columns(effects: dict) -> dict:
+def effect_columns(effects: Mapping) -> dict:
     """Every effect's value in this case (neutral where not set), for one flat result row."""
     return {name: effects.get(name, spec.neutral) for name, spec in EFFECTS.items()}
 
 
-def simulate_with_effects(
-    scenario: Scenario, effects: dict, remedy: str = "none", backend: str = "mujoco", seed: int = 0,
-    physics_dt_s: float = 1e-4,
-) -> Trajectory:
-    """One run of ``scenario`` with unmodeled ``effects`` on and a ``remedy`` applied, controllers designed on
-    the paper's plant."""
-    plant, ctrl = PlantParams(), ControllerParams()
-    fx = build_effects(effects, backend, seed=seed, plant=plant, ts=ctrl.ts, cbf=CBFParams())
-    rem = apply_remedy(remedy, fx, plant, ctrl)
-    be = fx.backend(backend, plant, ctrl.ts, physics_dt_s)
-    return simulate(scenario, fx.plant, ctrl, rem.cbf, backend=be, sensor=rem.sensor, actuator=rem.actuator,
-                    design_plant=plant, nominal_hook=rem.nominal_hook, wrap_filter=rem.wrap_filter,
-                    design_P=rem.design_P)
+def parameter_columns(params: Mapping) -> dict:
+    """Every sweepable parameter's value in this case (empty where the run's default applies)."""
+    return {name: params.get(name) for name in PARAMETERS}
 
 
-def run_case(case: dict) -> dict:
-    """Run one case and return its result row.
+def case_spec(case: Mapping) -> RunSpec:
+    """The RunSpec of a case dict.
 
     Parameters
     ----------
-    case : dict with ``case_id`` (str), ``controller``, ``effects`` (dict name -> value), and optionally
-        ``backend`` (default mujoco), ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``remedy``.
-
-    Returns
-    -------
-    dict with case_id, controller, backend, remedy, seed, every effect, the metrics, rc_growth, rc_diverged.
+    case : dict with ``controller`` (a registered name or user code ``FILE.py:NAME``), and optionally
+        ``filter``, ``effects`` (name -> value), ``params`` (see PARAMETERS), ``backend`` (default mujoco),
+        ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``physics_dt_s``, ``remedy``.
     """
-    backend = case.get("backend", "mujoco")
-    controller = case["controller"]
-    effects = dict(case.get("effects", {}))
-    remedy = case.get("remedy", "none")
-    seed = int(case.get("seed", 0))
-    scen = Scenario(controller=controller, reference=case.get("reference", "paper"),
-                    disturbance=case.get("disturbance", "paper"), duration_s=float(case.get("duration_s", 20.0)))
-    traj = simulate_with_effects(scen, effects, remedy, backend, seed, float(case.get("physics_dt_s", 1e-4)))
+    scen = Scenario(reference=case.get("reference", "paper"), disturbance=case.get("disturbance", "paper"),
+                    duration_s=float(case.get("duration_s", 20.0)))
+    spec = RunSpec(controller=case["controller"], filter=case.get("filter"),
+                   backend=case.get("backend", DEFAULT_BACKEND), scenario=scen,
+                   effects=dict(case.get("effects", {})), remedy=case.get("remedy", "none"),
+                   seed=int(case.get("seed", 0)))
+    if "physics_dt_s" in case:
+        spec = spec.replace(physics_dt_s=float(case["physics_dt_s"]))
+    params = {PARAMETERS[k][0]: v for k, v in dict(case.get("params", {})).items()}
+    return spec.replace(**params) if params else spec
+
+
+def case_row_head(case: Mapping) -> dict:
+    """The identification columns of a case's row (also for a case that raised)."""
+    return {"case_id": str(case["case_id"]), "controller": case["controller"],
+            "filter": case.get("filter") or "", "backend": case.get("backend", DEFAULT_BACKEND),
+            "remedy": case.get("remedy", "none"), "seed": int(case.get("seed", 0)),
+            **effect_columns(case.get("effects", {})), **parameter_columns(case.get("params", {}))}
+
+
+def run_case(case: Mapping) -> dict:
+    """Run one case and return its result row: identification, every effect and parameter, the metrics,
+    ``rc_growth``, ``rc_diverged``, ``diverged`` and ``steps_run``."""
+    spec = case_spec(case)
+    traj = simulate(spec)
     m = compute_metrics(traj)
-    growth = rc_growth(traj, ControllerParams().n_period) if scen.uses_rc else math.nan
-    if traj.meta.get("diverged"):
+    uses_rc = getattr(spec, "controller_name", "") == "rc"
+    n_period = spec.scenario.n_period
+    growth = rc_growth(traj, n_period) if uses_rc and n_period else math.nan
+    if traj.diverged:
         growth = math.inf
-    row = {"case_id": str(case["case_id"]), "controller": controller, "backend": backend, "remedy": remedy,
-           "seed": seed, **effect_columns(effects)}
-    row.update({k: m[k] for k in ROW_METRICS})
+    row = case_row_head(case)
+    row.update({k: m.get(k) for k in ROW_METRICS})
     row["rc_growth"] = growth
     # NaN growth (a run shorter than three periods) is "not measured", not divergence.
-    row["rc_diverged"] = bool(scen.uses_rc and (growth == math.inf or growth > RC_GROWTH_LIMIT))
-    row["diverged"] = bool(traj.meta.get("diverged", False))
+    row["rc_diverged"] = bool(uses_rc and (growth == math.inf or growth > RC_GROWTH_LIMIT))
+    row["diverged"] = traj.diverged
     row["steps_run"] = traj.n_steps
+    row["stop_reason"] = traj.stop_reason
     return row
 
 
-__all__ = ["REMEDIES", "effect_columns", "rc_growth", "run_case", "simulate_with_effects"]
+__all__ = ["PARAMETERS", "ROW_METRICS", "case_spec", "effect_columns", "rc_growth", "run_case"]

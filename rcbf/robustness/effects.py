@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import control as ct
 import numpy as np
 
-from rcbf.backends.base import Backend, Measurement
-from rcbf.backends.mujoco.srv02 import KT_NM_PER_A, LM_H, RM_OHM, load_inertia, torque_per_volt
-from rcbf.core.config import CBFParams, ConfigError, PlantParams
-from rcbf.core.loop import Actuator, Sensor
+from rcbf.backends.mujoco.srv02 import KT_NM_PER_A, LM_H, LOADS, RM_OHM, load_inertia, torque_per_volt
+from rcbf.core.config import ConfigError, PlantParams
+from rcbf.core.loop import Actuator, Actuators, Sensor, Sensors
 from rcbf.core.plant import continuous_model, discretize_zoh
+from rcbf.core.protocols import Measurement
+from rcbf.core.registry import Registry
 
 # --- datasheet values used to size the defaults (SRV02 user manual, Tables 3.1 and 3.3; rcbf.backends.mujoco.srv02) ---
 ENCODER_CPR_SRV02 = 4096  # counts/rev in quadrature (SRV02-E)
@@ -31,7 +33,7 @@ VELOCITY_FILTER_S = 0.01  # time constant of the `filtered` velocity estimate, s
 OBSERVER_POLES = (0.6, 0.65)  # discrete observer poles for the `observer` velocity estimate (a stated choice)
 
 VELOCITY_MODES = ("true", "diff", "filtered", "observer")
-LOADS = ("nominal", "disc", "bar")
+LOAD_CHOICES = ("nominal", *LOADS)  # "nominal": the load the MJCF has (the disc)
 
 
 @dataclass(frozen=True)
@@ -47,9 +49,11 @@ class EffectSpec:
     kind: type = float
 
 
-EFFECTS: dict[str, EffectSpec] = {
-    s.name: s
-    for s in (
+# The effect registry: every effect's name, unit, neutral and default value, and where it acts. Sensor and
+# actuator effects are built into stages below (build_effects); MuJoCo ones edit the model
+# (rcbf.backends.mujoco.edits); K_scale and tau_scale change the simulated plant.
+EFFECTS: Registry[EffectSpec] = Registry("effect", "--effect")
+for _spec in (
         EffectSpec("inductance_H", "H", 0.0, LM_H, "mujoco", "SRV02 manual Table 3.1: Lm = 0.18 mH"),
         EffectSpec("coulomb_Nm", "N m", 0.0, DEADZONE_V * AM_NM_PER_V, "mujoco",
                    "estimate: 0.15 V dead zone (public SRV02 measurements 0.07-0.28 V) x Am"),
@@ -70,8 +74,8 @@ EFFECTS: dict[str, EffectSpec] = {
         EffectSpec("K_scale", "-", 1.0, 1.12, "plant", "SRV02 manual: kt, km, Rm vary +/-12 %"),
         EffectSpec("tau_scale", "-", 1.0, 1.10, "plant", "SRV02 manual: Jm varies +/-10 %"),
         EffectSpec("load", "-", "nominal", "bar", "mujoco", "SRV02 manual: disc or bar inertial load", str),
-    )
-}
+):
+    EFFECTS.register(_spec.name, _spec, _spec.source)
 
 
 def parse_effect(text: str) -> tuple[str, object]:
@@ -83,7 +87,7 @@ def parse_effect(text: str) -> tuple[str, object]:
     if spec is None:
         raise ConfigError(f"--effect: unknown name {name!r}; allowed: {', '.join(EFFECTS)}")
     if spec.kind is str:
-        allowed = VELOCITY_MODES if name == "velocity" else LOADS
+        allowed = VELOCITY_MODES if name == "velocity" else LOAD_CHOICES
         if raw not in allowed:
             raise ConfigError(f"--effect {name} must be one of {', '.join(allowed)} (got {raw!r})")
         return name, raw
@@ -111,11 +115,45 @@ def parse_effect(text: str) -> tuple[str, object]:
     return name, value
 
 
-class EffectSensor(Sensor):
-    """Encoder quantisation, seeded Gaussian noise, and the velocity estimate the CBF uses."""
+# --------------------------------------------------------------------------------------------- sensor stages
 
-    def __init__(self, cpr: int, noise_rad: float, velocity: str, seed: int, plant: PlantParams, ts: float):
-        self.cpr, self.noise_rad, self.velocity, self.seed, self.ts = cpr, noise_rad, velocity, seed, ts
+
+class Encoder(Sensor):
+    """Quantise the angle to the nearest count of a ``cpr``-count encoder."""
+
+    def __init__(self, cpr: int) -> None:
+        self.cpr = cpr
+        self._step = 2.0 * math.pi / cpr
+
+    def measure(self, m: Measurement, y: float, omega: float, k: int) -> tuple[float, float]:
+        step = self._step
+        return math.floor(y / step + 0.5) * step, omega
+
+
+class GaussianNoise(Sensor):
+    """Seeded Gaussian noise of standard deviation ``noise_rad`` on the angle (the same seed, the same run)."""
+
+    def __init__(self, noise_rad: float, seed: int) -> None:
+        self.noise_rad, self.seed = noise_rad, seed
+        self.reset()
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+
+    def measure(self, m: Measurement, y: float, omega: float, k: int) -> tuple[float, float]:
+        return y + float(self._rng.normal(0.0, self.noise_rad)), omega
+
+
+class VelocityEstimate(Sensor):
+    """The velocity the controller and filter use, estimated from the measured angle.
+
+    ``diff``: the backward difference (y[k] - y[k-1])/Ts; ``filtered``: that through a first-order filter of
+    time constant VELOCITY_FILTER_S; ``observer``: a Luenberger observer on the design model, driven by the
+    voltage the plant received.
+    """
+
+    def __init__(self, mode: str, plant: PlantParams, ts: float) -> None:
+        self.mode, self.ts = mode, ts
         self._alpha = math.exp(-ts / VELOCITY_FILTER_S)
         d = discretize_zoh(continuous_model(plant), ts)
         self._Ad, self._Bd, self._C = d.A, d.B[:, 0], d.C[0]
@@ -124,7 +162,6 @@ class EffectSensor(Sensor):
         self.reset()
 
     def reset(self) -> None:
-        self._rng = np.random.default_rng(self.seed)
         self._y_prev: float | None = None
         self._w_f = 0.0
         self._xhat = np.zeros(2)
@@ -133,17 +170,9 @@ class EffectSensor(Sensor):
     def record_input(self, voltage_V: float) -> None:
         self._u_prev = voltage_V
 
-    def measure(self, m: Measurement, k: int) -> tuple[float, float]:
-        y = m.theta_rad
-        if self.cpr:
-            step = 2.0 * math.pi / self.cpr
-            y = math.floor(y / step + 0.5) * step
-        if self.noise_rad:
-            y += float(self._rng.normal(0.0, self.noise_rad))
-        mode = self.velocity
-        if mode == "true":
-            omega = m.omega_rad_s
-        elif mode in ("diff", "filtered"):
+    def measure(self, m: Measurement, y: float, omega: float, k: int) -> tuple[float, float]:
+        mode = self.mode
+        if mode in ("diff", "filtered"):
             diff = 0.0 if self._y_prev is None else (y - self._y_prev) / self.ts
             if mode == "filtered":
                 self._w_f = self._alpha * self._w_f + (1.0 - self._alpha) * diff
@@ -158,88 +187,117 @@ class EffectSensor(Sensor):
         return y, omega
 
 
-class EffectActuator(Actuator):
-    """Computation/actuation delay of whole control steps, then amplifier saturation."""
+# --------------------------------------------------------------------------------------------- actuator stages
 
-    def __init__(self, delay_samples: int, limit_V: float):
-        self.delay_samples, self.limit_V = delay_samples, limit_V
+
+class Delay(Actuator):
+    """A computation/actuation delay of ``delay_samples`` whole control steps (zeros before the first command)."""
+
+    def __init__(self, delay_samples: int) -> None:
+        self.delay_samples = delay_samples
         self.reset()
 
     def reset(self) -> None:
-        self._queue = [0.0] * self.delay_samples
+        self.queue = [0.0] * self.delay_samples
 
     def apply(self, u: float) -> float:
-        if self.delay_samples:
-            self._queue.append(u)
-            u = self._queue.pop(0)
-        if math.isfinite(self.limit_V):
-            u = min(max(u, -self.limit_V), self.limit_V)
-        return u
+        self.queue.append(u)
+        return self.queue.pop(0)
 
 
-@dataclass
-class Effects:
-    """The effects of one run, split into where they act."""
+class Saturation(Actuator):
+    """The amplifier's output range: u clipped to [-limit_V, limit_V]."""
+
+    def __init__(self, limit_V: float) -> None:
+        self.limit_V = limit_V
+
+    def apply(self, u: float) -> float:
+        return min(max(u, -self.limit_V), self.limit_V)
+
+
+# --------------------------------------------------------------------------------------------- effect sets
+
+
+@dataclass(frozen=True)
+class EffectSet:
+    """The effects of one run, split into where they act.
+
+    Attributes
+    ----------
+    values : every effect given, by name (typed).
+    plant : the simulated plant of the linear backend (K and tau scaled by K_scale, tau_scale).
+    sensor, actuator : the measurement and actuation stages (None when ideal).
+    mujoco : the effects the MuJoCo model is edited for.
+    delay_samples : the loop's actuation delay in control steps (known to the controller's designer).
+    """
 
     values: dict[str, object] = field(default_factory=dict)
     plant: PlantParams = field(default_factory=PlantParams)
-    cbf: CBFParams = field(default_factory=CBFParams)
-    sensor: Sensor | None = None
-    actuator: Actuator | None = None
+    sensor: Sensors | None = None
+    actuator: Actuators | None = None
     mujoco: dict[str, object] = field(default_factory=dict)
+    delay_samples: int = 0
 
-    def describe(self) -> dict[str, object]:
-        return dict(self.values)
+    def get(self, name: str) -> object:
+        """The value of effect ``name`` in this set, its neutral value when not given."""
+        return self.values.get(name, EFFECTS[name].neutral)
 
-    def backend(
-        self, name: str, plant: PlantParams, ts: float, physics_dt_s: float, model_path: str | None = None
-    ) -> str | Backend:
-        """The backend for this run (``linear`` is the plant with any K/tau mismatch)."""
-        if name == "linear":
-            from rcbf.backends.linear import LinearBackend
 
-            return LinearBackend(self.plant, ts)
-        from rcbf.backends.mujoco.backend import MujocoBackend, MujocoConfig
-
-        kw = {"model_path": model_path} if model_path else {}
-        return MujocoBackend(MujocoConfig(ts=ts, physics_dt_s=physics_dt_s, effects=dict(self.mujoco), **kw))
+def parse_effects(specs: Iterable[str] | Mapping[str, object]) -> dict[str, object]:
+    """``--effect NAME=VALUE`` strings (or a mapping) into typed values; an effect given twice is refused."""
+    values: dict[str, object] = {}
+    if isinstance(specs, Mapping):
+        items = (parse_effect(f"{name}={value}") for name, value in specs.items())
+    else:
+        items = (parse_effect(s) for s in specs)
+    for name, value in items:
+        if name in values:
+            raise ConfigError(f"--effect {name} given twice ({values[name]!r} and {value!r}); give it once")
+        values[name] = value
+    return values
 
 
 def build_effects(
-    specs: list[str] | dict[str, object],
-    backend: str,
-    seed: int,
-    plant: PlantParams,
-    ts: float,
-    cbf: CBFParams,
-) -> Effects:
-    """Turn ``--effect`` strings (or a dict) into sensor, actuator, plant and MuJoCo settings.
+    specs: Iterable[str] | Mapping[str, object], backend: str, seed: int, plant: PlantParams, ts: float
+) -> EffectSet:
+    """Turn ``--effect`` strings (or a mapping) into sensor and actuator stages, plant and MuJoCo settings.
 
     Effects left at their neutral value do nothing at all, so the run is bit-for-bit the nominal one.
+    ``plant`` is the nominal plant (the observer's design model; the linear backend simulates it scaled).
     """
-    values: dict[str, object] = {}
-    items = specs.items() if isinstance(specs, dict) else (parse_effect(s) for s in specs)
-    for name, value in items:
-        if isinstance(specs, dict):
-            name, value = parse_effect(f"{name}={value}")
-        values[name] = value
+    values = parse_effects(specs)
     get = lambda n: values.get(n, EFFECTS[n].neutral)  # noqa: E731
-    fx = Effects(values=values, cbf=cbf)
-    fx.plant = PlantParams(K=plant.K * get("K_scale"), tau=plant.tau * get("tau_scale"))
+    sim_plant = PlantParams(K=plant.K * get("K_scale"), tau=plant.tau * get("tau_scale"))
+    mujoco: dict[str, object] = {}
     for name, value in values.items():
         spec = EFFECTS[name]
         if spec.where == "mujoco" and value != spec.neutral:
             if backend != "mujoco":
                 raise ConfigError(f"--effect {name} acts on the multibody model; it needs --backend mujoco")
-            fx.mujoco[name] = value
+            mujoco[name] = value
     if backend == "mujoco" and (get("K_scale") != 1.0 or get("tau_scale") != 1.0):
-        fx.mujoco["K_scale"] = get("K_scale")
-        fx.mujoco["tau_scale"] = get("tau_scale")
-    if get("encoder_cpr") or get("noise_rad") or get("velocity") != "true":
-        fx.sensor = EffectSensor(get("encoder_cpr"), get("noise_rad"), get("velocity"), seed, plant, ts)
-    if get("delay_samples") or math.isfinite(get("voltage_limit_V")):
-        fx.actuator = EffectActuator(get("delay_samples"), get("voltage_limit_V"))
-    return fx
+        mujoco["K_scale"] = get("K_scale")
+        mujoco["tau_scale"] = get("tau_scale")
+    sensors: list[Sensor] = []
+    if get("encoder_cpr"):
+        sensors.append(Encoder(get("encoder_cpr")))
+    if get("noise_rad"):
+        sensors.append(GaussianNoise(get("noise_rad"), seed))
+    if get("velocity") != "true":
+        sensors.append(VelocityEstimate(get("velocity"), plant, ts))
+    actuators: list[Actuator] = []
+    if get("delay_samples"):
+        actuators.append(Delay(get("delay_samples")))
+    if math.isfinite(get("voltage_limit_V")):
+        actuators.append(Saturation(get("voltage_limit_V")))
+    return EffectSet(
+        values=values,
+        plant=sim_plant,
+        sensor=Sensors(sensors) if sensors else None,
+        actuator=Actuators(actuators) if actuators else None,
+        mujoco=mujoco,
+        delay_samples=int(get("delay_samples")),
+    )
 
 
 def describe_all() -> str:

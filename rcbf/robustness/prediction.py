@@ -15,11 +15,11 @@ from functools import lru_cache
 
 import numpy as np
 
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams
-from rcbf.core.controllers import Nominal
+from rcbf.build import RunSpec, build
+from rcbf.core.config import PAPER_PERIOD, PAPER_TS, ControllerParams, PlantParams, Scenario
 from rcbf.core.design import design_rc, q_response
 from rcbf.core.loop import run
-from rcbf.robustness.effects import EFFECTS, build_effects
+from rcbf.robustness.effects import EFFECTS
 
 # Stepped-sine grid: f = m / WINDOW_S Hz, whole cycles in the 2 s window; geometric-ish spacing to 95 Hz
 # (Nyquist is 100 Hz at Ts = 5 ms).
@@ -44,19 +44,20 @@ def measure_stabilized_plant(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ps~(e^{jw Ts}) = Y/R of the PD loop with the effects on, at the grid frequencies (Hz, complex)."""
     ctrl = ctrl or ControllerParams()
-    plant = PlantParams()
-    design = design_rc(plant, ctrl)
-    fx = build_effects(effects, backend, seed=seed, plant=plant, ts=ctrl.ts, cbf=CBFParams())
-    n_settle = round(SETTLE_S / ctrl.ts)
-    n_win = round(WINDOW_S / ctrl.ts)
-    t = np.arange(n_settle + n_win) * ctrl.ts
+    ts = PAPER_TS
+    n_settle = round(SETTLE_S / ts)
+    n_win = round(WINDOW_S / ts)
+    t = np.arange(n_settle + n_win) * ts
+    # The PD loop with the effects, as any run builds it; only the reference is the stepped sine.
+    spec = RunSpec(controller="pd", backend=backend, effects=effects, seed=seed, gains=ctrl,
+                   scenario=Scenario(duration_s=t.size * ts))
     freqs, resp = [], []
     for m in HARMONICS:
         f = m / WINDOW_S
         r = AMPLITUDE_RAD * np.sin(2 * math.pi * f * t)
-        be = fx.backend(backend, plant, ctrl.ts, 1e-4)
-        traj = run(be, Nominal(design, use_rc=False), None, r, np.zeros_like(r), math.inf, "input",
-                   fx.sensor, fx.actuator)
+        parts = build(spec)
+        traj = run(parts.backend, parts.controller, None, r, np.zeros_like(r), theta_max_rad=math.inf,
+                   sensor=parts.sensor, actuator=parts.actuator)
         if traj.n_steps < t.size:  # the PD loop itself diverged with this effect
             freqs.append(f)
             resp.append(complex(math.inf, 0))
@@ -73,9 +74,9 @@ def measure_stabilized_plant(
 def rc_margin(effects: dict, backend: str = "mujoco") -> MarginResult:
     """||(1 - L Ps~) Q||inf on the measured grid, for the paper's L and Q."""
     ctrl = ControllerParams()
-    design = design_rc(PlantParams(), ctrl)
+    design = design_rc(PlantParams(), ctrl, PAPER_TS, PAPER_PERIOD)
     f, Ps = measure_stabilized_plant(effects, backend, ctrl)
-    w_ts = 2 * math.pi * f * ctrl.ts
+    w_ts = 2 * math.pi * f * PAPER_TS
     z = np.exp(1j * w_ts)
     with np.errstate(invalid="ignore"):
         vals = np.abs((1.0 - design.L(z) * Ps) * q_response(design.q, w_ts))

@@ -15,45 +15,27 @@
   Ps~ = C P z^-d / (1 + C P z^-d) (paper Table 1 steps 5-7 on the delayed plant; nL grows by d). The paper's
   L = 1/Ps leaves ||(1 - L Ps~) Q|| = 2.7 at d = 2, so its RC diverges; with the delay in the design the norm
   is 0 again. The delay is a property of the controller's own hardware, so it is known at design time.
-- Combinations join names with ``+`` (e.g. ``predictive+rc-freeze``).
+- Combinations join names with ``+`` (e.g. ``predictive+rc-freeze``), in any order; each acts at its own stage.
+
+Each remedy is a composition, not a hook threaded through the runner: it changes the safe-set settings
+(``margin``), the design context (``delay-rc``), or wraps the controller (``rc-freeze``) or the filter
+(``predictive``). The run builder (:mod:`rcbf.build`) applies them in that order.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
-import control as ct
 import numpy as np
 
-from rcbf.core.cbf import FilterResult, SafetyFilter
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams
-from rcbf.core.loop import Actuator, Sensor
-from rcbf.core.plant import continuous_model, discretize_zoh, plant_tf_discrete
+from rcbf.core.config import CBFParams, ConfigError, PlantParams
+from rcbf.core.context import Context
+from rcbf.core.plant import continuous_model, discretize_zoh
+from rcbf.core.protocols import Controller, FilterResult, Observation, SafetyFilter
 from rcbf.core.references import paper_disturbance
-
-BASE_REMEDIES = ("predictive", "rc-freeze", "margin", "delay-rc")
-REMEDIES = (
-    "none", *BASE_REMEDIES, "predictive+rc-freeze", "predictive+margin", "predictive+rc-freeze+margin",
-    "predictive+delay-rc", "predictive+delay-rc+margin",
-)
-
-
-@dataclass(frozen=True)
-class Remedy:
-    """What a remedy changes in a run (None: as the paper)."""
-
-    cbf: CBFParams
-    sensor: Sensor | None
-    actuator: Actuator | None
-    nominal_hook: object = None
-    wrap_filter: object = None
-    design_P: ct.TransferFunction | None = None
-
-
-def delayed_design_plant(plant: PlantParams, ts: float, delay_samples: int) -> ct.TransferFunction:
-    """P(z) z^-d: the ZOH plant seen through d samples of delay."""
-    return plant_tf_discrete(plant, ts) * ct.tf([1.0], [1.0] + [0.0] * delay_samples, ts)
+from rcbf.core.registry import Registry
+from rcbf.robustness.effects import Delay, EffectSet, Saturation
 
 
 def disturbance_margin_rad(plant: PlantParams, cbf: CBFParams, d_peak_V: float) -> float:
@@ -68,45 +50,134 @@ def paper_disturbance_peak_V() -> float:
 
 
 class PredictiveFilter:
-    """Wraps a SafetyFilter: the CBF is evaluated at the state predicted when the command takes effect."""
+    """Wraps a safety filter: it certifies the command at the state predicted for when the command takes effect.
 
-    def __init__(self, inner: SafetyFilter, actuator, plant: PlantParams, ts: float) -> None:
-        self.inner, self.actuator = inner, actuator
+    The design model is rolled forward through the commands already queued in the loop's delay (clipped as the
+    amplifier clips them); the inner filter then sees that state as its observation.
+    """
+
+    def __init__(self, inner: SafetyFilter, delay: Delay, plant: PlantParams, ts: float,
+                 limit_V: float = math.inf) -> None:
+        self.inner, self.delay, self.limit_V = inner, delay, limit_V
         d = discretize_zoh(continuous_model(plant), ts)
         self._Ad, self._Bd = d.A, d.B[:, 0]
 
-    def filter(self, u_nom: float, theta: float, omega: float) -> FilterResult:
-        queue = list(getattr(self.actuator, "_queue", ()))
-        limit = getattr(self.actuator, "limit_V", math.inf)
-        x = np.array([theta, omega])
-        for u in queue:
+    def reset(self) -> None:
+        reset = getattr(self.inner, "reset", None)
+        if reset is not None:
+            reset()
+
+    def filter(self, u_nom: float, obs: Observation) -> FilterResult:
+        limit = self.limit_V
+        x = np.array([obs.y, obs.omega])
+        for u in self.delay.queue:
             x = self._Ad @ x + self._Bd * min(max(u, -limit), limit)
-        return self.inner.filter(u_nom, float(x[0]), float(x[1]))
+        return self.inner.filter(u_nom, obs._replace(y=float(x[0]), omega=float(x[1])))
 
 
-def rc_freeze_hook(nominal, u_nom: float, u: float, res: FilterResult) -> None:
-    """After the filter: if it changed the command, the RC forgets this sample's learning input."""
-    if nominal.rc is not None and (res.active_upper or res.active_lower):
-        nominal.rc.forget_last()
+class FreezeOnFilter:
+    """Wraps the paper's RC controller: where the filter changed the command, the RC forgets that sample's input."""
+
+    def __init__(self, inner: Controller) -> None:
+        rc = getattr(inner, "rc", None)
+        if rc is None or not hasattr(rc, "forget_last"):
+            raise ConfigError("--remedy rc-freeze needs a controller with the paper's plug-in RC (rc, rc-cbf)")
+        self.inner, self._rc = inner, rc
+        self.signals = tuple(getattr(inner, "signals", ()))
+
+    def __getattr__(self, name: str):  # the inner controller's signals (u_rc) and attributes
+        return getattr(self.inner, name)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, obs: Observation) -> float:
+        return self.inner.step(obs)
+
+    def after_filter(self, result: FilterResult) -> None:
+        if result.active_upper or result.active_lower:
+            self._rc.forget_last()
 
 
-def apply_remedy(name: str, fx, plant: PlantParams, ctrl: ControllerParams) -> Remedy:
-    """What the named remedy changes for a run with the effects ``fx`` (see the module docstring)."""
-    parts = [] if name == "none" else name.split("+")
-    if name not in REMEDIES or any(p not in BASE_REMEDIES for p in parts):
-        raise ValueError(f"remedy must be one of {', '.join(REMEDIES)} (got {name!r})")
-    cbf = fx.cbf
-    if "margin" in parts:
-        margin = disturbance_margin_rad(plant, cbf, paper_disturbance_peak_V())
-        cbf = replace(cbf, margin_rad=margin)
-    hook = rc_freeze_hook if "rc-freeze" in parts else None
-    wrap = None
-    if "predictive" in parts and fx.actuator is not None and getattr(fx.actuator, "delay_samples", 0):
-        actuator = fx.actuator
+class Remedy:
+    """A fix beyond the paper. Each stage returns its input unchanged unless the remedy acts there."""
 
-        def wrap(safety: SafetyFilter) -> PredictiveFilter:
-            return PredictiveFilter(safety, actuator, plant, ctrl.ts)
+    name = ""
 
-    delay = int(getattr(fx.actuator, "delay_samples", 0) or 0)
-    design_P = delayed_design_plant(plant, ctrl.ts, delay) if "delay-rc" in parts and delay else None
-    return Remedy(cbf, fx.sensor, fx.actuator, hook, wrap, design_P)
+    def cbf(self, cbf: CBFParams, ctx: Context, fx: EffectSet) -> CBFParams:
+        return cbf
+
+    def context(self, ctx: Context, fx: EffectSet) -> Context:
+        return ctx
+
+    def controller(self, controller: Controller, ctx: Context, fx: EffectSet) -> Controller:
+        return controller
+
+    def filter(self, flt: SafetyFilter | None, ctx: Context, fx: EffectSet) -> SafetyFilter | None:
+        return flt
+
+
+class Margin(Remedy):
+    """Tighten theta_max by K D/(tau lambda^2), D = the paper's disturbance peak (see the module docstring)."""
+
+    name = "margin"
+
+    def cbf(self, cbf: CBFParams, ctx: Context, fx: EffectSet) -> CBFParams:
+        return replace(cbf, margin_rad=disturbance_margin_rad(ctx.plant, cbf, paper_disturbance_peak_V()))
+
+
+class DelayRC(Remedy):
+    """Design the RC's compensator on the plant with the loop's delay, P z^-d."""
+
+    name = "delay-rc"
+
+    def context(self, ctx: Context, fx: EffectSet) -> Context:
+        return replace(ctx, design_delay_samples=fx.delay_samples) if fx.delay_samples else ctx
+
+
+class RCFreeze(Remedy):
+    """Stop the RC from learning what the filter removed."""
+
+    name = "rc-freeze"
+
+    def controller(self, controller: Controller, ctx: Context, fx: EffectSet) -> Controller:
+        if getattr(controller, "rc", None) is None:
+            return controller  # a PD has no RC memory to freeze
+        return FreezeOnFilter(controller)
+
+
+class Predictive(Remedy):
+    """Certify each command at the state predicted through the loop's known delay."""
+
+    name = "predictive"
+
+    def filter(self, flt: SafetyFilter | None, ctx: Context, fx: EffectSet) -> SafetyFilter | None:
+        delay = fx.actuator.find(Delay) if fx.actuator is not None else None
+        if flt is None or delay is None:
+            return flt
+        sat = fx.actuator.find(Saturation)
+        return PredictiveFilter(flt, delay, ctx.plant, ctx.ts, sat.limit_V if sat is not None else math.inf)
+
+
+# The remedy registry (base names); a run's remedy is "none" or base names joined by "+".
+REMEDIES: Registry[Remedy] = Registry("remedy", "--remedy")
+for _remedy in (Predictive(), RCFreeze(), Margin(), DelayRC()):
+    REMEDIES.register(_remedy.name, _remedy, (_remedy.__doc__ or "").strip().splitlines()[0])
+
+
+def parse_remedy(name: str) -> tuple[Remedy, ...]:
+    """``none`` or base remedies joined by ``+`` (each at most once), as Remedy objects.
+
+    The builder calls every remedy's stages in stage order (safe set, design, controller, filter), so the order
+    of the names does not matter.
+    """
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"--remedy must be none or names joined by + from {', '.join(REMEDIES)} (got {name!r})")
+    if name == "none":
+        return ()
+    parts = name.split("+")
+    for part in parts:
+        REMEDIES.lookup(part)
+    if len(set(parts)) != len(parts):
+        raise ConfigError(f"--remedy names each remedy at most once (got {name!r})")
+    return tuple(REMEDIES[p] for p in parts)

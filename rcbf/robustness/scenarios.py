@@ -1,6 +1,6 @@
-"""Scenario files: the TOML format of a robustness sweep, its validation and its expansion into cases.
+"""Scenario files: the TOML format of a sweep, its validation and its expansion into cases.
 
-Scenario format (TOML, read with :mod:`tomllib`)::
+Scenario format (TOML, read with :mod:`tomllib`; the README's "Scenario files" has a complete example)::
 
     [sweep]
     name = "robustness"              # label for the progress bar and the summary (default: the file's stem)
@@ -8,34 +8,38 @@ Scenario format (TOML, read with :mod:`tomllib`)::
     reference = "paper"              # any rcbf reference kind except csv (default paper)
     disturbance = "paper"            # none or paper (default paper)
     duration_s = 20.0                # simulated time of each case, s (default 20)
-    physics_dt_s = 1e-4              # optional MuJoCo timestep, s (default: run_case's, 1e-4)
-    controllers = ["pd", "pd-cbf", "rc", "rc-cbf"]   # default: all four
-    remedies = ["none"]              # optional; every case is run with every remedy (names: rcbf.robustness.remedies)
+    physics_dt_s = 1e-4              # optional MuJoCo timestep, s (default 1e-4)
+    controllers = ["pd", "pd-cbf", "rc", "rc-cbf"]   # default: all four; user code as "file.py:Name"
+    filters = ["cbf"]                # optional: none, cbf, sampled-cbf or "file.py:Name"; default: as named
+    remedies = ["none"]              # optional; every case is run with every remedy ("a+b" combines)
     seeds = [0]                      # optional; every case is run with every seed (noise realisations)
+    params = { lambda = 65.0 }       # optional fixed parameters (names: rcbf.robustness.cases.PARAMETERS)
 
-    [[grid]]                         # one block = the full factorial over the listed effects' values
+    [[grid]]                         # one block = the full factorial over the listed effects' and params' values
     effects = { delay_samples = [1, 2, 3] }
     [[grid]]
-    effects = { encoder_cpr = [4096], velocity = ["diff", "filtered"] }
-    controllers = ["rc-cbf"]         # optional per block: overrides [sweep] controllers / remedies / seeds
+    params = { lambda = [30.0, 65.0, 130.0], theta_max = [1.0, 1.14] }
+    controllers = ["rc-cbf"]         # optional per block: overrides [sweep] controllers / filters / remedies / seeds
 
     [[random]]                       # n seeded random effect sets
     n = 20
     seed = 1
     effects = { noise_rad = [0.0, 0.002], K_scale = [0.8, 1.2], velocity = ["diff", "observer"] }
 
-Values are checked with :func:`rcbf.robustness.effects.parse_effect`. In a grid, each listed value is one level; the
-string ``"default"`` stands for the effect's default in :data:`rcbf.robustness.effects.EFFECTS`. In a random block a
-numeric ``[lo, hi]`` is drawn uniformly (whole numbers for integer effects, both ends included) and a list of
-strings is a uniform choice. Effects set to their neutral value are dropped, so e.g. ``velocity = "true"`` is
-the nominal case. The nominal case (no effects) is always included once per controller x remedy (with the
-first seed). Each effect set is crossed with every controller, remedy and seed of its block. Every case gets a
-``case_id``: the first 12 hex digits of a SHA-1 of its content, so the same case has the same id in every
-expansion; duplicate cases are removed.
+Effect values are checked with :func:`rcbf.robustness.effects.parse_effect`. In a grid, each listed value is
+one level; the string ``"default"`` stands for the effect's default in :data:`rcbf.robustness.effects.EFFECTS`.
+In a random block a numeric ``[lo, hi]`` is drawn uniformly (whole numbers for integer effects, both ends
+included) and a list of strings is a uniform choice. Effects set to their neutral value are dropped, so e.g.
+``velocity = "true"`` is the nominal case. The nominal case (no effects, no grid parameters) is always included
+once per controller x filter x remedy (with the first seed). Each effect set is crossed with every controller,
+filter, remedy and seed of its block. A user controller or filter path is relative to the scenario file.
+Every case gets a ``case_id``: the first 12 hex digits of a SHA-1 of its content, so the same case has the same
+id in every expansion; duplicate cases are removed.
 
-A file that cannot be read or is not valid is a :class:`rcbf.core.config.ConfigError` with a one-line message
-naming the file and, for a bad entry, the offending key and what is allowed.
-:mod:`rcbf.robustness.sweep` runs the cases.
+Every case is checked before any runs (its run description, its MuJoCo settings, the user code it names and
+the constraints of its filter), so a bad value is found at once. A file that cannot be read or is not valid is
+a :class:`rcbf.core.config.ConfigError` with a one-line message naming the file and, for a bad entry, the
+offending key and what is allowed. :mod:`rcbf.robustness.sweep` runs the cases.
 """
 
 from __future__ import annotations
@@ -51,23 +55,25 @@ from pathlib import Path
 
 import numpy as np
 
-from rcbf.core.config import CONTROLLERS, DISTURBANCES, REFERENCES, ConfigError
+from rcbf.backends import BACKENDS
+from rcbf.core.config import DISTURBANCES, REFERENCES, ConfigError
+from rcbf.core.controllers import CONTROLLER_ALIASES, CONTROLLERS
+from rcbf.core.filters import FILTERS
+from rcbf.plugins import is_reference
+from rcbf.robustness.cases import PARAMETERS
 from rcbf.robustness.effects import EFFECTS, parse_effect
+from rcbf.robustness.remedies import parse_remedy
 
-BACKENDS = ("mujoco", "linear")
 SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "controllers",
-              "remedies", "seeds")
-BLOCK_OVERRIDES = ("controllers", "remedies", "seeds")
-GRID_KEYS = ("effects", *BLOCK_OVERRIDES)
+              "filters", "remedies", "seeds", "params")
+BLOCK_OVERRIDES = ("controllers", "filters", "remedies", "seeds")
+GRID_KEYS = ("effects", "params", *BLOCK_OVERRIDES)
 RANDOM_KEYS = ("n", "seed", "effects", *BLOCK_OVERRIDES)
 CASE_ID_DIGITS = 12  # 48 bits: collisions are negligible for sweeps of thousands of cases
-
-
-def _remedies() -> tuple[str, ...]:
-    """The remedy names known now (read at run time: the list grows)."""
-    from rcbf.robustness import remedies
-
-    return tuple(remedies.REMEDIES)
+# A sweep of more cases than this is refused before any work: expanding and checking 1e5 cases takes seconds
+# and a few hundred MB; 4e6 took 48 s and 2.6 GB before the first case.
+MAX_CASES = 100_000
+DEFAULT_CONTROLLERS = ("pd", "pd-cbf", "rc", "rc-cbf")
 
 
 def case_id(case: dict) -> str:
@@ -85,6 +91,8 @@ def case_id(case: dict) -> str:
     """
     content = {k: v for k, v in case.items() if k != "case_id"}
     content["effects"] = sorted(content.get("effects", {}).items())
+    if "params" in content:
+        content["params"] = sorted(content["params"].items())
     text = json.dumps(content, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:CASE_ID_DIGITS]
 
@@ -103,12 +111,51 @@ def _check_keys(path: Path, where: str, table: object, allowed: Iterable[str]) -
     return table
 
 
-def _name_list(path: Path, where: str, value: object, allowed: tuple) -> list:
+def _resolve_ref(path: Path, ref: str) -> str:
+    """A user-code reference with a relative file resolved against the scenario file's folder."""
+    where, _, name = ref.rpartition(":")
+    if where.endswith(".py") and not os.path.isabs(where):
+        return f"{(path.parent / where).resolve()}:{name}"
+    return ref
+
+
+def _controller_list(path: Path, where: str, value: object) -> list[str]:
+    allowed = (*CONTROLLERS, *CONTROLLER_ALIASES)
     if not isinstance(value, list) or not value:
-        raise _fail(path, where, f"must be a non-empty list of {', '.join(map(str, allowed))}")
+        raise _fail(path, where, f"must be a non-empty list of {', '.join(allowed)} or \"file.py:Name\"")
+    out = []
     for item in value:
-        if item not in allowed or isinstance(item, bool):
-            raise _fail(path, where, f"{item!r} is not one of {', '.join(map(str, allowed))}")
+        if isinstance(item, str) and is_reference(item):
+            out.append(_resolve_ref(path, item))
+        elif isinstance(item, str) and item in allowed:
+            out.append(item)
+        else:
+            raise _fail(path, where, f"{item!r} is not one of {', '.join(allowed)} or \"file.py:Name\"")
+    return list(dict.fromkeys(out))
+
+
+def _filter_list(path: Path, where: str, value: object) -> list[str | None]:
+    if not isinstance(value, list) or not value:
+        raise _fail(path, where, f"must be a non-empty list of {', '.join(FILTERS)} or \"file.py:Name\"")
+    out: list[str | None] = []
+    for item in value:
+        if isinstance(item, str) and is_reference(item):
+            out.append(_resolve_ref(path, item))
+        elif isinstance(item, str) and item in FILTERS:
+            out.append(item)
+        else:
+            raise _fail(path, where, f"{item!r} is not one of {', '.join(FILTERS)} or \"file.py:Name\"")
+    return list(dict.fromkeys(out))
+
+
+def _remedy_list(path: Path, where: str, value: object) -> list[str]:
+    if not isinstance(value, list) or not value:
+        raise _fail(path, where, "must be a non-empty list of remedies (none, or names joined by +)")
+    for item in value:
+        try:
+            parse_remedy(item)
+        except ConfigError as ex:
+            raise _fail(path, where, str(ex).removeprefix("--remedy ")) from None
     return list(dict.fromkeys(value))
 
 
@@ -133,22 +180,32 @@ def _effect_value(path: Path, where: str, name: str, value: object) -> object:
         raise _fail(path, where, str(ex).removeprefix("--effect ")) from None
 
 
-def _grid_sets(path: Path, where: str, effects: object) -> list[dict]:
-    if not isinstance(effects, dict) or not effects:
-        raise _fail(path, f"{where}.effects", "must be a non-empty table of effect = [values]")
+def _param_value(path: Path, where: str, name: str, value: object) -> float:
+    if name not in PARAMETERS:
+        raise _fail(path, where, f"unknown parameter {name!r}; allowed: {', '.join(PARAMETERS)}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        raise _fail(path, where, f"{name} must be a number in {PARAMETERS[name][1]} (got {value!r})")
+    return float(value)
+
+
+def _levels(path: Path, where: str, table: object, check: Callable) -> list[list[tuple[str, object]]]:
+    if not isinstance(table, dict) or not table:
+        raise _fail(path, where, "must be a non-empty table of name = [values]")
     levels = []
-    for name, values in effects.items():
-        key = f"{where}.effects.{name}"
+    for name, values in table.items():
+        key = f"{where}.{name}"
         if not isinstance(values, list) or not values:
             raise _fail(path, key, "must be a non-empty list of values")
-        levels.append([(name, _effect_value(path, key, name, v)) for v in values])
-    return [dict(combo) for combo in itertools.product(*levels)]
+        levels.append([(name, check(path, key, name, v)) for v in values])
+    return levels
 
 
 def _random_sets(path: Path, where: str, block: dict) -> list[dict]:
     n, seed, effects = block.get("n"), block.get("seed", 0), block.get("effects")
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise _fail(path, f"{where}.n", f"must be a whole number >= 1 (got {n!r})")
+    if n > MAX_CASES:
+        raise _fail(path, f"{where}.n", f"at most {MAX_CASES} cases per sweep (got {n})")
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise _fail(path, f"{where}.seed", f"must be a whole number >= 0 (got {seed!r})")
     if not isinstance(effects, dict) or not effects:
@@ -180,26 +237,42 @@ def _drop_neutral(effects: dict) -> dict:
     return {k: v for k, v in effects.items() if v != EFFECTS[k].neutral}
 
 
-def load_scenario(path: str | os.PathLike) -> tuple[dict, list[tuple[dict, list, list, list]]]:
+def _read(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as ex:
+        raise ConfigError(f"sweep FILE {path}: cannot read ({ex.strerror})") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as ex:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {ex.start}); a scenario is TOML text") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as ex:
+        raise ConfigError(f"{path}: not valid TOML: {ex}") from None
+    if not doc:
+        raise ConfigError(f"{path}: the file is empty; a scenario needs at least a [sweep] table "
+                          "(see the README's \"Scenario files\")")
+    return doc
+
+
+Block = tuple[dict, dict, list, list, list, list]  # effects, params, controllers, filters, remedies, seeds
+
+
+def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
     """Parse and validate a scenario file.
 
     Returns
     -------
     (settings, blocks)
         settings: the checked ``[sweep]`` table with defaults filled in; blocks: one
-        (effects, controllers, remedies, seeds) per effect set, in file order.
+        (effects, params, controllers, filters, remedies, seeds) per effect/parameter set, in file order.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as ex:
-        raise ConfigError(f"sweep FILE {path}: cannot read ({ex.strerror})") from None
-    except tomllib.TOMLDecodeError as ex:
-        raise ConfigError(f"{path}: not valid TOML: {ex}") from None
+    doc = _read(path)
     _check_keys(path, "top level", doc, ("sweep", "grid", "random"))
     sw = _check_keys(path, "[sweep]", doc.get("sweep", {}), SWEEP_KEYS)
-    remedies = _remedies()
     settings = {
         "name": sw.get("name", path.stem),
         "backend": sw.get("backend", "mujoco"),
@@ -209,7 +282,7 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[tuple[dict, list,
     }
     if not isinstance(settings["name"], str):
         raise _fail(path, "[sweep].name", "must be a string")
-    for key, allowed in (("backend", BACKENDS), ("reference", tuple(r for r in REFERENCES if r != "csv")),
+    for key, allowed in (("backend", tuple(BACKENDS)), ("reference", tuple(r for r in REFERENCES if r != "csv")),
                          ("disturbance", DISTURBANCES)):
         if settings[key] not in allowed:
             raise _fail(path, f"[sweep].{key}",
@@ -220,13 +293,21 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[tuple[dict, list,
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise _fail(path, f"[sweep].{key}", f"must be a finite number > 0 s (got {v!r})")
             settings[key] = float(v)
+    fixed = {}
+    if "params" in sw:
+        fixed = {name: _param_value(path, f"[sweep].params.{name}", name, v)
+                 for name, v in _check_keys(path, "[sweep].params", sw["params"], PARAMETERS).items()}
+    settings["params"] = fixed
     default = {
-        "controllers": _name_list(path, "[sweep].controllers", sw.get("controllers", list(CONTROLLERS)),
-                                  CONTROLLERS),
-        "remedies": _name_list(path, "[sweep].remedies", sw.get("remedies", ["none"]), remedies),
+        "controllers": _controller_list(path, "[sweep].controllers",
+                                        sw.get("controllers", list(DEFAULT_CONTROLLERS))),
+        "filters": _filter_list(path, "[sweep].filters", sw["filters"]) if "filters" in sw else [None],
+        "remedies": _remedy_list(path, "[sweep].remedies", sw.get("remedies", ["none"])),
         "seeds": _seed_list(path, "[sweep].seeds", sw.get("seeds", [0])),
     }
-    blocks = [({}, default["controllers"], default["remedies"], default["seeds"][:1])]
+    blocks: list[Block] = [({}, {}, default["controllers"], default["filters"], default["remedies"],
+                            default["seeds"][:1])]
+    n_cases = len(default["controllers"]) * len(default["filters"]) * len(default["remedies"])
     for kind, keys in (("grid", GRID_KEYS), ("random", RANDOM_KEYS)):
         tables = doc.get(kind, [])
         if not isinstance(tables, list):
@@ -234,27 +315,47 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[tuple[dict, list,
         for i, block in enumerate(tables):
             where = f"[[{kind}]] #{i + 1}"
             _check_keys(path, where, block, keys)
-            ctrls = _name_list(path, f"{where}.controllers", block["controllers"], CONTROLLERS) \
+            ctrls = _controller_list(path, f"{where}.controllers", block["controllers"]) \
                 if "controllers" in block else default["controllers"]
-            rems = _name_list(path, f"{where}.remedies", block["remedies"], remedies) \
+            filters = _filter_list(path, f"{where}.filters", block["filters"]) \
+                if "filters" in block else default["filters"]
+            rems = _remedy_list(path, f"{where}.remedies", block["remedies"]) \
                 if "remedies" in block else default["remedies"]
             seeds = _seed_list(path, f"{where}.seeds", block["seeds"]) \
                 if "seeds" in block else default["seeds"]
-            sets = _grid_sets(path, where, block.get("effects")) if kind == "grid" \
-                else _random_sets(path, where, block)
-            for effects in sets:
+            if kind == "grid":
+                if "effects" not in block and "params" not in block:
+                    raise _fail(path, where, "needs effects = {...} or params = {...}")
+                e_levels = _levels(path, f"{where}.effects", block["effects"], _effect_value) \
+                    if "effects" in block else []
+                p_levels = _levels(path, f"{where}.params", block["params"], _param_value) \
+                    if "params" in block else []
+                size = math.prod(len(lv) for lv in e_levels + p_levels)
+                n_cases += size * len(ctrls) * len(filters) * len(rems) * len(seeds)
+                if n_cases > MAX_CASES:
+                    raise _fail(path, where, f"the sweep would have more than {MAX_CASES} cases "
+                                f"({n_cases:.3g} so far); split it into several files")
+                sets = [(dict(e), dict(p)) for e, p in itertools.product(
+                    itertools.product(*e_levels), itertools.product(*p_levels))]
+            else:
+                n_cases += int(block.get("n", 0) or 0) * len(ctrls) * len(filters) * len(rems) * len(seeds)
+                if n_cases > MAX_CASES:
+                    raise _fail(path, where, f"the sweep would have more than {MAX_CASES} cases; "
+                                "split it into several files")
+                sets = [(e, {}) for e in _random_sets(path, where, block)]
+            for effects, params in sets:
                 effects = _drop_neutral(effects)
                 if settings["backend"] != "mujoco":
                     for name in effects:
                         if EFFECTS[name].where == "mujoco":
                             raise _fail(path, f"{where}.effects.{name}",
                                         "acts on the multibody model; it needs backend = \"mujoco\"")
-                blocks.append((effects, ctrls, rems, seeds))
+                blocks.append((effects, params, ctrls, filters, rems, seeds))
     return settings, blocks
 
 
 def expand(path: str | os.PathLike) -> list[dict]:
-    """Expand a scenario file into cases for :func:`rcbf.robustness.cases.run_case`, each with a stable ``case_id``.
+    """Expand a scenario file into cases for :func:`rcbf.robustness.cases.run_case`, each with a stable id.
 
     Parameters
     ----------
@@ -275,15 +376,77 @@ def expand(path: str | os.PathLike) -> list[dict]:
 
 
 def expand_settings(path: str | os.PathLike) -> tuple[dict, list[dict]]:
-    """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`)."""
+    """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`), each validated."""
     settings, blocks = load_scenario(path)
     common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s")
               if k in settings}
     cases: dict[str, dict] = {}
-    for effects, ctrls, rems, seeds in blocks:
-        for controller, remedy, seed in itertools.product(ctrls, rems, seeds):
+    for effects, params, ctrls, filters, rems, seeds in blocks:
+        for controller, flt, remedy, seed in itertools.product(ctrls, filters, rems, seeds):
             case = {"controller": controller, "effects": dict(sorted(effects.items())), "remedy": remedy,
                     "seed": seed, **common}
+            if flt is not None:
+                case["filter"] = flt
+            merged = {**settings["params"], **params}
+            if merged:
+                case["params"] = dict(sorted(merged.items()))
             cid = case_id(case)
             cases.setdefault(cid, {"case_id": cid, **case})
+    validate_cases(Path(path), list(cases.values()))
     return settings, list(cases.values())
+
+
+def validate_cases(path: Path, cases: list[dict]) -> None:
+    """Check every case as its run would, before any runs: a bad case is a one-line ConfigError naming it.
+
+    Each case's run description and MuJoCo settings are checked; each distinct controller, filter and
+    parameter combination is built once (user code imported, the filter's constraints derived).
+    """
+    from rcbf.backends.mujoco.config import MujocoConfig
+    from rcbf.build import build_parts
+    from rcbf.robustness.cases import case_spec
+    from rcbf.robustness.effects import build_effects
+
+    built: set[str] = set()
+    for case in cases:
+        try:
+            spec = case_spec(case)
+            if spec.backend == "mujoco":
+                fx = build_effects(spec.effects, "mujoco", spec.seed, spec.plant, spec.scenario.ts)
+                MujocoConfig(ts=spec.scenario.ts, physics_dt_s=spec.physics_dt_s, effects=fx.mujoco)
+            key = json.dumps([case["controller"], case.get("filter"), case.get("params", {}), case["remedy"],
+                              case.get("effects", {}).get("delay_samples", 0)], sort_keys=True, default=str)
+            if key not in built:
+                build_parts(spec)
+                built.add(key)
+        except ConfigError as ex:
+            raise ConfigError(f"{path}: case {case['case_id']} ({_describe(case)}): {ex}") from None
+
+
+def _describe(case: dict) -> str:
+    parts = [case["controller"]]
+    if case.get("filter"):
+        parts.append(f"filter {case['filter']}")
+    parts += [f"{k}={v}" for k, v in {**case.get("effects", {}), **case.get("params", {})}.items()]
+    if case.get("remedy", "none") != "none":
+        parts.append(f"remedy {case['remedy']}")
+    return ", ".join(parts)
+
+
+def fingerprint(cases: list[dict]) -> str:
+    """What a results file was computed from: the set of case ids, rcbf's version and the shipped MJCF.
+
+    A results file is resumed only by a sweep of the same fingerprint (see :mod:`rcbf.robustness.sweep`).
+    """
+    from rcbf import __version__
+    from rcbf.backends.mujoco.srv02 import MODEL_PATH
+
+    h = hashlib.sha1()
+    for cid in sorted(c["case_id"] for c in cases):
+        h.update(cid.encode())
+    h.update(__version__.encode())
+    try:
+        h.update(MODEL_PATH.read_bytes())
+    except OSError:
+        h.update(b"no model")
+    return h.hexdigest()[:CASE_ID_DIGITS]

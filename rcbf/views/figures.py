@@ -113,9 +113,8 @@ def _panels(runs: Mapping[str, Trajectory]) -> list[tuple[str, list[str]]]:
 
 def _theta_max(runs: Mapping[str, Trajectory]) -> float | None:
     for traj in runs.values():
-        value = traj.meta.get("theta_max_rad")
-        if value is not None and math.isfinite(float(value)):
-            return float(value)
+        if math.isfinite(traj.theta_max_rad):
+            return traj.theta_max_rad
     return None
 
 
@@ -172,7 +171,7 @@ def plot_controls(runs: Mapping[str, Trajectory], path: str | os.PathLike, title
     """
     keys = [k for k in ("rc", "rc-cbf") if k in runs] or list(runs)
     first = runs[keys[0]]
-    period = float(first.meta.get("period_s", 2.0))
+    period = float(first.period_s or 2.0)
     t_end = max(float(runs[k].t[-1]) for k in keys)
     t_zoom = max(0.0, t_end - 2 * period)
     fig, (ax_full, ax_zoom) = plt.subplots(2, 1, figsize=(8, 6.5))

@@ -62,7 +62,7 @@ def _norm_prefix(prefix: str) -> str:
 
 
 def _label(prefix: str, traj: Trajectory) -> str:
-    return prefix.strip("/") or str(traj.meta.get("controller", "run"))
+    return prefix.strip("/") or str(traj.meta.get("label") or traj.meta.get("controller", "run"))
 
 
 def _data_field(entity: str, descriptor: rr.ComponentDescriptor, arrow_type: pa.DataType) -> pa.Field:
@@ -195,6 +195,8 @@ def _record_run(
     _log_series(rec, traj, prefix, _label(prefix, traj))
     if traj.meta:
         text = "\n".join(f"- **{k}**: {v}" for k, v in traj.meta.items())
+        if traj.stop_reason:
+            text += f"\n- **stopped early**: {traj.stop_reason} after {traj.n_steps} of {traj.n_planned} steps"
         rec.log(f"{prefix}/run_info", rr.TextDocument(text, media_type="text/markdown"), static=True)
     if scene is not None:
         scene.record(rec, traj, prefix, max_3d_frames)

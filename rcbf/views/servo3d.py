@@ -272,9 +272,8 @@ class ServoScene:
         root = f"{prefix}/servo"
         for entity, archetypes in self.static:
             rec.log(f"{root}/{entity}", *archetypes, static=True)
-        theta_max = traj.meta.get("theta_max_rad")
-        if theta_max is not None and math.isfinite(float(theta_max)):
-            _log_safe_set(rec, f"{root}/safe_set", self.frame, float(theta_max))
+        if math.isfinite(traj.theta_max_rad):
+            _log_safe_set(rec, f"{root}/safe_set", self.frame, traj.theta_max_rad)
         n = traj.n_steps
         if n == 0 or not self.moving:
             return

@@ -1,0 +1,128 @@
+"""How the MuJoCo SRV02 is built and stepped: model file, physics timestep, integrator, effects (validated)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+from rcbf.backends.mujoco.srv02 import INTEGRATOR, LOADS, MODEL_PATH, PHYSICS_DT_S, RM_OHM
+from rcbf.core.config import PAPER_TS, ConfigError
+
+DEFAULT_MODEL_PATH = MODEL_PATH
+INTEGRATORS = ("RK4", "Euler", "implicit", "implicitfast")
+LOAD_CHOICES = ("nominal", *LOADS)  # "nominal": the load the MJCF has
+# Each effect's neutral value: at it the model is left exactly as the XML has it (bit-for-bit identical runs).
+EFFECT_NEUTRAL: Mapping[str, object] = MappingProxyType(
+    {
+        "inductance_H": 0.0,
+        "coulomb_Nm": 0.0,
+        "cogging_Nm": 0.0,
+        "backlash_rad": 0.0,
+        "gear_stiffness_Nm_per_rad": math.inf,
+        "K_scale": 1.0,
+        "tau_scale": 1.0,
+        "load": "nominal",
+    }
+)
+EFFECT_OPTIONS = ("cogging_poles",)  # settings of an effect, not effects themselves
+# Largest dt/T for which an integrator is stable on x' = -x/T (real-axis limit of its stability region).
+EXPLICIT_STABILITY = {"RK4": 2.785, "Euler": 2.0}
+# Damping ratio of the compliant gear mesh's mode (estimate: lightly damped steel gearing is 0.02-0.1).
+MESH_DAMPING_RATIO = 0.05
+MESH_JOINT = "gear_mesh"  # the compliance/backlash hinge between gear_output and load, when added
+
+
+@dataclass(frozen=True)
+class MujocoConfig:
+    """How to build and step the MuJoCo SRV02.
+
+    Parameters
+    ----------
+    model_path : Path
+        The MJCF file; default the repository's ``models/srv02.xml``.
+    physics_dt_s : float
+        Physics timestep in s; overrides the XML's. The control period must be a whole number of them.
+    ts : float
+        Control period in s (the ZOH hold time of one `step`).
+    integrator : str
+        MuJoCo integrator: ``RK4`` (default; matches the exact ZOH model), ``Euler``, ``implicit``,
+        ``implicitfast``.
+    effects : Mapping[str, object]
+        Unmodelled-dynamics hooks, each neutral by default (see `EFFECT_NEUTRAL`):
+        ``inductance_H`` armature inductance in H (electrical time constant L/Rm kept);
+        ``coulomb_Nm`` Coulomb friction on the load shaft in N m (MuJoCo `frictionloss`);
+        ``cogging_Nm`` cogging torque amplitude at the motor shaft in N m, ``cogging_poles`` cycles per motor
+        turn (default 4);
+        ``backlash_rad`` total play in rad and ``gear_stiffness_Nm_per_rad`` mesh stiffness in N m/rad of a
+        hinge ``gear_mesh`` added between ``gear_output`` and ``load``; theta is then the load's angle
+        (load_shaft + gear_mesh), as the SRV02's encoder sits after the gear train, so the play and the spring
+        are inside the loop;
+        ``K_scale`` factor on the voltage reaching the motor (K scaled, tau kept);
+        ``tau_scale`` factor on tau at unchanged K (the rotor inertia absorbs the change);
+        ``load`` ``nominal`` (as in the XML), ``disc``, ``bar`` or ``none``.
+    """
+
+    model_path: Path = DEFAULT_MODEL_PATH
+    physics_dt_s: float = PHYSICS_DT_S
+    ts: float = PAPER_TS
+    integrator: str = INTEGRATOR
+    effects: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "model_path", Path(self.model_path))
+        object.__setattr__(self, "effects", MappingProxyType(dict(self.effects)))
+        if not (math.isfinite(self.physics_dt_s) and self.physics_dt_s > 0):
+            raise ConfigError(f"--physics-dt must be a finite number > 0 s (got {self.physics_dt_s!r})")
+        if not (math.isfinite(self.ts) and self.ts > 0):
+            raise ConfigError(f"--ts must be a finite number > 0 s (got {self.ts!r})")
+        ratio = self.ts / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ConfigError(
+                f"--physics-dt must divide the control period --ts {self.ts:g} s into whole steps "
+                f"(ts/dt = {ratio:.6g})"
+            )
+        if self.integrator not in INTEGRATORS:
+            raise ConfigError(
+                f"--integrator must be one of {', '.join(INTEGRATORS)} (got {self.integrator!r})"
+            )
+        allowed = (*EFFECT_NEUTRAL, *EFFECT_OPTIONS)
+        for name, value in self.effects.items():
+            if name not in allowed:
+                raise ConfigError(f"--effect must be one of {', '.join(allowed)} (got {name!r})")
+            if name == "load":
+                if value not in LOAD_CHOICES:
+                    raise ConfigError(f"--effect load must be one of {', '.join(LOAD_CHOICES)} (got {value!r})")
+                continue
+            ok = isinstance(value, (int, float)) and not math.isnan(value)
+            if name == "gear_stiffness_Nm_per_rad":
+                ok, allowed_range = ok and value > 0, "> 0 (inf: rigid)"
+            elif name in ("K_scale", "tau_scale", "cogging_poles"):
+                ok, allowed_range = ok and math.isfinite(value) and value > 0, "a finite number > 0"
+            else:
+                ok, allowed_range = ok and math.isfinite(value) and value >= 0, "a finite number >= 0"
+            if not ok:
+                raise ConfigError(f"--effect {name} must be {allowed_range} (got {value!r})")
+        inductance = self.effect("inductance_H")
+        bound = EXPLICIT_STABILITY.get(self.integrator)
+        if inductance > 0 and bound is not None and self.physics_dt_s > bound * inductance / RM_OHM:
+            # The armature current is integrated explicitly: dt must stay within the integrator's stability
+            # bound for the electrical time constant L/Rm (RK4: dt/T <= 2.785; Euler: dt/T <= 2).
+            raise ConfigError(
+                f"--effect inductance_H={inductance:g} needs --physics-dt <= {bound * inductance / RM_OHM:.3g} s "
+                f"with {self.integrator} (electrical time constant L/Rm = {inductance / RM_OHM:.3g} s)"
+            )
+        compliant = self.effect("backlash_rad") > 0 or math.isfinite(self.effect("gear_stiffness_Nm_per_rad"))
+        if compliant and self.effect("load") == "none":
+            raise ConfigError("--effect backlash_rad / gear_stiffness_Nm_per_rad need a load (not load=none)")
+
+    def effect(self, name: str) -> object:
+        """The value of effect `name`, its neutral value when not given."""
+        return self.effects.get(name, EFFECT_NEUTRAL[name])
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics steps per control period, ts / physics_dt_s."""
+        return round(self.ts / self.physics_dt_s)

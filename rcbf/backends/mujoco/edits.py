@@ -1,0 +1,76 @@
+"""Edits of the SRV02 MJCF for the unmodelled effects (inductance, friction, cogging, backlash, compliance, ...)."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+
+from rcbf.backends.mujoco import srv02 as P  # the load geometry, R' and Jeq come from the derivation
+from rcbf.backends.mujoco.config import EFFECT_NEUTRAL, MESH_DAMPING_RATIO, MESH_JOINT, MujocoConfig
+from rcbf.backends.mujoco.mjcf import load_geoms
+from rcbf.core.config import ConfigError
+
+
+def apply_effects(spec: mujoco.MjSpec, config: MujocoConfig) -> None:
+    """Edit `spec` for each non-neutral effect of `config`; neutral effects leave it untouched."""
+
+    params = P.derive_params()
+    active = {k: v for k, v in config.effects.items() if k in EFFECT_NEUTRAL and v != EFFECT_NEUTRAL[k]}
+    if "inductance_H" in active or "cogging_Nm" in active:
+        # Re-set the dcmotor block with the same R' and km; inductance as a time constant keeps L/Rm physical.
+        spec.actuator("motor").set_to_dcmotor(
+            motorconst=[params.motorconst, params.motorconst],
+            resistance=params.resistance_ohm,
+            inductance=[0.0, float(active.get("inductance_H", 0.0)) / P.RM_OHM],
+            cogging=[
+                float(active.get("cogging_Nm", 0.0)),
+                float(config.effects.get("cogging_poles", 4)),
+                0.0,
+            ],
+        )
+    if "coulomb_Nm" in active:
+        spec.joint("load_shaft").frictionloss = float(active["coulomb_Nm"])
+    if "tau_scale" in active:
+        # tau -> tau_scale tau at unchanged K: the rotor inertia takes the change (tau_scale - 1) Jeq.
+        motor = spec.actuator("motor")
+        motor.armature = motor.armature + (float(active["tau_scale"]) - 1) * params.Jeq / params.gear**2
+        if motor.armature <= 0:
+            least = 1 - params.actuator_armature * params.gear**2 / params.Jeq
+            raise ConfigError(f"--effect tau_scale must be > {least:.3g} (got {active['tau_scale']!r})")
+    if "load" in active:
+        _replace_load(spec, load_geoms(params, str(active["load"])))
+    if "backlash_rad" in active or "gear_stiffness_Nm_per_rad" in active:
+        mesh = spec.body("load").add_joint()
+        mesh.name, mesh.type, mesh.axis = MESH_JOINT, mujoco.mjtJoint.mjJNT_HINGE, [0.0, 0.0, 1.0]
+        stiffness = float(config.effect("gear_stiffness_Nm_per_rad"))
+        mesh.stiffness = [stiffness, 0.0, 0.0] if math.isfinite(stiffness) else [0.0, 0.0, 0.0]
+        if math.isfinite(stiffness):
+            # Structural damping of the mesh (estimate): damping ratio MESH_DAMPING_RATIO of the load-on-spring
+            # mode, c = 2 zeta sqrt(k J_load). An undamped spring rings forever at its resonance.
+            load = str(active.get("load", "disc"))
+            j_load = P.load_inertia("disc" if load == "nominal" else load)
+            damping = 2 * MESH_DAMPING_RATIO * math.sqrt(stiffness * j_load)
+            mesh.damping = [damping, 0.0, 0.0]
+        play = float(config.effect("backlash_rad"))
+        if play > 0:  # total play, centred; the tooth contact is a stiff joint limit (time constant 4 dt)
+            mesh.limited, mesh.range = mujoco.mjtLimited.mjLIMITED_TRUE, [-play / 2, play / 2]
+            mesh.solref_limit = [4 * config.physics_dt_s, 1.0]
+        elif not math.isfinite(stiffness):
+            raise ConfigError("--effect gear_stiffness_Nm_per_rad must be finite, or give backlash_rad > 0")
+
+
+def _replace_load(spec: mujoco.MjSpec, geoms: list[dict[str, str]]) -> None:
+    body = spec.body("load")
+    for geom in list(body.geoms):
+        spec.delete(geom)
+    for attrs in geoms:
+        geom = body.add_geom()
+        geom.name = attrs["name"]
+        geom.type = getattr(mujoco.mjtGeom, f"mjGEOM_{attrs['type'].upper()}")
+        size = [float(x) for x in attrs["size"].split()]
+        geom.size = size + [0.0] * (3 - len(size))
+        geom.pos = [float(x) for x in attrs["pos"].split()]
+        geom.mass = float(attrs["mass"])
+        geom.contype = 0
+        geom.conaffinity = 0

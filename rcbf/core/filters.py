@@ -1,0 +1,38 @@
+"""The safety-filter registry: ``none``, the paper's ``cbf`` and the between-samples ``sampled-cbf``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from rcbf.core.context import Context
+from rcbf.core.protocols import SafetyFilter
+from rcbf.core.registry import Registry
+
+
+def _none(ctx: Context) -> None:
+    return None
+
+
+def _cbf(ctx: Context) -> SafetyFilter:
+    from rcbf.core.cbf import CBFFilter
+
+    return CBFFilter(ctx.model, ctx.cbf, extra=ctx.barriers)
+
+
+def _sampled_cbf(ctx: Context) -> SafetyFilter:
+    from rcbf.core.sampled_cbf import SampledCBFFilter
+
+    return SampledCBFFilter(ctx.plant, ctx.ts, ctx.cbf, extra=ctx.barriers)
+
+
+# name -> factory called with the run's Context (None: no filter).
+FILTERS: Registry[Callable[[Context], SafetyFilter | None]] = Registry("filter", "--filter")
+FILTERS.register("none", _none, "no filter: the nominal voltage is applied")
+FILTERS.register("cbf", _cbf, "the paper's exponential-CBF QP (eq. 48) at the sample, over every barrier")
+FILTERS.register("sampled-cbf", _sampled_cbf,
+                 "the CBF QP plus the exact zero-order-hold prediction: |theta(t)| <= theta_max between samples too")
+
+
+def register_filter(name: str, factory: Callable[[Context], SafetyFilter | None], help: str = "") -> None:
+    """Make a filter factory (called with the run's Context) available by ``name``."""
+    FILTERS.register(name, factory, help)
