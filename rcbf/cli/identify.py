@@ -1,80 +1,68 @@
-"""`rcbf identify`: identify K and tau from a backend (with any effects on) and plot the Bode fit."""
+"""``rcbf identify``: K and tau of a backend (with any effects on) from stepped sines and a step; a Bode plot."""
 
 from __future__ import annotations
 
 import argparse
 import json
 
-from rcbf.core.config import PAPER_TS, ConfigError, PlantParams
+from rcbf.cli.common import finite_float, prepare_output, warn
+from rcbf.core.config import ConfigError
 
 
-def identify_backend(
-    backend_name: str, effects: list[str] | dict, physics_dt_s: float = 1e-4, seed: int = 0,
-    model_path: str | None = None,
-):
-    """Identify K and tau (frequency and step methods) of a backend with the given effects.
+def add_parser(sub) -> None:
+    from rcbf.backends import BACKENDS
+    from rcbf.backends.mujoco.srv02 import PHYSICS_DT_S
 
-    Loop-level actuator effects (delay, saturation) are applied in front of the plant, so what is identified is
-    what the controller drives. Returns (frequency_result, step_result).
-    """
-    from rcbf.core.config import CBFParams
-    from rcbf.paper.identify import identify
-    from rcbf.robustness.effects import build_effects
-
-    fx = build_effects(effects, backend_name, seed=seed, plant=PlantParams(), ts=PAPER_TS, cbf=CBFParams())
-
-    def make():
-        be = fx.backend(backend_name, PlantParams(), PAPER_TS, physics_dt_s, model_path)
-        return _WithActuator(be, fx.actuator) if fx.actuator is not None else be
-
-    return identify(make(), method="frequency"), identify(make(), method="step")
-
-
-class _WithActuator:
-    """A backend seen through actuator effects (delay, saturation)."""
-
-    def __init__(self, backend, actuator):
-        self._b, self._a = backend, actuator
-        self.name, self.ts = backend.name, backend.ts
-
-    def reset(self):
-        self._a.reset()
-        return self._b.reset()
-
-    def step(self, voltage_V: float):
-        return self._b.step(self._a.apply(voltage_V))
+    ident = sub.add_parser(
+        "identify", help="identify K and tau from a backend",
+        description="Drive a backend open loop (stepped sines 0.5-30 Hz, and a voltage step) through its own "
+        "step() and fit K/(s(tau s+1)). The default backend is mujoco (unlike run's linear): identifying the "
+        "linear model only returns its own K and tau, which checks the method, not the plant.")
+    ident.add_argument("--backend", default="mujoco", choices=tuple(BACKENDS), help="the plant to identify")
+    ident.add_argument("--json", action="store_true", help="print the results as JSON")
+    ident.add_argument("--plot", default="out/identify-bode.png", help="Bode plot PNG ('' for none)")
+    ident.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
+                       help="an unmodelled effect (repeatable); see `rcbf effects`")
+    ident.add_argument("--physics-dt", type=finite_float("--physics-dt"), default=PHYSICS_DT_S,
+                       help="MuJoCo physics timestep, s")
+    ident.add_argument("--model", default=None, help="MJCF file (default: the shipped SRV02)")
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from rcbf.cli.main import UsageError, _prepare_output
-    from rcbf.paper.identify import plot_bode
+    from rcbf.build import RunSpec
+    from rcbf.paper.identify import FIT_WARN_REL, identify_backend, plot_bode
+    from rcbf.robustness.effects import parse_effects
 
-    if args.backend not in ("linear", "mujoco"):
-        raise UsageError(f"--backend must be one of linear, mujoco (got {args.backend!r})")
-    plot = args.plot
-    _prepare_output("--plot", plot)
+    spec = RunSpec(controller="pd", backend=args.backend, effects=parse_effects(args.effect),
+                   physics_dt_s=args.physics_dt, model_path=args.model)
+    plot = args.plot or None
+    prepare_output("--plot", plot)
     try:
-        freq, step = identify_backend(args.backend, args.effect, args.physics_dt, model_path=args.model)
+        results = identify_backend(spec)
     except ValueError as ex:
         raise ConfigError(str(ex)) from None
+    freq, step = results["frequency"], results["step"]
     if plot:
         plot_bode(freq, plot)
-    out = {
-        "backend": args.backend,
-        "effects": args.effect,
-        "target": {"K": freq.K_target, "tau": freq.tau_target},
-        "frequency": {"K": freq.K, "tau": freq.tau, "K_error_rel": freq.K_error_rel,
-                      "tau_error_rel": freq.tau_error_rel},
-        "step": {"K": step.K, "tau": step.tau, "K_error_rel": step.K_error_rel, "tau_error_rel": step.tau_error_rel},
-        "plot": plot or None,
-    }
+
+    def summary(r) -> dict:
+        return {"K": r.K, "tau": r.tau, "K_error_rel": r.K_error_rel, "tau_error_rel": r.tau_error_rel,
+                "fit_residual_rel": r.fit_residual_rel}
+
+    out = {"backend": args.backend, "effects": dict(spec.effects), "target": {"K": freq.K_target,
+           "tau": freq.tau_target}, "frequency": summary(freq), "step": summary(step), "plot": plot,
+           "fit_warn_rel": FIT_WARN_REL}
     if args.json:
         print(json.dumps(out))
     else:
         print(f"identified from the {args.backend} backend (target K = {freq.K_target}, tau = {freq.tau_target} s)")
         for name, r in (("stepped sines", freq), ("voltage step", step)):
-            print(f"  {name:<14} K = {r.K:.6f} rad/(V s) ({r.K_error_rel:+.2e})   "
-                  f"tau = {r.tau:.6f} s ({r.tau_error_rel:+.2e})")
+            print(f"  {name:<14} K = {r.K:.6f} rad/(V s) (rel. error {r.K_error_rel:+.2e})   "
+                  f"tau = {r.tau:.6f} s (rel. error {r.tau_error_rel:+.2e})   fit residual {r.fit_residual_rel:.1e}")
         if plot:
             print(f"  Bode plot: {plot}")
+    for name, r in (("stepped sines", freq), ("voltage step", step)):
+        if not r.fit_residual_rel <= FIT_WARN_REL:
+            warn(f"the {name} fit leaves a relative residual of {r.fit_residual_rel:.2g} (> {FIT_WARN_REL:g}): "
+                 "this backend is not a first-order K/(s(tau s+1)), so K and tau describe it poorly")
     return 0

@@ -19,7 +19,7 @@ class PD:
     """C(z) as a difference equation: u[k] = (b0 x[k] + b1 x[k-1] - a1 u[k-1]) / a0.
 
     For the paper's C(z) = Kp + Kd (1 - z^-1)/Ts this is u = Kp x + Kd (x[k] - x[k-1])/Ts, with zero initial
-    state (the previous input at k = 0 is 0, DESIGN.md).
+    state (the previous input at k = 0 is 0).
     """
 
     def __init__(self, design: RCDesign) -> None:

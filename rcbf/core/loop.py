@@ -98,12 +98,14 @@ class RunError(RuntimeError):
     ----------
     trajectory : the steps computed before the failure.
     step : the control step at which it happened.
+    part : ``"controller"`` or ``"filter"``: whose code failed.
     """
 
-    def __init__(self, message: str, trajectory: Trajectory, step: int) -> None:
+    def __init__(self, message: str, trajectory: Trajectory, step: int, part: str = "controller") -> None:
         super().__init__(message)
         self.trajectory = trajectory
         self.step = step
+        self.part = part
 
 
 ProgressFn = Callable[[int, int], None]
@@ -200,7 +202,7 @@ def run(
     every = max(1, n // 100)
     inf = math.inf
     stop_reason = ""
-    failure: tuple[str, int] | None = None
+    failure: tuple[str, str, int] | None = None
 
     meas = backend.reset()
     for part in (controller, safety):
@@ -220,11 +222,13 @@ def run(
             rk = r_list[k]
             e = rk - y
             obs = Observation(k, k * ts, rk, y, omega_meas, e)
+            part = "controller"
             try:
                 u_nom = controller.step(obs)
                 if type(u_nom) is not float:
                     u_nom = _as_volts(u_nom)
                 if safety is not None:
+                    part = "filter"
                     res = safety.filter(u_nom, obs)
                     if type(res) is not FilterResult:
                         res = _as_result(res)
@@ -245,9 +249,10 @@ def run(
                     st_l.append(STATUS_NONE)
                     qt_l.append(0.0)
                 if after_filter is not None:
+                    part = "controller"
                     after_filter(res if res is not None else FilterResult(u_nom, status=STATUS_NONE))
             except Exception as ex:
-                failure = (f"{type(ex).__name__}: {ex}", k)
+                failure = (part, f"{type(ex).__name__}: {ex}", k)
                 break
             u = actuator.apply(u_cmd)
             sensor.record_input(u)
@@ -307,6 +312,6 @@ def run(
         **cols,
     )
     if failure is not None:
-        message, step = failure
-        raise RunError(f"at step {step} (t = {step * ts:g} s): {message}", traj, step)
+        part, message, step = failure
+        raise RunError(f"at step {step} (t = {step * ts:g} s): {message}", traj, step, part)
     return traj

@@ -1,4 +1,4 @@
-"""Tracking and safety metrics as pure functions of a trajectory (eq. 49, 50 and DESIGN.md)."""
+"""Tracking and safety metrics as pure functions of a trajectory (eq. 49, 50 and the safe set)."""
 
 from __future__ import annotations
 

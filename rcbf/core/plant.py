@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control as ct
 import numpy as np
-from scipy.linalg import expm
 
 from rcbf.core.config import PlantParams
+
+if TYPE_CHECKING:  # python-control takes about a second to import: only the transfer functions need it
+    import control as ct
 
 
 @dataclass(frozen=True)
@@ -50,15 +52,21 @@ def discretize_zoh(model: StateSpace, ts: float) -> StateSpace:
     block = np.zeros((n + m, n + m))
     block[:n, :n] = model.A
     block[:n, n:] = model.B
+    from scipy.linalg import expm
+
     phi = expm(block * ts)
     return StateSpace(phi[:n, :n], phi[:n, n:], model.C.copy(), ts)
 
 
 def plant_tf_continuous(plant: PlantParams) -> ct.TransferFunction:
     """P(s) = K / (s (tau s + 1)), eq. 3."""
+    import control as ct
+
     return ct.tf([plant.K], [plant.tau, 1.0, 0.0])
 
 
 def plant_tf_discrete(plant: PlantParams, ts: float) -> ct.TransferFunction:
     """P(z), the ZOH discretization of P(s) (eq. 31), via python-control."""
+    import control as ct
+
     return ct.sample_system(plant_tf_continuous(plant), ts, method="zoh")

@@ -18,7 +18,7 @@ def sine(t: np.ndarray, A: float, T: float) -> np.ndarray:
 
 
 def cosine(t: np.ndarray, A: float, T: float) -> np.ndarray:
-    """-A cos(2 pi t / T): starts at -A, away from the resting plant (DESIGN.md)."""
+    """-A cos(2 pi t / T): starts at -A, away from the resting plant."""
     return -A * np.cos(2.0 * math.pi * np.asarray(t) / T)
 
 

@@ -19,6 +19,10 @@ METHODS = ("frequency", "step")
 N_WINDOW = 400
 CYCLES = (1, 2, 4, 6, 8, 12, 16, 24, 32, 48, 60)
 N_SETTLE = 200  # 1 s (~37 tau) of settling before each window: the transient a^k is below 1e-15
+# Above this relative misfit the identified K and tau describe the backend poorly: a first-order model does not
+# fit (a delay, a resonance, backlash...). 1 % is well above the solver's floor (1e-12) and below the 3-10 %
+# misfit that one sample of delay gives.
+FIT_WARN_REL = 0.01
 
 
 @dataclass(frozen=True)
@@ -45,6 +49,10 @@ class IdentifyResult:
         Measured complex omega/V in rad/(V s) at `freq_hz`.
     t_s, omega_rad_s : ndarray
         Step method: sample times in s and the measured velocity in rad/s (empty for ``frequency``).
+    fit_residual_rel : float
+        How well the fitted first-order model explains the measurements: the RMS over the measured points of
+        |model - measured| / |measured| (frequency), or RMS(model - measured) / RMS(measured) (step).
+        Near 1e-12 for the exact linear plant; above FIT_WARN_REL the plant is not K/(s(tau s+1)).
     """
 
     method: str
@@ -59,6 +67,7 @@ class IdentifyResult:
     velocity_response: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
     t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     omega_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fit_residual_rel: float = math.nan
 
     @property
     def K_error_rel(self) -> float:
@@ -106,7 +115,7 @@ def _stepped_sines(backend: Backend, amplitude_V: float, cycles: Sequence[int]):
         theta, omega = np.zeros(k.size), np.zeros(k.size)
         meas = backend.reset()
         for i, uk in enumerate(u):  # theta_k, omega_k are measured before u_k is applied
-            theta[i], omega[i] = meas
+            theta[i], omega[i] = meas.theta_rad, meas.omega_rad_s
             meas = backend.step(float(uk))
         basis = np.exp(-2j * np.pi * m * k[N_SETTLE:] / N_WINDOW)
         U = u[N_SETTLE:] @ basis
@@ -131,8 +140,10 @@ def _identify_frequency(backend: Backend, K_target: float, tau_target: float, am
         return np.concatenate([r.real, r.imag])
 
     K, tau = _fit_first_order(ts, residual, a0, b0)
+    misfit = float(np.sqrt(np.mean(np.abs((velocity_zoh(K, tau, ts, z) - G) / G) ** 2)))
     return IdentifyResult(
-        "frequency", K, tau, K_target, tau_target, ts, freq_hz, np.abs(P), np.unwrap(np.angle(P)), G
+        "frequency", K, tau, K_target, tau_target, ts, freq_hz, np.abs(P), np.unwrap(np.angle(P)), G,
+        fit_residual_rel=misfit,
     )
 
 
@@ -151,7 +162,10 @@ def _identify_step(backend: Backend, K_target: float, tau_target: float, amplitu
         return K * amplitude_V * (1 - np.exp(-t / tau)) - omega
 
     K, tau = _fit_first_order(ts, residual, a0, b0)
-    return IdentifyResult("step", K, tau, K_target, tau_target, ts, t_s=t, omega_rad_s=omega)
+    rms = float(np.sqrt(np.mean(omega**2)))
+    misfit = float(np.sqrt(np.mean(residual(K, tau) ** 2))) / rms if rms > 0 else math.nan
+    return IdentifyResult("step", K, tau, K_target, tau_target, ts, t_s=t, omega_rad_s=omega,
+                          fit_residual_rel=misfit)
 
 
 def identify(
@@ -192,7 +206,7 @@ def identify(
 
 
 def plot_bode(result: IdentifyResult, path: str | Path) -> Path:
-    """Bode plot of the measured theta/V against K/(s(tau s + 1)) (continuous and ZOH) at the target values.
+    """Bode plot of the measured theta/V against K/(s(tau s + 1)) (ZOH) at the target and at the fitted values.
 
     Parameters
     ----------
@@ -209,17 +223,17 @@ def plot_bode(result: IdentifyResult, path: str | Path) -> Path:
     if result.freq_hz.size == 0:
         raise ValueError("plot_bode needs a frequency-response result (method='frequency')")
     f = np.logspace(np.log10(result.freq_hz[0] / 2), np.log10(0.45 / result.ts), 400)  # stop short of Nyquist
-    s, z = 2j * np.pi * f, np.exp(2j * np.pi * f * result.ts)
+    z = np.exp(2j * np.pi * f * result.ts)
     K, tau = result.K_target, result.tau_target
-    cont = K / (s * (tau * s + 1))
-    zoh = position_zoh(K, tau, result.ts, z)
+    target = position_zoh(K, tau, result.ts, z)
+    fitted = position_zoh(result.K, result.tau, result.ts, z)
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     for ax, fn in (
         (ax_m, lambda g: 20 * np.log10(np.abs(g))),
         (ax_p, lambda g: np.degrees(np.unwrap(np.angle(g)))),
     ):
-        ax.semilogx(f, fn(cont), label=f"K/(s(tau s+1)), K={K:g}, tau={tau:g}")
-        ax.semilogx(f, fn(zoh), "--", label=f"same, ZOH at Ts={result.ts:g} s")
+        ax.semilogx(f, fn(target), label=f"target K/(s(tau s+1)), K={K:g}, tau={tau:g} (ZOH, Ts={result.ts:g} s)")
+        ax.semilogx(f, fn(fitted), "--", label=f"fitted, K={result.K:.5g}, tau={result.tau:.5g}")
         ax.grid(True, which="both", alpha=0.3)
     ax_m.semilogx(result.freq_hz, 20 * np.log10(result.magnitude), "o", label="measured")
     ax_p.semilogx(result.freq_hz, np.degrees(result.phase_rad), "o", label="measured")
@@ -227,8 +241,8 @@ def plot_bode(result: IdentifyResult, path: str | Path) -> Path:
     ax_p.set_ylabel("phase (deg)")
     ax_p.set_xlabel("frequency (Hz)")
     ax_m.set_title(
-        f"identified K={result.K:.5g} ({result.K_error_rel:+.1e}), "
-        f"tau={result.tau:.5g} ({result.tau_error_rel:+.1e})"
+        f"identified K={result.K:.5g} (error {result.K_error_rel:+.1e}), tau={result.tau:.5g} "
+        f"(error {result.tau_error_rel:+.1e}); fit residual {result.fit_residual_rel:.1e}", fontsize=9
     )
     ax_m.legend(fontsize=8)
     fig.tight_layout()

@@ -85,14 +85,14 @@ def _fmt(value) -> str:
     return f"{value:.4f}"
 
 
-def render_tables(result: PaperResult) -> str:
+def render_tables(result: PaperResult, variant: str = "stated") -> str:
     """Markdown tables: for each backend and case, ours | paper | relative difference for each metric."""
     lines: list[str] = []
     title = {"no_disturbance": "Table 2 (no disturbance)", "disturbance": "Table 3 (disturbance)"}
     backends = sorted({k[0] for k in result.metrics}, key=["linear", "mujoco"].index)
     for be in backends:
         for case in CASES:
-            lines.append(f"### {title[case]}, {be} backend")
+            lines.append(f"### {title[case]}, {be} backend, {variant} design")
             lines.append("")
             head = "| Method |" + "".join(f" {label} ours | paper | diff |" for _, label in COLUMNS)
             lines.append(head)

@@ -6,10 +6,18 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
-import control as ct
 import numpy as np
 
-from rcbf.backends.mujoco.srv02 import KT_NM_PER_A, LM_H, LOADS, RM_OHM, load_inertia, torque_per_volt
+from rcbf.backends.mujoco.srv02 import (
+    AMPLIFIER_RANGE_V,
+    ENCODER_CPR,
+    KT_NM_PER_A,
+    LM_H,
+    LOADS,
+    RM_OHM,
+    load_inertia,
+    torque_per_volt,
+)
 from rcbf.core.config import ConfigError, PlantParams
 from rcbf.core.loop import Actuator, Actuators, Sensor, Sensors
 from rcbf.core.plant import continuous_model, discretize_zoh
@@ -17,9 +25,9 @@ from rcbf.core.protocols import Measurement
 from rcbf.core.registry import Registry
 
 # --- datasheet values used to size the defaults (SRV02 user manual, Tables 3.1 and 3.3; rcbf.backends.mujoco.srv02) ---
-ENCODER_CPR_SRV02 = 4096  # counts/rev in quadrature (SRV02-E)
-DAQ_LIMIT_V = 10.0  # +/-10 V analog output of the DAQ (DESIGN.md)
-# Coulomb friction: public measurements of SRV02 dead zones are 0.07-0.28 V (DESIGN.md); we take the middle,
+ENCODER_CPR_SRV02 = ENCODER_CPR  # counts/rev in quadrature (manual Table 3.3)
+DAQ_LIMIT_V = AMPLIFIER_RANGE_V  # +-10 V: the DAQ's command through the gain-1 amplifier (manual Section 5)
+# Coulomb friction: public measurements of SRV02 dead zones are 0.07-0.28 V (not in the manual); we take the middle,
 # 0.15 V, and convert to load-shaft torque with the actuator gain Am = eta_g eta_m kt Kg / Rm (datasheet).
 DEADZONE_V = 0.15
 AM_NM_PER_V = torque_per_volt()
@@ -58,13 +66,14 @@ for _spec in (
         EffectSpec("coulomb_Nm", "N m", 0.0, DEADZONE_V * AM_NM_PER_V, "mujoco",
                    "estimate: 0.15 V dead zone (public SRV02 measurements 0.07-0.28 V) x Am"),
         EffectSpec("backlash_rad", "rad", 0.0, math.radians(0.25), "mujoco",
-                   "estimate: not in the manual; a fraction of a degree of total play (DESIGN.md)"),
+                   "estimate: not in the manual; a fraction of a degree of total play is typical of spur gearing"),
         EffectSpec("gear_stiffness_Nm_per_rad", "N m/rad", math.inf, STIFFNESS_NM_PER_RAD, "mujoco",
                    "estimate: puts the load-on-gear resonance at 100 Hz with the disc"),
         EffectSpec("cogging_Nm", "N m", 0.0, COGGING_NM, "mujoco", "estimate: 1 % of the motor's 6 V stall torque"),
         EffectSpec("encoder_cpr", "counts/rev", 0, ENCODER_CPR_SRV02, "sensor",
                    "SRV02 manual Table 3.3: 4096 counts/rev", int),
-        EffectSpec("voltage_limit_V", "V", math.inf, DAQ_LIMIT_V, "actuator", "DAQ output +/-10 V"),
+        EffectSpec("voltage_limit_V", "V", math.inf, DAQ_LIMIT_V, "actuator",
+                   "the DAQ's +-10 V command through the gain-1 amplifier (manual Section 5)"),
         EffectSpec("delay_samples", "control steps", 0, 1, "actuator",
                    "estimate: one sample of computation/actuation delay", int),
         EffectSpec("velocity", "-", "true", "diff", "sensor",
@@ -157,6 +166,8 @@ class VelocityEstimate(Sensor):
         self._alpha = math.exp(-ts / VELOCITY_FILTER_S)
         d = discretize_zoh(continuous_model(plant), ts)
         self._Ad, self._Bd, self._C = d.A, d.B[:, 0], d.C[0]
+        import control as ct  # imported here: it takes about a second
+
         # Observer gain by pole placement on the dual system (Ad^T, C^T).
         self._Lo = np.asarray(ct.place(d.A.T, d.C.T, list(OBSERVER_POLES))).T[:, 0]
         self.reset()

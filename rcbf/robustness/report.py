@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import os
@@ -438,16 +437,3 @@ def make_report(csv_path: str | os.PathLike, out_dir: str | os.PathLike) -> Path
     path = out / "report.md"
     path.write_text("\n".join(md))
     return path
-
-
-def cmd_report(args: argparse.Namespace) -> int:
-    """``rcbf report FILE.csv --out DIR``: validate, write the report, print where it is."""
-    if not os.path.isfile(args.file):
-        raise ConfigError(f"report FILE {args.file}: no such file")
-    from rcbf.cli.main import check_output_folder
-
-    check_output_folder("--out", args.out)
-    read_results(args.file)  # bad input fails here, before anything is written
-    path = make_report(args.file, args.out)
-    print(path)
-    return 0

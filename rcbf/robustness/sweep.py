@@ -1,50 +1,43 @@
-"""Robustness sweeps: the cases of a scenario file run on processes or Dask, streamed to CSV.
+"""Sweeps: the cases of a scenario file run on local processes or a Dask cluster, streamed to a CSV.
 
 The scenario file format, its validation and its expansion into cases with stable ``case_id`` values are in
-:mod:`rcbf.robustness.scenarios`; its public names are importable from here too.
+:mod:`rcbf.robustness.scenarios`.
 
-Results go to ``--out`` as CSV, one row per finished case, flushed and fsync'd at once, so a killed sweep
-loses only the cases in flight. ``--resume`` drops a truncated last line, keeps every complete row and runs
-only the missing case ids. A case that raises gets a row whose ``error`` column holds the message (the column
-is always present and empty when the case ran); such a row counts as done on ``--resume`` (delete the row to
-retry it). Ctrl-C stops the pool at once (cases in flight are dropped) and exits with status 130.
+Results go to one CSV, one row per finished case, flushed and fsync'd at once, so a killed sweep loses only the
+cases in flight. Every row carries the sweep's ``fingerprint`` (its cases, rcbf's version and the MJCF): a file
+is resumed only by the same sweep, and only one sweep writes a file at a time (an exclusive lock on it).
+Resuming drops a truncated last line, keeps every complete row and runs only the missing case ids. A case that
+raises gets a row whose ``error`` column holds the message (the column is always present and empty when the
+case ran); such a row counts as done on resume (delete the row to retry it).
+
+Local workers are spawned processes that stop on their own within about a second when the sweep's process
+dies, however it dies (they watch their parent).
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import csv
 import multiprocessing
 import os
 import signal
-import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 from rcbf.core.config import ConfigError
+from rcbf.robustness.cases import PARAMETERS, ROW_METRICS, case_row_head
 from rcbf.robustness.effects import EFFECTS
-from rcbf.robustness.scenarios import BACKENDS as BACKENDS
-from rcbf.robustness.scenarios import BLOCK_OVERRIDES as BLOCK_OVERRIDES
-from rcbf.robustness.scenarios import CASE_ID_DIGITS as CASE_ID_DIGITS
-from rcbf.robustness.scenarios import GRID_KEYS as GRID_KEYS
-from rcbf.robustness.scenarios import RANDOM_KEYS as RANDOM_KEYS
-from rcbf.robustness.scenarios import SWEEP_KEYS as SWEEP_KEYS
-from rcbf.robustness.scenarios import case_id as case_id
-from rcbf.robustness.scenarios import expand as expand
-from rcbf.robustness.scenarios import expand_settings
-from rcbf.robustness.scenarios import load_scenario as load_scenario
 
-EXIT_INTERRUPTED = 130
-DASK_CONNECT_TIMEOUT = "10s"  # how long to wait for a --dask scheduler before a one-line error
+DASK_CONNECT_TIMEOUT = "10s"  # how long to wait for a Dask scheduler before a one-line error
+PARENT_POLL_S = 0.5  # how often a local worker checks that the sweep's process is still there
 
 
 def result_columns() -> list[str]:
-    """The CSV header of a results file: identification, every effect, the metrics, ``error``."""
-    from rcbf.robustness.cases import ROW_METRICS
-
-    return ["case_id", "controller", "backend", "remedy", "seed", *EFFECTS, *ROW_METRICS, "rc_growth",
-            "rc_diverged", "error"]
+    """The CSV header of a results file: identification, every effect and parameter, the metrics, outcome."""
+    return ["case_id", "controller", "filter", "backend", "remedy", "seed", *EFFECTS, *PARAMETERS, *ROW_METRICS,
+            "rc_growth", "rc_diverged", "diverged", "steps_run", "stop_reason", "error", "fingerprint"]
 
 
 # --------------------------------------------------------------------------------------------- results file
@@ -55,78 +48,132 @@ def _one_line(text: str) -> str:
 
 
 def error_row(case: dict, exc: BaseException) -> dict:
-    """The result row of a case that raised: its identification and effects, the message in ``error``."""
-    from rcbf.robustness.cases import effect_columns
-
-    return {"case_id": case["case_id"], "controller": case["controller"],
-            "backend": case.get("backend", "mujoco"), "remedy": case.get("remedy", "none"),
-            "seed": case.get("seed", 0),
-            **effect_columns(case.get("effects", {})),
-            "error": _one_line(f"{type(exc).__name__}: {exc}") or type(exc).__name__}
+    """The result row of a case that raised: its identification, effects and parameters, the message."""
+    return {**case_row_head(case), "error": _one_line(f"{type(exc).__name__}: {exc}") or type(exc).__name__}
 
 
-def recover_results(path: str | os.PathLike, columns: list[str]) -> set[str]:
-    """Make ``path`` a clean results file to append to and return the case ids it already holds.
+class ResultsFile:
+    """The results CSV of one sweep, held with an exclusive lock from opening to :meth:`close`.
 
-    A last line without its newline (left by a hard kill mid-write) is cut off, so a file killed while writing
-    its header becomes empty (the writer then writes the header again).
+    Parameters
+    ----------
+    path : the CSV.
+    columns : its header.
+    fingerprint : this sweep's fingerprint; existing rows must carry it.
+    resume : whether an existing, non-empty file may be continued.
 
     Raises
     ------
     ConfigError
-        When the file's header differs from ``columns`` (a results file of another layout).
+        When another sweep holds the file, when it exists without ``resume``, or when its header or its rows'
+        fingerprint differ from this sweep's (the file is then left unchanged).
     """
-    path = Path(path)
-    with open(path, "r+b") as f:
-        data = f.read()
-        end = data.rfind(b"\n") + 1
-        if end < len(data):
-            f.truncate(end)
-            data = data[:end]
-    lines = data.decode().splitlines()
-    if not lines:
-        return set()
-    header = next(csv.reader([lines[0]]))
-    if header != columns:
-        raise ConfigError(f"--out {path}: its columns differ from this version's results layout; "
-                          "use a new --out file")
-    done = set()
-    for row in csv.reader(lines[1:]):
-        if row:
-            done.add(row[0])
-    return done
 
-
-class ResultWriter:
-    """Appends result rows to a CSV, writing the header once and fsync-ing after every row."""
-
-    def __init__(self, path: str | os.PathLike, columns: list[str]):
-        self.columns = columns
-        self._file = open(path, "a", newline="")
-        self._csv = csv.DictWriter(self._file, fieldnames=columns, extrasaction="ignore")
+    def __init__(self, path: str | os.PathLike, columns: list[str], fingerprint: str, resume: bool) -> None:
+        self.path, self.columns, self.fingerprint = Path(path), columns, fingerprint
+        self._file = open(self.path, "a+b")
+        try:
+            _lock(self._file, self.path)
+            self.done = self._recover(resume)
+        except BaseException:
+            self._file.close()
+            raise
+        self._text = open(self._file.fileno(), "a", newline="", encoding="utf-8", closefd=False)
+        self._csv = csv.DictWriter(self._text, fieldnames=columns, extrasaction="ignore")
         if self._file.tell() == 0:
             self._csv.writeheader()
             self._sync()
 
+    def _recover(self, resume: bool) -> set[str]:
+        """Check the existing content, cut a truncated last line, and return the case ids it holds."""
+        f = self._file
+        f.seek(0)
+        data = f.read()
+        if not data:
+            return set()
+        if not resume:
+            raise ConfigError(f"--out {self.path} exists and is not empty; pass --resume to continue it "
+                              "or choose another file")
+        end = data.rfind(b"\n") + 1
+        try:
+            lines = data[:end].decode("utf-8").splitlines()
+        except UnicodeDecodeError:
+            raise ConfigError(f"--out {self.path}: not a results CSV (it is not UTF-8 text)") from None
+        if not lines:  # only a partial header: start again
+            f.truncate(0)
+            return set()
+        header = next(csv.reader([lines[0]]))
+        if header != self.columns:
+            raise ConfigError(f"--out {self.path}: its columns differ from this version's results layout; "
+                              "use a new --out file")
+        done, foreign = set(), 0
+        where = self.columns.index("fingerprint")
+        for row in csv.reader(lines[1:]):
+            if not row:
+                continue
+            if len(row) != len(self.columns) or row[where] != self.fingerprint:
+                foreign += 1
+                continue
+            done.add(row[0])
+        if foreign:
+            raise ConfigError(f"--out {self.path}: {foreign} of its rows come from another sweep (another scenario "
+                              "file, rcbf version or model); resume it with that sweep, or use a new --out file")
+        if end < len(data):
+            f.truncate(end)
+        f.seek(0, os.SEEK_END)
+        return done
+
     def _sync(self) -> None:
-        self._file.flush()
+        self._text.flush()
         os.fsync(self._file.fileno())
 
     def write(self, row: dict) -> None:
-        """Write one row (missing columns empty, ``None`` empty) and make it durable."""
-        self._csv.writerow({c: ("" if row.get(c) is None else row.get(c)) for c in self.columns})
+        """Write one row (missing columns empty, ``None`` empty) with the fingerprint, and make it durable."""
+        values = {c: ("" if row.get(c) is None else row.get(c)) for c in self.columns}
+        values["fingerprint"] = self.fingerprint
+        self._csv.writerow(values)
         self._sync()
 
     def close(self) -> None:
-        self._file.close()
+        self._text.close()
+        self._file.close()  # releases the lock
+
+
+def _lock(f, path: Path) -> None:
+    """An exclusive, non-blocking lock on the open file (released when it closes or the process dies)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        return
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        raise ConfigError(f"--out {path}: another sweep is writing this file; wait for it or use another "
+                          "--out") from None
 
 
 # --------------------------------------------------------------------------------------------- executors
 
 
-def _ignore_sigint() -> None:
-    """Pool-worker initializer: Ctrl-C is the parent's to handle (it stops the pool)."""
+def _watch_parent(parent: int) -> None:
+    """End this worker when the sweep's process is gone (it is then re-parented), checked every PARENT_POLL_S."""
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _init_worker(parent: int) -> None:
+    """Pool-worker initializer: Ctrl-C and SIGTERM are the parent's to handle; die with the parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    with contextlib.suppress(Exception):  # Linux: the kernel kills us with the parent; elsewhere the watcher does
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # the parent died before prctl took effect
+            os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
 def _safe_run(case: dict) -> dict:
@@ -150,7 +197,8 @@ def run_local(cases: list[dict], workers: int) -> Iterator[dict]:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                               initargs=(os.getpid(),))
     try:
         pending = {pool.submit(_safe_run, c): c for c in cases}
         while pending:
@@ -182,93 +230,22 @@ def connect_dask(address: str):
 
 
 def run_dask(cases: list[dict], client) -> Iterator[dict]:
-    """Run cases on a Dask cluster through ``client``; yield rows as they finish; cancel the rest on close."""
+    """Run cases on a Dask cluster through ``client``; yield one row per case as they finish; cancel on close.
+
+    A worker lost mid-case has its case rescheduled by the scheduler on another worker; each future yields its
+    row once, so a case is neither lost nor written twice (tested by killing a worker).
+    """
     from distributed import as_completed
 
-    futures = {client.submit(_safe_run, c, pure=False): c for c in cases}
+    futures = {client.submit(_safe_run, c, pure=False, key=f"rcbf-case-{c['case_id']}-{id(c)}"): c for c in cases}
     try:
         for fut in as_completed(list(futures)):
             try:
                 yield fut.result()
-            except Exception as ex:  # the task was lost (worker died) or could not be deserialised
+            except Exception as ex:  # the task failed for good (e.g. killed its workers repeatedly)
                 yield error_row(futures[fut], ex)
     finally:
         client.cancel([f for f in futures if not f.done()])
 
 
-# --------------------------------------------------------------------------------------------- command
-
-
-def _check_out(path: str) -> None:
-    """``--out``: the CLI's output-file check, and an existing file (resumed, so appended to) must be writable."""
-    from rcbf.cli.main import _check_output_path
-
-    _check_output_path("--out", path)
-    if os.path.exists(path) and not os.access(path, os.W_OK):
-        raise ConfigError(f"--out {path}: not writable")
-
-
-def _violated(row: dict) -> bool:
-    try:
-        return float(row.get("max_violation_rad")) > 0.0
-    except (TypeError, ValueError):
-        return False
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    """``rcbf sweep FILE --workers N --out FILE.csv [--resume] [--dask ADDRESS]``.
-
-    Returns
-    -------
-    int
-        0 when every case ran, 1 when some case raised (its row holds the message), 130 on Ctrl-C.
-    """
-    from tqdm import tqdm
-
-    t0 = time.monotonic()
-    settings, cases = expand_settings(args.file)
-    if not args.dask and not (isinstance(args.workers, int) and args.workers >= 1):
-        raise ConfigError(f"--workers must be a whole number >= 1 (got {args.workers!r})")
-    _check_out(args.out)
-    columns = result_columns()
-    exists = os.path.exists(args.out) and os.path.getsize(args.out) > 0
-    if exists and not args.resume:
-        raise ConfigError(f"--out {args.out} exists and is not empty; pass --resume to continue it "
-                          "or choose another file")
-    done = recover_results(args.out, columns) if exists else set()
-    todo = [c for c in cases if c["case_id"] not in done]
-    client = connect_dask(args.dask) if args.dask and todo else None
-    writer = ResultWriter(args.out, columns)
-    n_err = n_viol = n_run = 0
-    interrupted = False
-    bar = tqdm(total=len(todo), desc=settings["name"], unit="case", file=sys.stderr, disable=None,
-               dynamic_ncols=True)
-    if client is not None:
-        rows = run_dask(todo, client)
-    else:
-        rows = run_local(todo, args.workers) if todo else iter(())
-    try:
-        for row in rows:
-            writer.write(row)
-            n_run += 1
-            n_err += bool(row.get("error"))
-            n_viol += _violated(row)
-            bar.update(1)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        close = getattr(rows, "close", None)
-        if close is not None:
-            close()
-        bar.close()
-        writer.close()
-        if client is not None:
-            client.close()
-    where = f"Dask at {args.dask}" if client is not None else f"{args.workers} worker(s)"
-    print(f"rcbf sweep {settings['name']}: {n_run} of {len(todo)} cases run on {where} in "
-          f"{time.monotonic() - t0:.1f} s ({len(cases) - len(todo)} already in {args.out}); "
-          f"{n_viol} with a safe-set violation, {n_err} raised"
-          + ("; interrupted: run again with --resume for the rest" if interrupted else ""))
-    if interrupted:
-        return EXIT_INTERRUPTED
-    return 1 if n_err else 0
+__all__ = ["ResultsFile", "connect_dask", "error_row", "result_columns", "run_dask", "run_local"]

@@ -235,7 +235,8 @@ def plot_residual(
     return _save(fig, path)
 
 
-def plot_periods(cases: Mapping[str, Mapping[str, Trajectory]], path: str | os.PathLike) -> Path:
+def plot_periods(cases: Mapping[str, Mapping[str, Trajectory]], path: str | os.PathLike,
+                 backend: str = "linear backend") -> Path:
     """How each controller's error evolves period by period: max |e| per complete period (deg, log scale).
 
     Parameters
@@ -256,7 +257,7 @@ def plot_periods(cases: Mapping[str, Mapping[str, Trajectory]], path: str | os.P
         ax.grid(True, alpha=0.3, which="both")
         ax.legend(loc="upper right", fontsize=8)
     axes[0, 0].set_ylabel("max |e| in the period [deg]")
-    fig.suptitle("Learning, period by period: max |e| in each complete reference period")
+    fig.suptitle(f"Learning, period by period: max |e| in each complete reference period ({backend})")
     fig.tight_layout()
     return _save(fig, path)
 
@@ -269,6 +270,7 @@ def render_all(
     dist: Mapping[str, Trajectory],
     mujoco: Mapping[str, Trajectory] | None = None,
     linear_for_residual: Mapping[str, Trajectory] | None = None,
+    backend: str = "linear",
 ) -> list[Path]:
     """Write the paper's Fig. 8-13 (and the MuJoCo residual when both run sets are given) into ``out_dir``.
 
@@ -281,6 +283,7 @@ def render_all(
         disturbance.
     mujoco, linear_for_residual : runs by controller key on the MuJoCo and linear backends (same scenario);
         ``linear_for_residual`` defaults to ``no_dist``.
+    backend : the backend ``no_dist`` and ``dist`` ran on, named in every title.
 
     Returns
     -------
@@ -289,25 +292,26 @@ def render_all(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    on = f"{backend} backend"
     written = []
     plot_q_filter(q, ts, out / "fig08_q_filter.png")
     written.append(out / "fig08_q_filter.png")
     if no_dist:
         written.append(
-            plot_outputs(no_dist, out / "fig09_outputs.png", "Tracking outputs without disturbance")
+            plot_outputs(no_dist, out / "fig09_outputs.png", f"Tracking outputs without disturbance ({on})")
         )
-        written.append(plot_controls(no_dist, out / "fig10_controls.png", "Control signal of RC and RC-CBF"))
-        written.append(plot_errors(no_dist, out / "fig11_errors.png", "Tracking errors without disturbance"))
+        written.append(plot_controls(no_dist, out / "fig10_controls.png", f"Control signal of RC and RC-CBF ({on})"))
+        written.append(plot_errors(no_dist, out / "fig11_errors.png", f"Tracking errors without disturbance ({on})"))
     if dist:
         written.append(
-            plot_outputs(dist, out / "fig12_outputs_disturbance.png", "Tracking outputs with disturbance")
+            plot_outputs(dist, out / "fig12_outputs_disturbance.png", f"Tracking outputs with disturbance ({on})")
         )
         written.append(
-            plot_errors(dist, out / "fig13_errors_disturbance.png", "Tracking errors with disturbance")
+            plot_errors(dist, out / "fig13_errors_disturbance.png", f"Tracking errors with disturbance ({on})")
         )
     cases = {name: runs for name, runs in (("without disturbance", no_dist), ("with disturbance", dist)) if runs}
     if cases:
-        written.append(plot_periods(cases, out / "periods_max_error.png"))
+        written.append(plot_periods(cases, out / "periods_max_error.png", on))
     if mujoco:
         linear = linear_for_residual if linear_for_residual is not None else no_dist
         written.append(plot_residual(linear, mujoco, out / "residual_mujoco_linear.png"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 
@@ -19,9 +20,14 @@ def _default_mode() -> int:
 def atomic_path(path: str | os.PathLike, suffix: str = ".part") -> Iterator[str]:
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``, on failure removed.
 
-    The target therefore never holds a partial file, even when the writer is interrupted.
+    The target therefore never holds a partial file, even when the writer is interrupted. A target that exists
+    and is not a regular file (a character device such as ``/dev/null``, or a pipe) is yielded itself: it is
+    written directly and never replaced by a file.
     """
     path = os.fspath(path)
+    if os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode):
+        yield path
+        return
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=suffix, dir=folder)
     os.close(fd)

@@ -1,6 +1,6 @@
 """SRV02 datasheet constants -> the numbers of the MuJoCo model `models/srv02.xml`, every formula in view.
 
-Lumped model (Quanser SRV02 manual; DESIGN.md), high-gear configuration, referred to the load shaft:
+Lumped model (Quanser SRV02 user manual, Table 3.1), high-gear configuration, referred to the load shaft:
 
     Am    = eta_g eta_m kt Kg / Rm              torque per volt            N m / V
     B_emf = eta_g eta_m kt km Kg^2 / Rm         back-emf damping           N m s / rad
@@ -70,13 +70,19 @@ KG = KGI * KGE_HIGH  # total gear ratio, 70
 M24_KG, R24_M = 0.005, 6.35e-3  # 24-tooth motor pinion
 M72_KG, R72_M = 0.030, 0.019  # 72-tooth gear (on the load shaft in high gear, meshes with the pot gear)
 M120_KG, R120_M = 0.083, 0.032  # 120-tooth load gear
-# --- DESIGN.md data table (lab workbook) ---------------------------------------------------------------
+# --- Section 2.2.1 (DC motor) and Section 5 (wiring) --------------------------------------------------------
+MOTOR_PEAK_INPUT_V = 15.0  # "Input 15 V, 3 A peak, 1 A continuous" (Section 2.2.1)
+# Section 5 has the amplifier's gain set to 1, so the motor gets the command of the data-acquisition board; the
+# boards it lists (Q8-USB, Q2-USB, QPID) output +-10 V (their own specifications, not this manual's).
+AMPLIFIER_RANGE_V = 10.0
+ENCODER_CPR = 4096  # Table 3.3: encoder resolution in quadrature, counts per revolution
+# --- The lab workbook's bar data (not in this manual's Table 3.1) --------------------------------------------
 BAR_PIVOT_OFFSET_M = 0.0575  # bar pivot distance from the bar's centre
 # --- Not in the manual: geometry for looks only, or an assumption named as such -------------------------
 BAR_WIDTH_M = 0.0254  # assumption (1 inch wide); enters the bar inertia m (L^2 + w^2) / 12
 DISC_HALF_THICKNESS_M = 0.003  # a cylinder's inertia about its axis does not depend on its thickness
 GEAR_HALF_THICKNESS_M = 0.003
-PHYSICS_DT_S = 1e-4  # DESIGN.md: RK4 at 0.1 ms matched the exact ZOH model to 1e-11 rad
+PHYSICS_DT_S = 1e-4  # RK4 at 0.1 ms matches the exact ZOH model to 1e-11 rad (README, "The MuJoCo servo")
 INTEGRATOR = "RK4"
 LOADS = ("disc", "bar", "none")
 

@@ -1,0 +1,171 @@
+"""``rcbf run``: one closed-loop run; its metrics, trace, recording, and warnings when it cannot be trusted."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import sys
+from typing import TYPE_CHECKING
+
+from rcbf.cli import args as cli_args
+from rcbf.cli.common import (
+    EXIT_INTERRUPTED,
+    UsageError,
+    check_output_path,
+    check_rerun_path,
+    jsonable,
+    progress_bar,
+    warn,
+)
+
+if TYPE_CHECKING:
+    from rcbf.build import RunSpec
+    from rcbf.cli.recorder import BackgroundRecording
+    from rcbf.core.trajectory import Trajectory
+
+EXIT_RUN_FAILED = 1
+# Runs of at least this many steps show a progress bar on a terminal (20000 steps: 100 s simulated at 5 ms).
+PROGRESS_MIN_STEPS = 20000
+
+
+def add_parser(sub) -> None:
+    run = sub.add_parser("run", help="one closed-loop run", description="One closed-loop run: a controller (the "
+                         "paper's or yours), an optional safety filter, a backend, effects; metrics on stdout.")
+    cli_args.add_run_choice(run)
+    cli_args.add_scenario(run)
+    cli_args.add_plant_and_gains(run)
+    cli_args.add_safety(run)
+    cli_args.add_physics(run)
+    out = run.add_argument_group("outputs")
+    out.add_argument("--trace", help="write the per-step trace to FILE.csv")
+    out.add_argument("--json", action="store_true", help="print the metrics and settings as one JSON object")
+    out.add_argument("--rerun", help="save a Rerun recording to FILE.rrd")
+    out.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the run")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    spec = cli_args.spec_from_args(args)
+    check_output_path("--trace", args.trace)
+    check_rerun_path(args.rerun)
+    if args.spawn:
+        from rcbf.views.recording import check_viewer
+
+        try:
+            check_viewer()
+        except (FileNotFoundError, RuntimeError) as ex:
+            raise UsageError(f"--spawn: {ex}") from None
+    # A single run logs at the root: /signals, /cbf, /servo. The recorder starts before the run is built, so
+    # that it imports Rerun and opens the file meanwhile.
+    from rcbf.cli.recorder import BackgroundRecording
+
+    with BackgroundRecording(args.rerun, [""]) if args.rerun else contextlib.nullcontext() as recorder:
+        return _run_and_report(args, spec, recorder)
+
+
+def _who(spec: RunSpec, part: str) -> str:
+    """``--controller NAME`` or ``--filter NAME``: whose code a run error came from."""
+    return f"--filter {spec.filter_name}" if part == "filter" else f"--controller {spec.controller_name}"
+
+
+def _label(spec: RunSpec) -> str:
+    return f"{spec.label} on {spec.backend}"
+
+
+def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: BackgroundRecording | None) -> int:
+    """The body of ``rcbf run`` once its inputs are checked; ``recorder`` (if any) is given the run."""
+    from rcbf.build import build
+    from rcbf.core.loop import RunError
+
+    run = build(spec)
+    n = spec.scenario.n_steps
+    progress, bar = progress_bar(n, _label(spec), enabled=n >= PROGRESS_MIN_STEPS)
+    failure: RunError | None = None
+    try:
+        traj = run.simulate(progress)
+    except RunError as ex:
+        if ex.step == 0 and "not a number" in str(ex):
+            # The controller or filter returns something that is not a voltage: bad input, nothing computed.
+            raise UsageError(f"{_who(spec, ex.part)}: {str(ex).split(': ', 2)[-1]}") from None
+        failure, traj = ex, ex.trajectory
+    finally:
+        bar.close()
+    return _report(args, spec, traj, recorder, failure)
+
+
+def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure) -> int:
+    from rcbf.cli.recorder import RecordingError
+    from rcbf.core.metrics import compute_metrics, timing_metrics
+    from rcbf.views.trace import write_trace_csv
+
+    if args.trace:
+        write_trace_csv(traj, args.trace)
+    metrics = compute_metrics(traj)
+    metrics["interrupted"] = traj.stop_reason == "interrupted"
+    if args.json:
+        out = {**metrics, "settings": spec.settings(), "timing": timing_metrics(traj)}
+        if failure is not None:
+            out["error"] = str(failure)
+        print(json.dumps(jsonable(out)))
+    else:
+        _print_metrics(metrics)
+    _warnings(spec, traj, metrics)
+    status = 0
+    if failure is not None:
+        print(f"rcbf: error: {_who(spec, failure.part)} raised {failure}; the {traj.n_steps} steps before it "
+              "are kept", file=sys.stderr)
+        status = EXIT_RUN_FAILED
+    runs = [("", traj)]
+    if recorder is not None:  # after the metrics, which are out even if the recording fails
+        try:
+            recorder.finish(runs)
+        except RecordingError as ex:
+            print(f"rcbf: error: --rerun {args.rerun}: {ex}", file=sys.stderr)
+            return EXIT_RUN_FAILED
+    if args.spawn:  # last: the run's files and metrics are out even if the viewer fails
+        from rcbf.views import recording
+
+        try:
+            recording.spawn_viewer(runs)
+        except RuntimeError as ex:
+            print(f"rcbf: error: --spawn: the Rerun viewer did not take the run: {str(ex).splitlines()[0]}",
+                  file=sys.stderr)
+            return EXIT_RUN_FAILED
+    if traj.stop_reason == "interrupted":
+        print(f"rcbf: interrupted after {traj.n_steps} of {traj.n_planned} steps; what was computed is kept",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return status
+
+
+def _warnings(spec: RunSpec, traj: Trajectory, metrics: dict) -> None:
+    """Say loudly what makes a run untrustworthy or unlike the hardware."""
+    from rcbf.backends.mujoco.srv02 import AMPLIFIER_RANGE_V, MOTOR_PEAK_INPUT_V
+
+    if traj.stop_reason and traj.stop_reason not in ("interrupted", "error"):
+        warn(f"the run stopped early ({traj.stop_reason}) at step {traj.n_steps} of {traj.n_planned} "
+             f"(t = {traj.n_steps * traj.ts:g} s); its metrics cover only the steps simulated")
+    if metrics.get("qp_fallback"):
+        warn(f"the safety filter's QP failed its check at {metrics['qp_fallback']} of {metrics['qp_solves']} "
+             "steps; the closed-form projection was applied there (see qp_status in the trace)")
+    if metrics.get("qp_infeasible"):
+        warn(f"the safety constraints could not all hold at {metrics['qp_infeasible']} steps "
+             "(qp_infeasible): the filter's guarantee does not cover this run")
+    peak = metrics.get("peak_u_V")
+    if peak is not None and math.isfinite(peak) and peak > AMPLIFIER_RANGE_V:
+        warn(f"the applied voltage peaks at {peak:.4g} V, beyond the SRV02's +-{AMPLIFIER_RANGE_V:g} V command "
+             f"range (gain-1 amplifier; the motor is rated {MOTOR_PEAK_INPUT_V:g} V peak); bound it with "
+             "--u-min/--u-max (in the QP) or --effect voltage_limit_V=10 (the amplifier)")
+    if metrics.get("rms_ess_note"):
+        warn(f"rms_ess_deg is null: {metrics['rms_ess_note']}")
+
+
+def _print_metrics(metrics: dict) -> None:
+    for key, value in metrics.items():
+        if key == "rms_ess_note" and not value:
+            continue
+        if isinstance(value, float):
+            print(f"{key:>26}: {value:.6g}")
+        else:
+            print(f"{key:>26}: {value}")

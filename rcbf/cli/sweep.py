@@ -1,0 +1,133 @@
+"""``rcbf sweep``: a scenario file's cases on local workers or Dask, one CSV row per finished case."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+
+from rcbf.cli.common import (
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    UsageError,
+    check_output_path,
+    progress_bar,
+    warn,
+    whole_number,
+)
+
+# Wall seconds per simulated second of one case, measured on a 2-core machine (README, Speed), for the up-front
+# estimate only: linear rc-cbf about 300x real time, MuJoCo at 0.1 ms about 16x.
+SECONDS_PER_SIM_SECOND = {"linear": 1 / 300, "mujoco": 1 / 16}
+LONG_SWEEP_S = 3600.0  # warn before a sweep estimated to take longer than this
+
+
+def add_parser(sub) -> None:
+    sweep = sub.add_parser("sweep", help="run a scenario file (robustness sweep)",
+                           description="Run every case of a scenario TOML file (format: README, \"Scenario "
+                           "files\"); each finished case is one row of --out, written at once.")
+    sweep.add_argument("file", help="scenario FILE.toml")
+    sweep.add_argument("--workers", type=whole_number("--workers", 1), default=2,
+                       help="local worker processes (capped at the number of cases)")
+    sweep.add_argument("--out", required=True, help="results FILE.csv (one row per finished case)")
+    sweep.add_argument("--resume", action="store_true", help="run only the cases missing from --out")
+    sweep.add_argument("--dask", default="", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS instead")
+
+
+class _Terminated(Exception):
+    """SIGTERM arrived: stop like Ctrl-C, keep every row written."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated
+
+
+def _violated(row: dict) -> bool:
+    try:
+        return float(row.get("max_violation_rad")) > 0.0
+    except (TypeError, ValueError):
+        return False
+
+
+def _estimate_s(cases: list[dict]) -> float:
+    """Sequential wall time of ``cases`` in s from the measured speeds (an estimate, printed up front)."""
+    return sum(float(c.get("duration_s", 20.0)) * SECONDS_PER_SIM_SECOND.get(c.get("backend", "mujoco"), 1 / 16)
+               for c in cases)
+
+
+def _workers(requested: int, n_cases: int) -> int:
+    """The local pool size: at most one worker per case; a warning beyond the machine's cores."""
+    n = max(1, min(requested, n_cases))
+    cores = os.cpu_count() or 1
+    if n > cores:
+        warn(f"--workers {n} is more than this machine's {cores} cores: the cases share them and run no faster")
+    return n
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """0 when every case ran, 1 when some case raised (its row holds the message), 130 on Ctrl-C, 143 on SIGTERM."""
+    from rcbf.robustness.scenarios import expand_settings, fingerprint
+    from rcbf.robustness.sweep import ResultsFile, connect_dask, result_columns, run_dask, run_local
+
+    t0 = time.monotonic()
+    if not os.path.isfile(args.file):
+        raise UsageError(f"sweep FILE {args.file}: no such file")
+    check_output_path("--out", args.out)
+    if os.path.exists(args.out) and not os.access(args.out, os.W_OK):
+        raise UsageError(f"--out {args.out}: not writable")
+    settings, cases = expand_settings(args.file)  # every case checked: a bad one stops here, nothing written
+    results = ResultsFile(args.out, result_columns(), fingerprint(cases), args.resume)
+    todo = [c for c in cases if c["case_id"] not in results.done]
+    workers = _workers(args.workers, len(todo)) if not args.dask else 0
+    estimate = _estimate_s(todo) / max(1, workers or 1)
+    where = f"Dask at {args.dask}" if args.dask else f"{workers} worker(s)"
+    print(f"rcbf sweep {settings['name']}: {len(cases)} cases, {len(todo)} to run on {where}, "
+          f"about {estimate / 60:.1f} min", file=sys.stderr, flush=True)
+    if estimate > LONG_SWEEP_S:
+        warn(f"this sweep is estimated at {estimate / 3600:.1f} h; Ctrl-C keeps every finished row "
+             "(continue with --resume)")
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    client = None
+    n_err = n_viol = n_run = 0
+    stopped = ""
+    bar = None
+    rows = iter(())
+    try:
+        client = connect_dask(args.dask) if args.dask and todo else None
+        _, bar = progress_bar(len(todo), settings["name"], enabled=True, unit="case")
+        if client is not None:
+            rows = run_dask(todo, client)
+        elif todo:
+            rows = run_local(todo, workers)
+        for row in rows:
+            results.write(row)
+            n_run += 1
+            n_err += bool(row.get("error"))
+            n_viol += _violated(row)
+            bar.update(1)
+    except KeyboardInterrupt:
+        stopped = "interrupted"
+    except _Terminated:
+        stopped = "terminated"
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the clean-up short
+        close = getattr(rows, "close", None)
+        if close is not None:
+            close()
+        if bar is not None:
+            bar.close()
+        results.close()
+        if client is not None:
+            client.close()
+        signal.signal(signal.SIGTERM, previous)
+    print(f"rcbf sweep {settings['name']}: {n_run} of {len(todo)} cases run on {where} in "
+          f"{time.monotonic() - t0:.1f} s ({len(cases) - len(todo)} already in {args.out}); "
+          f"{n_viol} with a safe-set violation, {n_err} raised"
+          + (f"; {stopped}: run again with --resume for the rest" if stopped else ""))
+    if stopped == "interrupted":
+        return EXIT_INTERRUPTED
+    if stopped == "terminated":
+        return EXIT_TERMINATED
+    return 1 if n_err else 0
