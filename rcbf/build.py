@@ -86,7 +86,7 @@ class RunSpec:
         Extra barriers for the CBF filters, beyond |theta| <= theta_max (and |omega| <= omega_max).
     """
 
-    controller: object = "rc-cbf"
+    controller: object = "rc"
     filter: object = None
     backend: str = "linear"
     scenario: Scenario = field(default_factory=Scenario)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rcbf.cli.main import main
-from rcbf.core.trajectory import read_trace_csv
+from rcbf.views.trace import read_trace_csv
 
 CONTRACT = ["--controller", "rc-cbf", "--backend", "linear", "--reference", "cosine", "--amplitude", "1.134",
             "--period", "2", "--disturbance", "paper", "--duration", "2", "--lambda", "65", "--theta-max", "1.14"]

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
+from rcbf.build import simulate
 from rcbf.core.cbf import project
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.core.config import PAPER_TS, CBFParams, ControllerParams, PlantParams
 from rcbf.core.plant import continuous_model, discretize_zoh
-from rcbf.core.trajectory import STATUS_SOLVED
-from rcbf.runner import simulate
+from rcbf.core.protocols import STATUS_SOLVED
 
 
 def _freq_response_P(w_ts: float) -> complex:
@@ -22,13 +22,13 @@ def _freq_response_P(w_ts: float) -> complex:
 def _sensitivity(w_ts: float) -> complex:
     ctrl = ControllerParams()
     z = np.exp(1j * w_ts)
-    C = ctrl.kp + ctrl.kd * (1 - 1 / z) / ctrl.ts
+    C = ctrl.kp + ctrl.kd * (1 - 1 / z) / PAPER_TS
     return 1.0 / (1.0 + C * _freq_response_P(w_ts))
 
 
 def test_pd_steady_state_error_is_S_times_A():
     A, T = 1.134, 2.0
-    traj = simulate(Scenario(controller="pd", reference="sine", amplitude_rad=A, duration_s=10.0))
+    traj = simulate(controller="pd", reference="sine", amplitude_rad=A, duration_s=10.0)
     w_ts = 2 * math.pi / T * 0.005
     expected = abs(_sensitivity(w_ts)) * A
     last = traj.e[-400:]  # the last full period; the PD transient (poles |z| <= 0.84) is long gone
@@ -41,7 +41,7 @@ def test_rc_error_converges_to_S_times_one_minus_Q():
     # With L = 1/Ps the error is e = S (1 - Q z^-N) r (see README "Closed forms"): at the reference frequency
     # (z^N = 1) its amplitude is |S| |1 - Q| A, reached one period after the start.
     A, T, ts = 1.134, 2.0, 0.005
-    traj = simulate(Scenario(controller="rc", reference="sine", amplitude_rad=A, duration_s=8.0))
+    traj = simulate(controller="rc", reference="sine", amplitude_rad=A, duration_s=8.0)
     w_ts = 2 * math.pi / T * ts
     one_minus_q = 1 - (0.5 + 0.5 * math.cos(w_ts))
     expected = abs(_sensitivity(w_ts)) * one_minus_q * A
@@ -54,7 +54,7 @@ def test_rc_error_converges_to_S_times_one_minus_Q():
 
 
 def test_qp_answer_equals_closed_form_clip_every_step():
-    traj = simulate(Scenario(controller="rc-cbf", reference="cosine", disturbance="paper", duration_s=8.0))
+    traj = simulate(controller="rc-cbf", reference="cosine", disturbance="paper", duration_s=8.0)
     assert np.all(traj.qp_status == STATUS_SOLVED)
     clip = np.array([project(un, lo, hi, -math.inf, math.inf)[0]
                      for un, lo, hi in zip(traj.u_nom, traj.u_lower, traj.u_upper, strict=True)])
@@ -65,7 +65,7 @@ def test_qp_answer_equals_closed_form_clip_every_step():
 
 def test_qp_with_input_bounds_counts_infeasible_and_respects_bounds():
     cbf = CBFParams(u_min_V=-10.0, u_max_V=10.0)
-    traj = simulate(Scenario(controller="rc-cbf", reference="cosine", duration_s=4.0), cbf=cbf)
+    traj = simulate(controller="rc-cbf", reference="cosine", duration_s=4.0, cbf=cbf)
     assert np.all(np.abs(traj.u) <= 10.0 + 1e-12)
     assert np.all(np.isfinite(traj.u))
     infeasible = traj.qp_infeasible
@@ -80,26 +80,26 @@ def test_qp_with_input_bounds_counts_infeasible_and_respects_bounds():
 @pytest.mark.parametrize("reference", ["sine", "cosine", "triangle", "paper"])
 def test_cbf_keeps_linear_plant_inside_without_disturbance(reference):
     for controller in ("rc-cbf", "pd-cbf"):
-        traj = simulate(Scenario(controller=controller, reference=reference, duration_s=20.0))
+        traj = simulate(controller=controller, reference=reference, duration_s=20.0)
         assert np.max(np.abs(traj.theta)) <= 1.14 + 1e-9, (controller, reference)
 
 
 def test_unfiltered_rc_leaves_the_safe_set_on_cosine():
     # The check can fail: without the filter, RC's transient after t = 2 s leaves |theta| <= 1.14.
-    traj = simulate(Scenario(controller="rc", reference="cosine", duration_s=6.0))
+    traj = simulate(controller="rc", reference="cosine", duration_s=6.0)
     assert np.max(np.abs(traj.theta)) > 1.14
 
 
 def test_determinism():
-    a = simulate(Scenario(controller="rc-cbf", reference="cosine", disturbance="paper", duration_s=4.0))
-    b = simulate(Scenario(controller="rc-cbf", reference="cosine", disturbance="paper", duration_s=4.0))
+    a = simulate(controller="rc-cbf", reference="cosine", disturbance="paper", duration_s=4.0)
+    b = simulate(controller="rc-cbf", reference="cosine", disturbance="paper", duration_s=4.0)
     for name, arr in a.arrays().items():
         if name != "qp_time_s":
             np.testing.assert_array_equal(arr, getattr(b, name), err_msg=name)
 
 
 def test_trace_times_and_reference_phases():
-    traj = simulate(Scenario(controller="pd", reference="cosine", duration_s=2.0))
+    traj = simulate(controller="pd", reference="cosine", duration_s=2.0)
     assert traj.n_steps == 400
     assert traj.t[1] == pytest.approx(0.005)
     assert traj.r[0] == pytest.approx(-1.134)
@@ -107,6 +107,6 @@ def test_trace_times_and_reference_phases():
 
 
 def test_output_injection_adds_to_measurement():
-    traj = simulate(Scenario(controller="pd", reference="sine", disturbance="paper", injection="output",
-                             duration_s=2.0))
+    traj = simulate(controller="pd", reference="sine", disturbance="paper", injection="output",
+                             duration_s=2.0)
     np.testing.assert_allclose(traj.y, traj.theta + traj.d, atol=0)

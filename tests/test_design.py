@@ -49,7 +49,7 @@ def test_plant_pole_zero_eq31():
 
 
 def test_pd_zero_eq32():
-    C = pd_controller(ControllerParams())
+    C = pd_controller(ControllerParams(), 0.005)
     assert C.zeros()[0].real == pytest.approx(0.833, abs=5e-4)
 
 
@@ -111,7 +111,7 @@ def test_q_refuses_bad_coefficients():
 
 def test_period_not_whole_number_of_samples():
     with pytest.raises(ConfigError, match="whole number"):
-        ControllerParams(period_s=2.0025)
+        design_rc(PlantParams(), ControllerParams(), ts=0.005, period_s=2.0025)
 
 
 def test_unstable_ps_refused():

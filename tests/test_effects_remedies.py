@@ -6,21 +6,20 @@ import control as ct
 import numpy as np
 import pytest
 
-from rcbf.core.config import CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
-from rcbf.core.design import design_rc, q_response
+from rcbf.build import RunSpec, simulate
+from rcbf.core.config import PAPER_TS, CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
+from rcbf.core.design import design_rc, plant_with_delay, q_response
 from rcbf.robustness.cases import run_case
-from rcbf.robustness.effects import EFFECTS, build_effects, parse_effect
+from rcbf.robustness.effects import EFFECTS, parse_effect
 from rcbf.robustness.prediction import rc_margin
-from rcbf.runner import simulate
 
-PLANT, CTRL = PlantParams(), ControllerParams()
-SCEN = Scenario(controller="rc-cbf", disturbance="paper", duration_s=4.0)
+PLANT, CTRL, TS = PlantParams(), ControllerParams(), PAPER_TS
+SPEC = RunSpec(controller="rc-cbf", scenario=Scenario(disturbance="paper", duration_s=4.0))
+SCEN = SPEC
 
 
-def _run(effects, scenario=SCEN, seed=0):
-    fx = build_effects(effects, "linear", seed=seed, plant=PLANT, ts=CTRL.ts, cbf=CBFParams())
-    return simulate(scenario, fx.plant, CTRL, fx.cbf, backend=fx.backend("linear", PLANT, CTRL.ts, 1e-4),
-                    sensor=fx.sensor, actuator=fx.actuator, design_plant=PLANT)
+def _run(effects, scenario=SPEC, seed=0):
+    return simulate(scenario.replace(effects=effects, seed=seed))
 
 
 LOOP_EFFECTS = [n for n, s in EFFECTS.items() if s.where != "mujoco"]
@@ -50,7 +49,7 @@ def test_voltage_limit_bounds_applied_input():
 
 
 def test_delay_shifts_the_applied_command():
-    scen = Scenario(controller="pd", duration_s=1.0)
+    scen = RunSpec(controller="pd", scenario=Scenario(duration_s=1.0))
     traj = _run({"delay_samples": 2}, scen)
     # Without a filter, the command is u_nom; the plant receives it two steps later (zeros before).
     np.testing.assert_array_equal(traj.u[2:], traj.u_nom[:-2])
@@ -70,11 +69,11 @@ def test_noise_is_seeded_and_gaussian():
 def test_velocity_diff_is_backward_difference():
     traj = _run({"velocity": "diff", "encoder_cpr": 4096})
     # The CBF bounds use the estimate: rebuild them from the quantised y and its backward difference.
-    from rcbf.core.cbf import SafetyFilter
+    from rcbf.core.cbf import CBFFilter
     from rcbf.core.plant import continuous_model
 
-    f = SafetyFilter(continuous_model(PLANT), CBFParams())
-    w = np.concatenate([[0.0], np.diff(traj.y) / CTRL.ts])
+    f = CBFFilter(continuous_model(PLANT), CBFParams())
+    w = np.concatenate([[0.0], np.diff(traj.y) / TS])
     for k in (5, 100, 700):
         lo, hi = f.bounds(traj.y[k], w[k])
         assert traj.u_lower[k] == pytest.approx(lo, abs=1e-9) and traj.u_upper[k] == pytest.approx(hi, abs=1e-9)
@@ -82,7 +81,8 @@ def test_velocity_diff_is_backward_difference():
 
 def test_model_mismatch_changes_the_plant_not_the_design():
     traj = _run({"K_scale": 1.2})
-    assert traj.meta["K"] == pytest.approx(1.74 * 1.2)
+    assert traj.meta["plant"]["K"] == pytest.approx(1.74)  # the design model is the paper's
+    assert traj.meta["effects"] == {"K_scale": 1.2}
     base = simulate(SCEN)
     assert np.max(np.abs(traj.theta - base.theta)) > 1e-3
 
@@ -114,12 +114,12 @@ def test_rc_margin_nominal_and_pure_delay_against_transfer_functions():
     d = 2
     res = rc_margin({"delay_samples": d}, backend="linear")
     design = design_rc(PLANT, CTRL)
-    Pd = design.P * ct.tf([1], [1] + [0] * d, CTRL.ts)
+    Pd = design.P * ct.tf([1], [1] + [0] * d, TS)
     Ps_true = ct.feedback(design.C * Pd, 1)
-    z = np.exp(1j * 2 * math.pi * res.freq_hz * CTRL.ts)
+    z = np.exp(1j * 2 * math.pi * res.freq_hz * TS)
     np.testing.assert_allclose(res.Ps_measured, Ps_true(z), rtol=1e-6, atol=1e-9)
     expected = np.max(np.abs((1 - design.L(z) * Ps_true(z)) * q_response(design.q, 2 * math.pi * res.freq_hz
-                                                                         * CTRL.ts)))
+                                                                         * TS)))
     assert res.norm == pytest.approx(expected, rel=1e-6)
     assert res.norm > 1  # predicts divergence, which the unfiltered RC shows (see README)
 
@@ -127,10 +127,8 @@ def test_rc_margin_nominal_and_pure_delay_against_transfer_functions():
 def test_delay_aware_rc_design_cancels_the_delayed_plant():
     # Designing L on P z^-d makes L Ps~ = 1 for the delayed loop: the RC norm is 0 again (closed form).
     from rcbf.core.design import rc_stability_norm
-    from rcbf.robustness.remedies import delayed_design_plant
-
     d = 2
-    Pd = delayed_design_plant(PLANT, CTRL.ts, d)
+    Pd = plant_with_delay(PLANT, TS, d)
     design = design_rc(PLANT, CTRL, P=Pd)
     assert design.n_L == 1 + d
     Ps_true = ct.feedback(design.C * Pd, 1)

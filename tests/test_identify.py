@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from rcbf.backends.base import Measurement
 from rcbf.backends.mujoco.backend import MujocoBackend
 from rcbf.core.config import PAPER_K, PAPER_TAU
+from rcbf.core.protocols import Measurement, at_rest
 from rcbf.paper.identify import identify, plot_bode
 
 
@@ -27,11 +27,11 @@ class ExactPlant:
 
     def reset(self) -> Measurement:
         self.x = np.zeros(2)
-        return Measurement(0.0, 0.0)
+        return at_rest()
 
     def step(self, voltage_V: float) -> Measurement:
         self.x = self.Ad @ self.x + self.Bd * voltage_V
-        return Measurement(float(self.x[0]), float(self.x[1]))
+        return at_rest(float(self.x[0]), float(self.x[1]))  # identification needs no hold extremes
 
 
 @pytest.mark.parametrize("method", ["frequency", "step"])

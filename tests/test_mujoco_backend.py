@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from rcbf.backends.mujoco.backend import EFFECT_NEUTRAL, MESH_JOINT, MujocoBackend, MujocoConfig
+from rcbf.backends.mujoco.backend import MujocoBackend
+from rcbf.backends.mujoco.config import EFFECT_NEUTRAL, MESH_JOINT, MujocoConfig
 from rcbf.core.config import PAPER_K, PAPER_TAU, PAPER_TS, ConfigError
 
 
@@ -37,7 +38,7 @@ def test_model_compiles_with_named_motor_and_load_shaft() -> None:
     assert b.model.actuator("motor").id >= 0
     assert b.model.joint("load_shaft").type[0] == mujoco.mjtJoint.mjJNT_HINGE
     assert b.model.opt.timestep == 1e-4 and b.n_substeps == 50
-    assert b.reset() == (0.0, 0.0)
+    assert b.reset()[:2] == (0.0, 0.0)
 
 
 def test_open_loop_matches_exact_zoh() -> None:

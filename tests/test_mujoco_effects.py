@@ -6,7 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from rcbf.backends.mujoco.backend import MESH_JOINT, MujocoBackend, MujocoConfig
+from rcbf.backends.mujoco.backend import MujocoBackend
+from rcbf.backends.mujoco.config import MESH_JOINT, MujocoConfig
 from rcbf.backends.mujoco.srv02 import derive_params
 
 

@@ -14,16 +14,15 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from rcbf.build import simulate
 from rcbf.cli.recorder import EXIT_CANCELLED, BackgroundRecording, RecordingError
-from rcbf.core.config import Scenario
-from rcbf.core.trajectory import read_trace_csv
-from rcbf.runner import simulate
 from rcbf.views.recording import read_back_series, save_recording
+from rcbf.views.trace import read_trace_csv
 
 
 @pytest.fixture(scope="module")
 def run():
-    return simulate(Scenario(controller="rc-cbf", disturbance="paper", duration_s=2.0))
+    return simulate(controller="rc-cbf", disturbance="paper", duration_s=2.0)
 
 
 def _entities(path: Path) -> set[str]:

@@ -80,15 +80,8 @@ def test_settling_and_rms():
 def _trajectory(e, u_rc, theta, period_s, ts, theta_max):
     from rcbf.core.trajectory import Trajectory
 
-    n = len(e)
-    zeros = np.zeros(n)
-    return Trajectory(
-        t=np.arange(n) * ts, r=zeros, y=zeros, e=np.asarray(e, float), u_nom=zeros, u=zeros,
-        theta=np.asarray(theta, float), omega=zeros, d=zeros, u_rc=np.asarray(u_rc, float), u_lower=zeros,
-        u_upper=zeros, h_upper=zeros, h_lower=zeros, active_upper=zeros.astype(bool),
-        active_lower=zeros.astype(bool), qp_status=zeros.astype(int), qp_infeasible=zeros.astype(bool),
-        qp_time_s=zeros, meta={"period_s": period_s, "ts": ts, "theta_max_rad": theta_max},
-    )
+    return Trajectory.from_arrays(ts, theta_max, e=np.asarray(e, float), u_rc=np.asarray(u_rc, float),
+                                  theta=np.asarray(theta, float), period_s=period_s)
 
 
 def test_per_period_closed_form():

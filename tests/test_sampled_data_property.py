@@ -1,13 +1,17 @@
-"""Property test: how far sampled-data effects and an unmodeled input disturbance push the CBF's plant out.
+"""Property tests: safety over continuous time (between samples included) for the paper's filter and sampled-cbf.
 
-The claim (stated in README "Safety of the sampled-data filter"): with an input disturbance of peak D volts
-(D = 0 included), the continuous-time barrier dynamics h'' + 2 lambda h' + lambda^2 h >= -(K/tau) D settle no
-lower than h = -K D / (tau lambda^2); adding one hold of travel at the largest speed, the violation is at most
-K D / (tau lambda^2) + max|omega| Ts.
+The paper's filter (``cbf``) enforces the continuous-time exponential-CBF condition at the samples only; the
+claim for it (README, "Safety between samples") is a bound: with an input disturbance of peak D volts (D = 0
+included) the violation over continuous time is at most K D/(tau lambda^2) + max|omega| Ts (the barrier
+dynamics' floor plus one hold of travel).
 
-A stronger claim stood here until 2026-12-12: with no disturbance and lambda Ts <= 0.5, no violation at all.
-Hypothesis falsified it (the example below: 39 urad at lambda = 6 on a trapezoid beyond theta_max);
-bench/sampled_data_grid.py maps where it fails. The held input, not the barrier, lets the shaft past the limit.
+``sampled-cbf`` claims exact safety on its design model: with no disturbance, or with |d| <= D held over each
+hold and the filter told D, |theta(t)| <= theta_max at every instant. On the linear plant (exact) that is
+checked to 1e-9 rad (the filter's QP tolerance moves theta by < 1e-12 rad); on MuJoCo at 0.1 ms, to 1e-6 rad
+(the MJCF follows the linear model to about 1e-11 rad, README "The MuJoCo servo").
+
+Hypothesis runs the profile of tests/conftest.py (derandomized: the same examples every run); wider random
+searches are bench/sampled_data_search.py.
 """
 
 import math
@@ -16,49 +20,106 @@ import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
-from rcbf.runner import simulate
+from rcbf.build import simulate
+from rcbf.core.config import PlantParams
+from rcbf.core.metrics import compute_metrics
+from rcbf.core.references import paper_disturbance
 
 THETA_MAX = 1.14
 TS = 0.005
+LINEAR_TOL_RAD = 1e-9
+MUJOCO_TOL_RAD = 1e-6
 
 
-def _violation(controller, reference, amplitude, period, lam, D, duration=6.0):
-    from rcbf.core.references import paper_disturbance
-
+def _run(controller, reference, amplitude, period, lam, D=0.0, flt="cbf", backend="linear", duration=6.0,
+         bound=None):
     t = np.arange(round(duration / TS)) * TS
     gain = D / float(np.max(np.abs(paper_disturbance(t))))  # the paper's d(t) scaled to peak D volts
-    scen = Scenario(controller=controller, reference=reference, amplitude_rad=amplitude, duration_s=duration,
-                    disturbance="paper", disturbance_gain=gain)
-    traj = simulate(scen, controller=ControllerParams(period_s=period), cbf=CBFParams(lambda_=lam))
-    return max(0.0, float(np.max(np.abs(traj.theta))) - THETA_MAX), float(np.max(np.abs(traj.omega)))
+    return simulate(controller=controller, filter=flt, backend=backend, reference=reference,
+                    amplitude_rad=amplitude, period_s=period, duration_s=duration, disturbance="paper",
+                    disturbance_gain=gain, lambda_=lam, disturbance_bound_V=D if bound is None else bound)
+
+
+def _violation(traj):
+    m = compute_metrics(traj)
+    return m["max_violation_rad"], m["qp_infeasible"], m["qp_fallback"]
+
+
+def _is_the_qp_optimum(traj):
+    # The scalar QP's optimum is the clip of u_nom to the rows' interval (closed form); a step where proxsuite did
+    # not converge (qp_fallback) applied that clip directly, so every step must equal it.
+    clip = np.clip(traj.u_nom, traj.u_lower, traj.u_upper)
+    return np.allclose(traj.u, clip, rtol=0, atol=1e-9)
 
 
 common = dict(
-    controller=st.sampled_from(["rc-cbf", "pd-cbf"]),
-    reference=st.sampled_from(["sine", "cosine", "triangle", "trapezoid", "smooth-square"]),
-    amplitude=st.floats(0.2, 1.3),
+    controller=st.sampled_from(["rc", "pd"]),
+    reference=st.sampled_from(["sine", "cosine", "triangle", "trapezoid", "smooth-square", "paper"]),
+    amplitude=st.floats(0.2, 1.4),  # theta_max = 1.14: references beyond the safe set included
     period=st.sampled_from([1.0, 2.0, 4.0]),
+    lam=st.floats(5.0, 400.0),
 )
 
+# The counterexample hypothesis found to the withdrawn claim "the paper's filter never leaves the safe set
+# without a disturbance when lambda Ts <= 0.5" (39 urad).
+FALSIFIED = dict(controller="rc", reference="trapezoid", amplitude=1.25, period=4.0, lam=6.0)
+# The issue's case: the paper's filter leaves by 1.81e-3 rad at the samples and 4.23e-3 rad between them.
+BETWEEN = dict(controller="rc", reference="cosine", amplitude=1.16, period=2.0, lam=264.0)
 
-# The counterexample hypothesis found to "no violation without a disturbance when lambda Ts <= 0.5".
-FALSIFIED = dict(controller="rc-cbf", reference="trapezoid", amplitude=1.25, period=4.0, lam=6.0)
 
-
-def test_slow_barrier_without_disturbance_can_leave_the_safe_set():
-    # Documents why the stronger claim was withdrawn; if a change to the filter closes this gap, the README's
-    # section on the sampled-data filter should say so.
-    violation, _ = _violation(**FALSIFIED, D=0.0)
-    assert violation > 1e-9
+def test_the_paper_filter_leaves_the_safe_set_between_samples():
+    # The check can fail: at lambda = 264 the held input carries the shaft past theta_max between samples,
+    # more than at the samples themselves.
+    traj = _run(**BETWEEN, duration=6.0)
+    m = compute_metrics(traj)
+    assert m["max_violation_sampled_rad"] > 1e-3
+    assert m["max_violation_rad"] > 2 * m["max_violation_sampled_rad"]
+    # The pinned counterexample still leaves too (it is why the stronger claim was withdrawn).
+    assert _violation(_run(**FALSIFIED))[0] > 1e-9
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lam=st.floats(5.0, 300.0), D=st.floats(0.0, 2.0), **common)
+@given(D=st.floats(0.0, 2.0), **common)
 @example(**FALSIFIED, D=0.0)
-def test_violation_within_disturbance_and_hold_bound(controller, reference, amplitude, period, lam, D):
-    violation, omega_max = _violation(controller, reference, amplitude, period, lam, D)
+@example(**BETWEEN, D=0.0)
+def test_paper_filter_within_disturbance_and_hold_bound(controller, reference, amplitude, period, lam, D):
+    traj = _run(controller, reference, amplitude, period, lam, D, flt="cbf", bound=0.0)
+    violation = _violation(traj)[0]
     p = PlantParams()
-    bound = p.K * D / (p.tau * lam**2) + omega_max * TS
-    assert violation <= bound + 1e-12
+    bound = p.K * D / (p.tau * lam**2) + float(np.max(np.abs(traj.omega))) * TS
     assert math.isfinite(violation)
+    assert violation <= bound + 1e-12
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(**common)
+@example(**FALSIFIED)
+@example(**BETWEEN)
+def test_sampled_cbf_is_safe_between_samples_on_the_linear_plant(controller, reference, amplitude, period, lam):
+    traj = _run(controller, reference, amplitude, period, lam, flt="sampled-cbf")
+    violation, infeasible, _ = _violation(traj)
+    assert infeasible == 0
+    assert violation <= LINEAR_TOL_RAD
+    assert traj.complete and _is_the_qp_optimum(traj)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(D=st.floats(0.05, 2.0), **common)
+@example(controller="rc", reference="sine", amplitude=1.0, period=1.0, lam=5.0, D=1.0)  # needs the adapted decay
+@example(**BETWEEN, D=0.44)
+def test_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(controller, reference, amplitude, period, lam, D):
+    traj = _run(controller, reference, amplitude, period, lam, D, flt="sampled-cbf")
+    violation, infeasible, _ = _violation(traj)
+    assert infeasible == 0
+    assert violation <= LINEAR_TOL_RAD
+    assert _is_the_qp_optimum(traj)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(**common)
+@example(**BETWEEN)
+def test_sampled_cbf_is_safe_between_samples_on_mujoco(controller, reference, amplitude, period, lam):
+    traj = _run(controller, reference, amplitude, period, lam, flt="sampled-cbf", backend="mujoco", duration=3.0)
+    violation, infeasible, _ = _violation(traj)
+    assert infeasible == 0
+    assert violation <= MUJOCO_TOL_RAD

@@ -136,6 +136,9 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure) -> int:
         print(f"rcbf: interrupted after {traj.n_steps} of {traj.n_planned} steps; what was computed is kept",
               file=sys.stderr)
         return EXIT_INTERRUPTED
+    if traj.stop_reason.startswith("unstable"):
+        print("rcbf: error: the physics became unstable; this run cannot be trusted", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return status
 
 

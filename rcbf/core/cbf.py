@@ -19,8 +19,14 @@ from rcbf.core.protocols import STATUS_FALLBACK, STATUS_INFEASIBLE, STATUS_SOLVE
 QP_EPS_ABS = 1e-11
 # Every answer is checked against the constraints to this many volts; a larger violation triggers the fallback.
 VERIFY_TOL_V = 1e-9
-# The scalar QP converges in about 10 iterations; a cap keeps a pathological input from stalling a run.
-QP_MAX_ITER = 1000
+# The scalar QP converges in about 10 iterations. When two rows of one side nearly tie at small values (a
+# servo parked on a limit under sampled-cbf) proxsuite may need 10^3-10^5 iterations or never reach eps_abs:
+# the cap ends those after about 2 ms, and the step falls back to the exact closed-form answer (qp_fallback).
+QP_MAX_ITER = 10000
+# proxsuite's infeasibility test (default 1e-4) declared feasible scalar QPs with a far-away u_nom "primal
+# infeasible" after two iterations (found by the property tests on sampled-cbf). The QP is only called once the
+# closed-form check has found the constraints feasible, so its own test is turned down to this.
+QP_EPS_INFEASIBLE = 1e-14
 # Inputs beyond this magnitude (a diverging loop) skip proxsuite, which can stall on them; the closed-form
 # projection is used instead and the step is marked STATUS_FALLBACK.
 QP_INPUT_LIMIT = 1e9
@@ -72,6 +78,8 @@ class ScalarQP:
         qp.settings.eps_rel = 0.0
         qp.settings.verbose = False
         qp.settings.max_iter = QP_MAX_ITER
+        qp.settings.eps_primal_inf = QP_EPS_INFEASIBLE
+        qp.settings.eps_dual_inf = QP_EPS_INFEASIBLE
         qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         qp.init(np.eye(1), self._g, None, None, self._C, self._l, self._u, compute_preconditioner=False)
         qp.solve()  # solve once right after init: update + solve before any solve can crash (proxsuite 0.8)

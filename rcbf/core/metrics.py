@@ -35,6 +35,13 @@ def rms_ess(e: np.ndarray, k_ss: int | None) -> float:
     return float(np.sqrt(np.mean(tail**2)))
 
 
+# The figures compute_metrics reports for every run (some more with a velocity limit).
+METRIC_KEYS = ("max_error_deg", "max_error_signed_deg", "rms_ess_deg", "rms_ess_window_s", "rms_ess_note",
+               "overshoot_pct", "t_ss_s", "theta_max_rad", "max_violation_rad", "max_violation_sampled_rad",
+               "steps_outside", "steps_outside_sampled", "min_h_rad", "min_h_sampled_rad", "cbf_active_fraction",
+               "qp_infeasible", "qp_fallback", "qp_solves", "peak_u_V", "peak_u_nom_V")
+
+
 def hold_excess(traj: Trajectory) -> np.ndarray:
     """How far the true angle left the safe set anywhere in each hold, max(|theta(t)|) - theta_max (rad, (n,)).
 
@@ -54,9 +61,9 @@ def compute_metrics(traj: Trajectory) -> dict[str, float | int | bool | str | No
     """
     theta_max = traj.theta_max_rad
     n = traj.n_steps
-    if n == 0:
-        return {"n_steps": 0, "steps_run": 0, "n_planned": traj.n_planned, "diverged": traj.diverged,
-                "stop_reason": traj.stop_reason or "no step ran"}
+    if n == 0:  # nothing was simulated: every figure is unknown, none is zero
+        return {**dict.fromkeys(METRIC_KEYS), "theta_max_rad": theta_max, "n_steps": 0, "steps_run": 0,
+                "n_planned": traj.n_planned, "diverged": traj.diverged, "stop_reason": traj.stop_reason or "no step"}
     A = traj.amplitude_rad
     r_peak = float(np.max(np.abs(traj.r)))
     k_ss = settling_index(traj.e, r_peak)

@@ -126,6 +126,42 @@ class Trajectory:
         """The per-step arrays by column name (ARRAY_FIELDS order)."""
         return {name: getattr(self, name) for name in ARRAY_FIELDS}
 
+    @classmethod
+    def from_arrays(cls, ts: float, theta_max_rad: float, **arrays) -> Trajectory:
+        """A trajectory from some of its arrays (e.g. a log from hardware), for the metrics and the views.
+
+        ``t`` defaults to k Ts; missing arrays are zeros (booleans False, ``qp_status`` -1: no filter), the hold
+        extremes default to the sampled theta/omega (no knowledge between samples), ``h_upper``/``h_lower``
+        follow from theta. Other keywords (``amplitude_rad``, ``period_s``, ``meta``, ...) set those fields.
+        """
+        fields_ = {k: arrays.pop(k) for k in list(arrays) if k not in ARRAY_FIELDS}
+        given = {k: np.asarray(v) for k, v in arrays.items()}
+        n = len(next(iter(given.values()))) if given else 0
+        if any(len(v) != n for v in given.values()):
+            raise ValueError("every array must have the same length")
+        out: dict[str, np.ndarray] = {"t": np.arange(n) * ts}
+        for name in ARRAY_FIELDS:
+            if name in given:
+                out[name] = given[name]
+            elif name in ("active_upper", "active_lower", "qp_infeasible"):
+                out[name] = np.zeros(n, dtype=bool)
+            elif name == "qp_status":
+                out[name] = np.full(n, -1, dtype=np.int8)
+            elif name not in out:
+                out[name] = np.zeros(n)
+        for name, source in (("theta_hold_min", "theta"), ("theta_hold_max", "theta"), ("omega_hold_min", "omega"),
+                             ("omega_hold_max", "omega"), ("omega_meas", "omega")):
+            if name not in given:
+                out[name] = np.asarray(out[source], dtype=float)
+        if "h_upper" not in given:
+            out["h_upper"] = theta_max_rad - out["theta"]
+        if "h_lower" not in given:
+            out["h_lower"] = out["theta"] + theta_max_rad
+        fields_.setdefault("n_planned", n)
+        if "amplitude_rad" not in fields_:
+            fields_["amplitude_rad"] = float(np.max(np.abs(out["r"]), initial=0.0))
+        return cls(**out, ts=ts, theta_max_rad=theta_max_rad, **fields_)
+
     def truncated(self, n: int) -> Trajectory:
         """The first ``n`` steps."""
         kw = {k: v[:n] for k, v in self.arrays().items()}

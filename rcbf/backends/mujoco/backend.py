@@ -16,6 +16,20 @@ from rcbf.core.protocols import Measurement, UnstableError, at_rest
 # an effect adds one), each keeping a history of every physics step of a hold (MuJoCo's sensor history).
 HOLD_SENSORS = (("rcbf_theta", "load_shaft", "pos"), ("rcbf_omega", "load_shaft", "vel"),
                 ("rcbf_mesh_theta", MESH_JOINT, "pos"), ("rcbf_mesh_omega", MESH_JOINT, "vel"))
+# MuJoCo's warning texts, newest last. By default MuJoCo prints each warning and appends it to MUJOCO_LOG.TXT in
+# the working folder; the backend takes them instead (a warning ends the run as unstable, with its text).
+_WARNINGS: list[str] = []
+
+
+def _take_warning(message: str) -> None:
+    del _WARNINGS[:-9]
+    _WARNINGS.append(" ".join(str(message).split()))
+
+
+def _capture_warnings() -> None:
+    """Route MuJoCo's warnings to this module (process-wide; set once, kept if someone else set theirs)."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_take_warning)
 
 
 def _one_line(exc: Exception) -> str:
@@ -67,6 +81,7 @@ class MujocoBackend:
     name = "mujoco"
 
     def __init__(self, config: MujocoConfig | None = None) -> None:
+        _capture_warnings()
         self.config = config or MujocoConfig()
         self.ts = self.config.ts
         self.n_substeps = self.config.n_substeps
@@ -155,8 +170,8 @@ class MujocoBackend:
 
     def _warning_text(self) -> str:
         names = [mujoco.mjtWarning(i).name for i, w in enumerate(self._warnings) if w.number]
-        t = float(self.data.time)
-        return f"MuJoCo warned {', '.join(names)} near t = {t:.6g} s (the physics state is not trustworthy)"
+        text = f" ({_WARNINGS[-1]})" if _WARNINGS else ""
+        return f"MuJoCo warned {', '.join(names)}{text}: the physics state is not trustworthy"
 
     def _state(self) -> tuple[float, float]:
         theta, omega = float(self.data.qpos[self._qpos]), float(self.data.qvel[self._qvel])
