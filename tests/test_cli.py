@@ -162,7 +162,7 @@ def test_output_folder_refused_before_any_work(tmp_path, capsys, monkeypatch, co
 
 
 def test_output_folder_check_creates_nothing(tmp_path, monkeypatch):
-    from rcbf.cli.main import check_output_folder
+    from rcbf.cli.common import check_output_folder
 
     check_output_folder("--out", str(tmp_path / "new"))  # creatable: probed, then removed
     check_output_folder("--out", str(tmp_path))  # existing and writable

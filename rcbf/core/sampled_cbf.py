@@ -22,8 +22,9 @@ h1 >= 0 at a sample means a sample on a limit is not moving out, so the hold row
 disturbance d held over each hold and |d| <= D = ``disturbance_bound_V``, every row is tightened by D volts and
 the guarantee holds for every such d. The two step rows then leave an interval of inputs 2 (lambda L (1 - a)/g - D)
 wide (g = lambda Bd[0] + Bd[1]); the decay a = min(exp(-lambda Ts), 1 - 2 g D/(lambda L)) keeps it at least 2 D
-wide, and D > lambda L/(2 g) leaves no room and is refused. A step where a hold row cannot be met (the state already on or past
-a limit and moving out, after an unmodelled effect) or the rows conflict is reported as STATUS_INFEASIBLE.
+wide, and D > lambda L/(2 g) leaves no room and is refused. A step where a hold row cannot be met (the state
+already on or past a limit and moving out, after an unmodelled effect) or the rows conflict is reported as
+STATUS_INFEASIBLE.
 Extra affine barriers are enforced at the sample with the paper's exponential-CBF rows.
 """
 
