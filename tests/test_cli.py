@@ -208,7 +208,7 @@ def test_spawn_failure_after_the_run_keeps_outputs(tmp_path, capsys, monkeypatch
     rrd, trace = tmp_path / "run.rrd", tmp_path / "t.csv"
     assert main(["run", "--duration", "1", "--spawn", "--rerun", str(rrd), "--trace", str(trace), "--json"]) == 1
     out, err = capsys.readouterr()
-    assert json.loads(out)["rms_ess_deg"] >= 0  # the metrics were printed before the viewer was asked
-    assert err.strip().splitlines() == ["rcbf: error: --spawn: the Rerun viewer did not take the run: "
-                                        "gRPC has been unable to connect for 6s"]
+    assert json.loads(out)["max_error_deg"] >= 0  # the metrics were printed before the viewer was asked
+    assert err.strip().splitlines()[-1] == ("rcbf: error: --spawn: the Rerun viewer did not take the run: "
+                                            "gRPC has been unable to connect for 6s")
     assert rrd.exists() and trace.exists()

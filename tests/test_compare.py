@@ -3,15 +3,13 @@
 import pytest
 
 from rcbf.cli.main import main
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
+from rcbf.build import RunSpec
+from rcbf.core.config import Scenario
 from rcbf.paper.compare import TARGET_RAD, compare_backends
 
 
 def test_mujoco_and_linear_closed_loops_agree_for_every_controller():
-    def scenario_for(c, dist):
-        return Scenario(controller=c, disturbance=dist, duration_s=4.0)
-
-    diffs, trajs = compare_backends(scenario_for, PlantParams(), ControllerParams(), CBFParams())
+    diffs, trajs = compare_backends(RunSpec(scenario=Scenario(duration_s=4.0)))
     for case in diffs.values():
         for c, d in case.items():
             assert d <= TARGET_RAD, c

@@ -35,15 +35,12 @@ def traj(key: str, seed: int, n: int = 1601, cbf: bool = False) -> Trajectory:
     u_nom = 4 * np.cos(math.pi * t) + 0.1 * rng.standard_normal(n)
     u = np.clip(u_nom, -3, 3) if cbf else u_nom
     inf = np.full(n, np.inf)
-    return Trajectory(
-        t=t, r=r, y=theta, e=r - theta, u_nom=u_nom, u=u, theta=theta, omega=np.gradient(theta, TS),
-        d=np.zeros(n), u_rc=np.zeros(n),
+    return Trajectory.from_arrays(
+        TS, THETA_MAX, r=r, y=theta, e=r - theta, u_nom=u_nom, u=u, theta=theta, omega=np.gradient(theta, TS),
         u_lower=np.full(n, -3.0) if cbf else -inf, u_upper=np.full(n, 3.0) if cbf else inf,
-        h_upper=THETA_MAX - theta, h_lower=theta + THETA_MAX,
-        active_upper=u < u_nom, active_lower=u > u_nom,
-        qp_status=np.zeros(n, dtype=int), qp_infeasible=np.zeros(n, dtype=bool), qp_time_s=np.zeros(n),
-        meta={"controller": key, "period_s": 2.0, "ts": TS, "theta_max_rad": THETA_MAX},
-    )  # fmt: skip
+        active_upper=u < u_nom, active_lower=u > u_nom, qp_status=np.zeros(n, dtype=int),
+        period_s=2.0, meta={"controller": key},
+    )
 
 
 def runs(seed: int = 0) -> dict[str, Trajectory]:

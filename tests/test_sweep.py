@@ -16,7 +16,8 @@ import pytest
 
 from rcbf.cli.main import main
 from rcbf.robustness.effects import EFFECTS
-from rcbf.robustness.sweep import _safe_run, case_id, expand, recover_results, result_columns
+from rcbf.robustness.scenarios import case_id, expand, fingerprint
+from rcbf.robustness.sweep import ResultsFile, _safe_run, result_columns
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -149,14 +150,22 @@ def test_in_process_sweep_then_resume_is_a_no_op(tmp_path, capsys):
     assert "0 of 0 cases" in capsys.readouterr().out
 
 
+def _recover(path, cols, fp="f" * 12):
+    results = ResultsFile(path, cols, fp, resume=True)
+    done = results.done
+    results.close()
+    return done
+
+
 def test_recover_cuts_a_truncated_last_line(tmp_path):
     cols = result_columns()
     out = tmp_path / "out.csv"
-    out.write_text(",".join(cols) + "\n" + "abc," + ",".join("1" for _ in cols[1:]) + "\n" + "def,pd,mujo")
-    assert recover_results(out, cols) == {"abc"}
-    assert out.read_text().endswith("\n") and "def" not in out.read_text()
+    row = "abc," + ",".join("1" for _ in cols[1:-1]) + "," + "f" * 12
+    out.write_text(",".join(cols) + "\n" + row + "\n" + "def,pd,mujo")
+    assert _recover(out, cols) == {"abc"}
+    assert out.read_text().splitlines() == [",".join(cols), row]  # the partial line cut, nothing appended
     out.write_text(",".join(cols[:3]))  # killed while writing the header
-    assert recover_results(out, cols) == set() and out.read_text() == ""
+    assert _recover(out, cols) == set() and out.read_text() == ",".join(cols) + "\n"
 
 
 KILL = """

@@ -34,14 +34,14 @@ def add_parsers(sub) -> None:
     recs.add_argument("--duration", type=finite_float("--duration"), default=PAPER_DURATION, help="s")
 
 
-def _runs(backend: str, disturbance: str, duration_s: float) -> dict:
-    """The paper's four controllers, each simulated for ``duration_s``; a progress line per run on stderr."""
+def _runs(backend: str, disturbance: str, duration_s: float, controllers: tuple[str, ...] | None = None) -> dict:
+    """The paper's four controllers (or ``controllers``), each simulated for ``duration_s``; a line per run."""
     from rcbf.build import RunSpec, simulate
     from rcbf.core.config import Scenario
     from rcbf.paper.tables import ORDER
 
     runs = {}
-    for c in ORDER:
+    for c in controllers or ORDER:
         print(f"rcbf: simulating {c} on {backend}, disturbance {disturbance}, {duration_s:g} s", file=sys.stderr,
               flush=True)
         runs[c] = simulate(RunSpec(controller=c, backend=backend,

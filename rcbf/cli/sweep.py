@@ -78,7 +78,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if os.path.exists(args.out) and not os.access(args.out, os.W_OK):
         raise UsageError(f"--out {args.out}: not writable")
     settings, cases = expand_settings(args.file)  # every case checked: a bad one stops here, nothing written
-    results = ResultsFile(args.out, result_columns(), fingerprint(cases), args.resume)
+    client = connect_dask(args.dask) if args.dask else None  # an unreachable scheduler: one line, no file
+    try:
+        results = ResultsFile(args.out, result_columns(), fingerprint(cases), args.resume)
+    except BaseException:
+        if client is not None:
+            client.close()
+        raise
     todo = [c for c in cases if c["case_id"] not in results.done]
     workers = _workers(args.workers, len(todo)) if not args.dask else 0
     estimate = _estimate_s(todo) / max(1, workers or 1)
@@ -89,15 +95,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         warn(f"this sweep is estimated at {estimate / 3600:.1f} h; Ctrl-C keeps every finished row "
              "(continue with --resume)")
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    client = None
     n_err = n_viol = n_run = 0
     stopped = ""
     bar = None
     rows = iter(())
     try:
-        client = connect_dask(args.dask) if args.dask and todo else None
         _, bar = progress_bar(len(todo), settings["name"], enabled=True, unit="case")
-        if client is not None:
+        if client is not None and todo:
             rows = run_dask(todo, client)
         elif todo:
             rows = run_local(todo, workers)

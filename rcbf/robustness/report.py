@@ -9,7 +9,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from rcbf.core.config import CONTROLLERS, ConfigError
+from rcbf.core.config import ConfigError
+from rcbf.robustness.scenarios import DEFAULT_CONTROLLERS as CONTROLLERS
 from rcbf.robustness.effects import EFFECTS
 
 # Two thresholds on max_violation_rad: any excursion at all (> 0; it also catches sub-microradian numerical
