@@ -2,8 +2,8 @@
 
 import pytest
 
-from rcbf.cli.main import main
 from rcbf.build import RunSpec
+from rcbf.cli.main import main
 from rcbf.core.config import Scenario
 from rcbf.paper.compare import TARGET_RAD, compare_backends
 

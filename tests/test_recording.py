@@ -10,7 +10,8 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from rcbf.cli.common import UsageError, check_output_path as _check_output_path
+from rcbf.cli.common import UsageError
+from rcbf.cli.common import check_output_path as _check_output_path
 from rcbf.core.trajectory import Trajectory
 from rcbf.views import recording, servo3d
 from rcbf.views.recording import SERIES, read_back, read_back_series, record_trajectory, save_recording

@@ -16,7 +16,7 @@ import pytest
 
 from rcbf.cli.main import main
 from rcbf.robustness.effects import EFFECTS
-from rcbf.robustness.scenarios import case_id, expand, fingerprint
+from rcbf.robustness.scenarios import case_id, expand
 from rcbf.robustness.sweep import ResultsFile, _safe_run, result_columns
 
 REPO = Path(__file__).resolve().parents[1]

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rcbf.core.config import ConfigError
-from rcbf.robustness.scenarios import DEFAULT_CONTROLLERS as CONTROLLERS
 from rcbf.robustness.effects import EFFECTS
+from rcbf.robustness.scenarios import DEFAULT_CONTROLLERS as CONTROLLERS
 
 # Two thresholds on max_violation_rad: any excursion at all (> 0; it also catches sub-microradian numerical
 # excursions), and 1e-3 rad (0.057 deg, below one 4096-count encoder step of 1.5e-3 rad), the practical one.
