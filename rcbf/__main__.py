@@ -1,7 +1,8 @@
-"""`python -m rcbf`: the same entry point as the `rcbf` console script."""
+"""``python -m rcbf``: the command line (rcbf.cli)."""
 
 import sys
 
-from rcbf.cli.main import main
+from rcbf.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":
+    sys.exit(main())

@@ -27,7 +27,7 @@ from rcbf.core.config import CBFParams, ConfigError, ControllerParams, PlantPara
 from rcbf.core.context import Context
 from rcbf.core.controllers import CONTROLLER_ALIASES, CONTROLLERS
 from rcbf.core.filters import FILTERS
-from rcbf.core.loop import Actuator, ProgressFn, Sensor, run
+from rcbf.core.loop import Actuator, ChunkFn, ProgressFn, Sensor, run
 from rcbf.core.protocols import Backend, Controller, SafetyFilter
 from rcbf.core.references import make_disturbance, make_reference
 from rcbf.core.trajectory import Trajectory
@@ -203,7 +203,7 @@ class Run:
     r: np.ndarray
     d: np.ndarray
 
-    def simulate(self, progress: ProgressFn | None = None) -> Trajectory:
+    def simulate(self, progress: ProgressFn | None = None, on_chunk: ChunkFn | None = None) -> Trajectory:
         """Run the loop once and return the trajectory (see :func:`rcbf.core.loop.run`)."""
         spec, scen = self.spec, self.spec.scenario
         if self.controller is None:
@@ -213,6 +213,7 @@ class Run:
             theta_max_rad=spec.cbf.theta_max_rad, omega_max_rad_s=spec.cbf.omega_max_rad_s,
             amplitude_rad=scen.amplitude_rad, period_s=scen.period_s, injection=scen.injection,
             sensor=self.sensor, actuator=self.actuator, progress=progress, meta=spec.settings(),
+            on_chunk=on_chunk,
         )
 
 

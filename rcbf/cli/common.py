@@ -182,3 +182,46 @@ def progress_lines(prefix: str) -> Callable[[int, int, str], None]:
         print(f"rcbf: {prefix} [{done}/{total}] {label}", file=sys.stderr, flush=True)
 
     return report
+
+
+class DeferredInterrupt:
+    """A context in which Ctrl-C (SIGINT) waits: it is raised as KeyboardInterrupt when the block ends.
+
+    Outputs written inside (a trace chunk, the metrics) are therefore never cut in half. Only in the main thread;
+    elsewhere it does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._previous = None
+
+    def _handler(self, signum, frame) -> None:
+        self.pending = True
+
+    def __enter__(self) -> DeferredInterrupt:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, kind, value, tb) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        if self.pending and kind is None:
+            raise KeyboardInterrupt
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux), or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None

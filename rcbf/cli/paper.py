@@ -47,10 +47,11 @@ def markdown_path(args: argparse.Namespace) -> str | None:
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
-    from rcbf.paper.tables import paper_tables, render_tables, write_markdown
+    from rcbf.paper.tables import paper_tables, render_tables, render_text, write_markdown
 
     backends = ["linear", "mujoco"] if args.backend == "both" else [args.backend]
-    base = cli_args.spec_from_args(args, controller="rc")  # validates every shared flag before any work
+    # Validates every shared flag before any work; each run sets its own backend ("both" is not one).
+    base = cli_args.spec_from_args(args, controller="rc", backend=backends[0])
     md = markdown_path(args)
     prepare_output("--markdown", md)
     if args.rerun:
@@ -60,9 +61,8 @@ def cmd_paper(args: argparse.Namespace) -> int:
     pd_rows = replace(base.gains, pd_filter_s=SIMULINK_PD_FILTER_S) if args.variant == "simulink-pd" else None
     result = paper_tables(base, backends, progress=None if args.json else progress_lines("paper"),
                           pd_rows_gains=pd_rows)
-    text = render_tables(result, variant=args.variant)
     if md:
-        write_markdown(text, md)
+        write_markdown(render_tables(result, variant=args.variant), md)
     if args.rerun:
         from rcbf.views import recording
 
@@ -72,5 +72,5 @@ def cmd_paper(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(jsonable({"variant": args.variant, **result.metrics_json()})))
     else:
-        print(text)
+        print(render_text(result, variant=args.variant), end="")
     return 0

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 from rcbf.cli import args as cli_args
 from rcbf.cli.common import (
     EXIT_INTERRUPTED,
+    DeferredInterrupt,
     UsageError,
     check_output_path,
     check_rerun_path,
@@ -28,6 +29,15 @@ if TYPE_CHECKING:
 EXIT_RUN_FAILED = 1
 # Runs of at least this many steps show a progress bar on a terminal (20000 steps: 100 s simulated at 5 ms).
 PROGRESS_MIN_STEPS = 20000
+# Memory a run holds per control step (its arrays, 24 columns of 8 bytes, plus the lists of the chunk in
+# progress and the concatenation at the end; measured about 380 B/step on a 2e5-step run), and the share of
+# the machine's available memory a run may take before it is refused.
+BYTES_PER_STEP = 400
+MEMORY_SHARE = 0.8
+# Wall seconds per simulated second (README, Speed) for the long-run warning: linear rc-cbf about 300x real
+# time, MuJoCo at 0.1 ms about 16x.
+SECONDS_PER_SIM_SECOND = {"linear": 1 / 300, "mujoco": 1 / 16}
+LONG_RUN_S = 600.0
 
 
 def add_parser(sub) -> None:
@@ -45,8 +55,25 @@ def add_parser(sub) -> None:
     out.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the run")
 
 
+def _check_size(spec: RunSpec) -> None:
+    """Refuse a run whose arrays would not fit in memory; warn before a very long one."""
+    from rcbf.cli.common import available_memory_bytes
+
+    n = spec.scenario.n_steps
+    need = n * BYTES_PER_STEP
+    have = available_memory_bytes()
+    if have is not None and need > MEMORY_SHARE * have:
+        raise UsageError(f"--duration {spec.scenario.duration_s:g} s is {n:.3g} control steps, about "
+                         f"{need / 2**30:.1f} GiB in memory; {have / 2**30:.1f} GiB are available (shorten "
+                         "--duration, or raise --ts)")
+    wall = spec.scenario.duration_s * SECONDS_PER_SIM_SECOND.get(spec.backend, 1 / 16)
+    if wall > LONG_RUN_S:
+        warn(f"this run is estimated at {wall / 60:.0f} min; Ctrl-C stops it and keeps what was computed")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     spec = cli_args.spec_from_args(args)
+    _check_size(spec)
     check_output_path("--trace", args.trace)
     check_rerun_path(args.rerun)
     if args.spawn:
@@ -77,37 +104,47 @@ def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: Backgroun
     """The body of ``rcbf run`` once its inputs are checked; ``recorder`` (if any) is given the run."""
     from rcbf.build import build
     from rcbf.core.loop import RunError
+    from rcbf.views.trace import TraceWriter
 
     run = build(spec)
     n = spec.scenario.n_steps
     progress, bar = progress_bar(n, _label(spec), enabled=n >= PROGRESS_MIN_STEPS)
     failure: RunError | None = None
-    try:
-        traj = run.simulate(progress)
-    except RunError as ex:
-        if ex.step == 0 and "not a number" in str(ex):
-            # The controller or filter returns something that is not a voltage: bad input, nothing computed.
-            raise UsageError(f"{_who(spec, ex.part)}: {str(ex).split(': ', 2)[-1]}") from None
-        failure, traj = ex, ex.trajectory
-    finally:
-        bar.close()
-    return _report(args, spec, traj, recorder, failure)
+    with contextlib.ExitStack() as stack:
+        trace = stack.enter_context(TraceWriter(args.trace)) if args.trace else None
+
+        def write_chunk(arrays) -> None:  # the trace goes out as the run goes on; Ctrl-C waits for each chunk
+            with DeferredInterrupt():
+                trace.write(arrays)
+
+        try:
+            traj = run.simulate(progress, on_chunk=write_chunk if trace is not None else None)
+        except RunError as ex:
+            if ex.step == 0 and "not a number" in str(ex):
+                # The controller or filter returns something that is not a voltage: bad input, nothing computed.
+                raise UsageError(f"{_who(spec, ex.part)}: {str(ex).split(': ', 2)[-1]}") from None
+            failure, traj = ex, ex.trajectory
+        finally:
+            bar.close()
+        with DeferredInterrupt() as late:  # a Ctrl-C now must not cost the outputs of the run
+            status = _report(args, spec, traj, recorder, failure, stack)
+    if late.pending and status == 0:
+        return EXIT_INTERRUPTED
+    return status
 
 
-def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure) -> int:
+def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: contextlib.ExitStack) -> int:
     from rcbf.cli.recorder import RecordingError
     from rcbf.core.metrics import compute_metrics, timing_metrics
-    from rcbf.views.trace import write_trace_csv
 
-    if args.trace:
-        write_trace_csv(traj, args.trace)
+    stack.close()  # the trace is complete: put it in place before anything else can fail
     metrics = compute_metrics(traj)
     metrics["interrupted"] = traj.stop_reason == "interrupted"
     if args.json:
         out = {**metrics, "settings": spec.settings(), "timing": timing_metrics(traj)}
         if failure is not None:
             out["error"] = str(failure)
-        print(json.dumps(jsonable(out)))
+        print(json.dumps(jsonable(out)), flush=True)
     else:
         _print_metrics(metrics)
     _warnings(spec, traj, metrics)

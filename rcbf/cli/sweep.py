@@ -57,13 +57,39 @@ def _estimate_s(cases: list[dict]) -> float:
                for c in cases)
 
 
+def _cores() -> int:
+    """The cores this process may run on (its affinity where the OS says, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
 def _workers(requested: int, n_cases: int) -> int:
-    """The local pool size: at most one worker per case; a warning beyond the machine's cores."""
+    """The local pool size: at most one worker per case; a warning when more workers than cores are asked for."""
     n = max(1, min(requested, n_cases))
-    cores = os.cpu_count() or 1
-    if n > cores:
-        warn(f"--workers {n} is more than this machine's {cores} cores: the cases share them and run no faster")
+    cores = _cores()
+    if requested > cores:
+        warn(f"--workers {requested} is more than the {cores} cores here; {n} start (at most one per case)"
+             + (", sharing the cores: more workers than cores run no faster" if n > cores else ""))
     return n
+
+
+def _dask_threads(client) -> int:
+    """The Dask cluster's worker threads (for the estimate; 1 when the scheduler does not say)."""
+    try:
+        return sum(client.nthreads().values())
+    except Exception:  # only an estimate: a failing scheduler shows itself when the cases are submitted
+        return 1
+
+
+def _duration(seconds: float) -> str:
+    """A wall time for people: s below a minute, min below two hours, else h."""
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -75,6 +101,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if not os.path.isfile(args.file):
         raise UsageError(f"sweep FILE {args.file}: no such file")
     check_output_path("--out", args.out)
+    if os.path.exists(args.out) and not os.path.isfile(args.out):
+        raise UsageError(f"--out {args.out}: a sweep's results must be a regular file (it is locked, and read "
+                         "back by --resume); give a file name")
     if os.path.exists(args.out) and not os.access(args.out, os.W_OK):
         raise UsageError(f"--out {args.out}: not writable")
     settings, cases = expand_settings(args.file)  # every case checked: a bad one stops here, nothing written
@@ -87,12 +116,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise
     todo = [c for c in cases if c["case_id"] not in results.done]
     workers = _workers(args.workers, len(todo)) if not args.dask else 0
-    estimate = _estimate_s(todo) / max(1, workers or 1)
+    # cases run side by side on min(workers, cores) local processes, or on every thread of the Dask cluster
+    parallel = min(workers, _cores()) if client is None else _dask_threads(client)
+    estimate = _estimate_s(todo) / max(1, parallel)
     where = f"Dask at {args.dask}" if args.dask else f"{workers} worker(s)"
     print(f"rcbf sweep {settings['name']}: {len(cases)} cases, {len(todo)} to run on {where}, "
-          f"about {estimate / 60:.1f} min", file=sys.stderr, flush=True)
+          f"estimated {_duration(estimate)}", file=sys.stderr, flush=True)
     if estimate > LONG_SWEEP_S:
-        warn(f"this sweep is estimated at {estimate / 3600:.1f} h; Ctrl-C keeps every finished row "
+        warn(f"this sweep is estimated at {_duration(estimate)}; Ctrl-C keeps every finished row "
              "(continue with --resume)")
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     n_err = n_viol = n_run = 0

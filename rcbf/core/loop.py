@@ -18,7 +18,7 @@ from rcbf.core.protocols import (
     SafetyFilter,
     UnstableError,
 )
-from rcbf.core.trajectory import Trajectory
+from rcbf.core.trajectory import ARRAY_FIELDS, Trajectory
 
 
 class Sensor:
@@ -109,6 +109,10 @@ class RunError(RuntimeError):
 
 
 ProgressFn = Callable[[int, int], None]
+ChunkFn = Callable[[dict[str, np.ndarray]], None]
+# Per-step values are kept in lists (cheaper than numpy element writes) and become arrays every this many steps,
+# so a long run holds about 200 bytes a step instead of 700 (and its trace can be written as it goes).
+CHUNK_STEPS = 65536
 
 # A run whose shaft angle passes this (or goes non-finite) has diverged: it stops there, keeps the steps
 # computed, and says so in Trajectory.stop_reason (a diverging RC would otherwise overflow to inf and NaN).
@@ -125,6 +129,10 @@ def _as_volts(value: object) -> float:
     if isinstance(value, np.ndarray) and value.size == 1 and np.issubdtype(value.dtype, np.number):
         return float(value.reshape(()))
     raise ValueError(f"step returned {type(value).__name__} {value!r:.60}, not a number of volts")
+
+
+def _concat(parts: list[np.ndarray]) -> np.ndarray:
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _as_result(value: object) -> FilterResult:
@@ -150,6 +158,7 @@ def run(
     actuator: Actuator | None = None,
     progress: ProgressFn | None = None,
     meta: dict | None = None,
+    on_chunk: ChunkFn | None = None,
 ) -> Trajectory:
     """Simulate len(r) control steps and return the trajectory.
 
@@ -170,6 +179,8 @@ def run(
     sensor, actuator : measurement and actuation effects (ideal when None).
     progress : called as progress(k, n) every 1 % of the run.
     meta : run description stored in the trajectory.
+    on_chunk : called with the trajectory's arrays (by name, ARRAY_FIELDS) of every CHUNK_STEPS steps as they
+        complete, and of the last steps at the end, e.g. to write the trace while the run goes on.
 
     The run stops early, keeping the steps computed, when the shaft diverges, when the backend raises
     :class:`UnstableError`, or on KeyboardInterrupt (``Trajectory.stop_reason`` says which).
@@ -204,6 +215,41 @@ def run(
     stop_reason = ""
     failure: tuple[str, str, int] | None = None
 
+    chunks: list[dict] = []
+    flushed = 0
+
+    def flush(upto: int) -> None:
+        """Move the steps flushed..upto out of the lists into one chunk of arrays (and hand it to on_chunk)."""
+        nonlocal flushed
+        m = upto - flushed
+        if m <= 0 and chunks:
+            return
+        cols = {name: np.asarray(rows[name][:m], dtype=float) for name in _ROW_NAMES}
+        status = np.asarray(st_l[:m], dtype=np.int8)
+        sigs = {name: np.asarray(values[:m], dtype=float) for name, values in sig_l.items()}
+        theta = cols["theta"]
+        chunk = {
+            **cols,
+            "t": np.arange(flushed, upto) * ts,
+            "r": np.asarray(r[flushed:upto], dtype=float),
+            "d": np.asarray(d[flushed:upto], dtype=float),
+            "u_rc": sigs["u_rc"] if "u_rc" in sigs else np.zeros(m),
+            "h_upper": theta_max_rad - theta,
+            "h_lower": theta + theta_max_rad,
+            "active_upper": np.asarray(au_l[:m], dtype=bool),
+            "active_lower": np.asarray(al_l[:m], dtype=bool),
+            "qp_status": status,
+            "qp_infeasible": status == STATUS_INFEASIBLE,
+        }
+        for lst in (*rows.values(), au_l, al_l, st_l, *sig_l.values()):
+            del lst[:m]
+        chunk["signals"] = sigs
+        chunks.append(chunk)
+        flushed = upto  # the steps are safe in the chunk before anyone else sees them
+        if on_chunk is not None and m > 0:
+            on_chunk({name: chunk[name] for name in ARRAY_FIELDS})
+
+    next_flush = CHUNK_STEPS
     meas = backend.reset()
     for part in (controller, safety):
         reset = getattr(part, "reset", None)
@@ -278,6 +324,9 @@ def run(
             if not abs(meas.theta_rad) < DIVERGED_RAD:
                 stop_reason = "diverged"
                 break
+            if done == next_flush:
+                flush(done)
+                next_flush += CHUNK_STEPS
             if progress is not None and done % every == 0:
                 progress(done, n)
     except KeyboardInterrupt:
@@ -285,21 +334,13 @@ def run(
     if failure is not None:
         stop_reason = "error"
     # A step interrupted half-way may have appended to some lists only: keep the `done` complete rows.
-    cols = {name: np.asarray(rows[name][:done], dtype=float) for name in _ROW_NAMES}
-    status = np.asarray(st_l[:done], dtype=np.int8)
-    signals = {name: np.asarray(values[:done], dtype=float) for name, values in sig_l.items()}
-    theta = cols["theta"]
+    flush(done)
+    signals = {name: _concat([c["signals"][name] for c in chunks]) for name in signal_names}
+    fields_ = {}
+    for name in ARRAY_FIELDS:  # field by field, dropping the chunks' copies: peak memory about one trajectory
+        fields_[name] = _concat([c.pop(name) for c in chunks])
     traj = Trajectory(
-        t=np.arange(done) * ts,
-        r=np.asarray(r[:done], dtype=float),
-        d=np.asarray(d[:done], dtype=float),
-        u_rc=signals["u_rc"] if "u_rc" in signals else np.zeros(done),
-        h_upper=theta_max_rad - theta,
-        h_lower=theta + theta_max_rad,
-        active_upper=np.asarray(au_l[:done], dtype=bool),
-        active_lower=np.asarray(al_l[:done], dtype=bool),
-        qp_status=status,
-        qp_infeasible=status == STATUS_INFEASIBLE,
+        **fields_,
         signals=signals,
         ts=ts,
         theta_max_rad=float(theta_max_rad),
@@ -309,7 +350,6 @@ def run(
         n_planned=n,
         stop_reason=stop_reason,
         meta=dict(meta or {}),
-        **cols,
     )
     if failure is not None:
         part, message, step = failure

@@ -20,8 +20,9 @@ N_WINDOW = 400
 CYCLES = (1, 2, 4, 6, 8, 12, 16, 24, 32, 48, 60)
 N_SETTLE = 200  # 1 s (~37 tau) of settling before each window: the transient a^k is below 1e-15
 # Above this relative misfit the identified K and tau describe the backend poorly: a first-order model does not
-# fit (a delay, a resonance, backlash...). 1 % is well above the solver's floor (1e-12) and below the 3-10 %
-# misfit that one sample of delay gives.
+# fit (a delay, a resonance, backlash...). 1 % is far above the floor of an exact first-order plant (1e-15: float
+# rounding; MuJoCo's nominal SRV02 gives the same) and below the misfit of one sample of delay (35 % for the
+# stepped sines, 2.1 % for the step; tests/test_identify.py derives both without this module).
 FIT_WARN_REL = 0.01
 
 
@@ -52,7 +53,7 @@ class IdentifyResult:
     fit_residual_rel : float
         How well the fitted first-order model explains the measurements: the RMS over the measured points of
         |model - measured| / |measured| (frequency), or RMS(model - measured) / RMS(measured) (step).
-        Near 1e-12 for the exact linear plant; above FIT_WARN_REL the plant is not K/(s(tau s+1)).
+        Near 1e-15 for the exact linear plant; above FIT_WARN_REL the plant is not K/(s(tau s+1)).
     """
 
     method: str

@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import multiprocessing
 import os
 import signal
 import threading
 import time
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -32,6 +34,7 @@ from rcbf.robustness.effects import EFFECTS
 
 DASK_CONNECT_TIMEOUT = "10s"  # how long to wait for a Dask scheduler before a one-line error
 PARENT_POLL_S = 0.5  # how often a local worker checks that the sweep's process is still there
+DASK_RESUBMITS = 2  # times a case is submitted again after the cluster gave up on it (KilledWorker)
 
 
 def result_columns() -> list[str]:
@@ -85,7 +88,12 @@ class ResultsFile:
             self._sync()
 
     def _recover(self, resume: bool) -> set[str]:
-        """Check the existing content, cut a truncated last line, and return the case ids it holds."""
+        """Check the existing content, cut a truncated last line, and return the case ids it holds.
+
+        Nothing is changed unless the content is this sweep's: a file that is not a results CSV of this layout,
+        or holds rows of another sweep, is refused as it is. The only cuts are a truncated last row and a
+        truncated header (a sweep killed while writing them).
+        """
         f = self._file
         f.seek(0)
         data = f.read()
@@ -94,21 +102,29 @@ class ResultsFile:
         if not resume:
             raise ConfigError(f"--out {self.path} exists and is not empty; pass --resume to continue it "
                               "or choose another file")
-        end = data.rfind(b"\n") + 1
-        try:
-            lines = data[:end].decode("utf-8").splitlines()
-        except UnicodeDecodeError:
-            raise ConfigError(f"--out {self.path}: not a results CSV (it is not UTF-8 text)") from None
-        if not lines:  # only a partial header: start again
+        header_line = (",".join(self.columns) + "\r\n").encode()  # the csv module ends lines with \r\n
+        end = data.find(b"\n") + 1
+        if not end:  # no complete line: only a header cut short may be replaced, anything else is not ours
+            if not (header_line.startswith(data) or header_line.replace(b"\r", b"").startswith(data)):
+                raise ConfigError(f"--out {self.path}: not a results CSV (its first line is not this sweep's "
+                                  "header); use a new --out file")
             f.truncate(0)
             return set()
-        header = next(csv.reader([lines[0]]))
-        if header != self.columns:
+        end = data.rfind(b"\n") + 1
+        try:
+            text = data[:end].decode("utf-8")
+        except UnicodeDecodeError:
+            raise ConfigError(f"--out {self.path}: not a results CSV (it is not UTF-8 text)") from None
+        try:
+            rows = list(csv.reader(io.StringIO(text, newline="")))
+        except csv.Error as ex:
+            raise ConfigError(f"--out {self.path}: not a results CSV ({_one_line(ex)})") from None
+        if not rows or rows[0] != self.columns:
             raise ConfigError(f"--out {self.path}: its columns differ from this version's results layout; "
                               "use a new --out file")
         done, foreign = set(), 0
         where = self.columns.index("fingerprint")
-        for row in csv.reader(lines[1:]):
+        for row in rows[1:]:
             if not row:
                 continue
             if len(row) != len(self.columns) or row[where] != self.fingerprint:
@@ -232,18 +248,35 @@ def connect_dask(address: str):
 def run_dask(cases: list[dict], client) -> Iterator[dict]:
     """Run cases on a Dask cluster through ``client``; yield one row per case as they finish; cancel on close.
 
-    A worker lost mid-case has its case rescheduled by the scheduler on another worker; each future yields its
-    row once, so a case is neither lost nor written twice (tested by killing a worker).
+    A worker lost mid-case has its case rescheduled by the scheduler on another worker. When the scheduler
+    gives up on a task instead (``KilledWorker``: the workers running it died more than its
+    ``distributed.scheduler.allowed-failures`` times; task ``retries`` do not apply to that), the case is
+    submitted again, up to DASK_RESUBMITS times, before its row records the failure. Each case yields exactly
+    one row, so a case is neither lost nor written twice (tested by killing a worker).
     """
     from distributed import as_completed
+    from distributed.scheduler import KilledWorker
 
-    futures = {client.submit(_safe_run, c, pure=False, key=f"rcbf-case-{c['case_id']}-{id(c)}"): c for c in cases}
+    def submit(case: dict):
+        return client.submit(_safe_run, case, pure=False, key=f"rcbf-case-{case['case_id']}-{uuid.uuid4().hex}")
+
+    futures = {submit(c): (c, 0) for c in cases}
+    running = as_completed(list(futures))
     try:
-        for fut in as_completed(list(futures)):
+        for fut in running:
+            case, resubmits = futures.pop(fut)
             try:
-                yield fut.result()
-            except Exception as ex:  # the task failed for good (e.g. killed its workers repeatedly)
-                yield error_row(futures[fut], ex)
+                row = fut.result()
+            except KilledWorker as ex:  # the cluster lost the workers running it, not the case's own failure
+                if resubmits < DASK_RESUBMITS:
+                    again = submit(case)
+                    futures[again] = (case, resubmits + 1)
+                    running.add(again)
+                    continue
+                row = error_row(case, ex)
+            except Exception as ex:  # the task failed for good in the cluster (run_case's errors are rows)
+                row = error_row(case, ex)
+            yield row
     finally:
         client.cancel([f for f in futures if not f.done()])
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -11,12 +14,13 @@ from rcbf.views.files import atomic_path
 
 # Columns written to the CSV trace, in order. The first six are the command-line contract.
 TRACE_COLUMNS = ARRAY_FIELDS
+_FORMAT = "%.17g"  # every float to its last bit: the trace reads back to the same arrays
 
 
-def trace_table(traj: Trajectory) -> np.ndarray:
-    """The trace as one float array, shape (n, len(TRACE_COLUMNS))."""
-    cols = traj.arrays()
-    return np.column_stack([np.asarray(cols[c], dtype=float) for c in TRACE_COLUMNS]).reshape(-1, len(TRACE_COLUMNS))
+def trace_table(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Trace columns as one float array, shape (n, len(TRACE_COLUMNS))."""
+    return np.column_stack([np.asarray(arrays[c], dtype=float) for c in TRACE_COLUMNS]).reshape(
+        -1, len(TRACE_COLUMNS))
 
 
 def write_trace_csv(traj: Trajectory, path: str | os.PathLike) -> None:
@@ -27,9 +31,52 @@ def write_trace_csv(traj: Trajectory, path: str | os.PathLike) -> None:
     OSError
         If the folder is not writable; nothing is left behind.
     """
-    data = trace_table(traj)
-    with atomic_path(path) as tmp:
-        np.savetxt(tmp, data, delimiter=",", header=",".join(TRACE_COLUMNS), comments="", fmt="%.17g")
+    with TraceWriter(path) as writer:
+        writer.write(traj.arrays())
+
+
+class TraceWriter:
+    """A trace written while the run goes on: :meth:`write` appends steps, :meth:`close` puts the file in place.
+
+    The rows go to a temporary file beside ``path`` (``rcbf.views.files.atomic_path``), renamed onto ``path``
+    when closed after a success, removed after a failure: ``path`` never holds a partial trace. A device or pipe
+    target is written directly.
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self._stack = contextlib.ExitStack()
+        self._tmp = self._stack.enter_context(atomic_path(path))
+        self._file = open(self._tmp, "w", newline="")  # noqa: SIM115 - closed in close()
+        self._file.write(",".join(TRACE_COLUMNS) + "\n")
+        self.rows = 0
+
+    def write(self, arrays: Mapping[str, np.ndarray]) -> None:
+        """Append the steps of ``arrays`` (by trace column name, equal lengths)."""
+        table = trace_table(arrays)
+        if table.size:
+            buf = io.StringIO()
+            np.savetxt(buf, table, delimiter=",", fmt=_FORMAT)
+            self._file.write(buf.getvalue())
+            self.rows += table.shape[0]
+
+    def close(self) -> None:
+        """Finish the file and rename it onto the target."""
+        self._file.close()
+        self._stack.close()
+
+    def abort(self) -> None:
+        """Remove the temporary file; the target is untouched."""
+        self._file.close()
+        self._stack.__exit__(RuntimeError, RuntimeError("trace aborted"), None)
+
+    def __enter__(self) -> TraceWriter:
+        return self
+
+    def __exit__(self, kind, value, tb) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def read_trace_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
