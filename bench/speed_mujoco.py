@@ -1,10 +1,10 @@
 """Cost of the closed loop on MuJoCo against bare physics, measured in one run.
 
-Run: .venv/bin/python bench/speed_mujoco.py [--duration 10] [--repeats 3] [--physics-dt 1e-4]
-Measures wall time per simulated second of (a) the full rc-cbf loop on the MuJoCo backend and (b) bare
-`mujoco.mj_step` over the same model, the same number of physics steps, grouped the same way (nstep per control
-period), with the same constant voltage. Target (issue 3): ratio (a)/(b) <= 1.3. Best of the repeats, interleaved,
-so both see the same machine load.
+Run: .venv/bin/python bench/speed_mujoco.py [--duration 10] [--repeats 5] [--physics-dt 1e-4]
+Measures wall time per simulated second of (a) the full rc-cbf loop on the MuJoCo backend (with the extremes
+between samples it reports) and (b) bare `mujoco.mj_step` on the shipped MJCF as it is (no sensors added), the
+same number of physics steps grouped the same way (nstep per control period), a constant voltage. Target: ratio
+(a)/(b) <= 1.2. Best of the repeats, interleaved, so both see the same machine load.
 """
 
 from __future__ import annotations
@@ -14,17 +14,17 @@ import time
 
 import mujoco
 
-from rcbf.backends.mujoco.backend import MujocoBackend, MujocoConfig
-from rcbf.core.config import Scenario
-from rcbf.runner import simulate
+from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.build import RunSpec, build
+from rcbf.core.config import PAPER_TS, Scenario
 
 
 def bare_physics(duration_s: float, physics_dt_s: float) -> float:
-    be = MujocoBackend(MujocoConfig(physics_dt_s=physics_dt_s))
-    be.reset()
-    m, d = be.model, be.data
-    n_sub = round(be.ts / physics_dt_s)
-    n = round(duration_s / be.ts)
+    m = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    m.opt.timestep = physics_dt_s
+    d = mujoco.MjData(m)
+    n_sub = round(PAPER_TS / physics_dt_s)
+    n = round(duration_s / PAPER_TS)
     t0 = time.perf_counter()
     for _ in range(n):
         d.ctrl[0] = 1.0
@@ -33,16 +33,17 @@ def bare_physics(duration_s: float, physics_dt_s: float) -> float:
 
 
 def closed_loop(duration_s: float, physics_dt_s: float) -> float:
-    scen = Scenario(controller="rc-cbf", reference="cosine", disturbance="paper", duration_s=duration_s)
+    run = build(RunSpec(controller="rc-cbf", backend="mujoco", physics_dt_s=physics_dt_s,
+                        scenario=Scenario(reference="cosine", disturbance="paper", duration_s=duration_s)))
     t0 = time.perf_counter()
-    simulate(scen, backend="mujoco", mujoco_kwargs={"physics_dt_s": physics_dt_s})
+    run.simulate()
     return time.perf_counter() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--physics-dt", type=float, default=1e-4)
     args = ap.parse_args()
     loop, bare = [], []
@@ -54,7 +55,8 @@ def main() -> None:
     for label, wall in (("bare mj_step      ", b), ("rc-cbf closed loop", lp)):
         per_s = wall / args.duration * 1e3
         print(f"{label}: {per_s:8.2f} ms wall per simulated s ({args.duration / wall:6.1f}x real time)")
-    print(f"ratio closed loop / bare physics: {lp / b:.3f} (target <= 1.3)")
+    print(f"ratio closed loop / bare physics: {lp / b:.3f} (target <= 1.2); "
+          f"per repeat: {', '.join(f'{x / y:.3f}' for x, y in zip(loop, bare, strict=True))}")
 
 
 if __name__ == "__main__":

@@ -120,7 +120,7 @@ class RunSpec:
         if self.scenario.n_steps > MAX_STEPS:
             raise ConfigError(
                 f"--duration {self.scenario.duration_s:g} s is {self.scenario.n_steps:.3g} control steps; at most "
-                f"{MAX_STEPS:.0e} fit in memory (about {MAX_STEPS * self.scenario.ts / 3600:.0f} h at this --ts)"
+                f"{MAX_STEPS:.0e} are allowed ({MAX_STEPS * self.scenario.ts:.3g} s at this --ts)"
             )
         parse_remedy(self.remedy)
 

@@ -1,5 +1,7 @@
 """MuJoCo against the linear model in closed loop, every controller; model-file errors at the command line."""
 
+import json
+
 import pytest
 
 from rcbf.build import RunSpec
@@ -28,3 +30,30 @@ def test_missing_or_malformed_model_file_one_line_exit_2(tmp_path, capsys, conte
     assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert str(model) in err or "model" in err.lower()
     assert not trace.exists()
+
+
+BACKLASH_RAD = 0.0087  # 0.5 deg of total play in the gear train
+
+
+def test_compare_with_an_effect_shows_its_size_against_the_ideal_model(capsys):
+    # With backlash the load may sit anywhere within the play relative to the gear, and the paper's reference
+    # reverses twice per period, so the two shafts must part by a sizeable fraction of the play: far above the
+    # nominal model's ~1e-11 rad (and its 1e-6 rad target).
+    code = main(["compare", "--duration", "4", "--effect", f"backlash_rad={BACKLASH_RAD}", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert out["effects"] == {"backlash_rad": BACKLASH_RAD}
+    for case in ("no_disturbance", "disturbance"):
+        for c in ("rc", "rc-cbf", "pd", "pd-cbf"):
+            assert out["max_abs_theta_diff_rad"][case][c] > 0.1 * BACKLASH_RAD > 100 * TARGET_RAD, (case, c)
+    assert out["within_target"] is False
+
+
+@pytest.mark.parametrize(("effect", "named"), [("bogus=1", "bogus"), ("backlash_rad", "NAME=VALUE"),
+                                               ("backlash_rad=abc", "backlash_rad"),
+                                               ("backlash_rad=-1", "backlash_rad")])
+def test_compare_bad_effect_one_line_exit_2(capsys, effect, named):
+    code = main(["compare", "--duration", "1", "--effect", effect])
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == ""
+    assert len(captured.err.strip().splitlines()) == 1 and named in captured.err and "Traceback" not in captured.err

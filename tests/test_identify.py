@@ -10,9 +10,9 @@ import scipy.linalg
 import scipy.optimize
 
 from rcbf.backends.mujoco.backend import MujocoBackend
+from rcbf.cli.main import main
 from rcbf.core.config import PAPER_K, PAPER_TAU
 from rcbf.core.protocols import Measurement, at_rest
-from rcbf.cli.main import main
 from rcbf.paper.identify import CYCLES, FIT_WARN_REL, N_WINDOW, identify, plot_bode
 
 
@@ -105,7 +105,10 @@ def _best_first_order_misfit_of_delayed_sines(K: float, tau: float, ts: float) -
         return k * (1 - a) / (z - a)
 
     delayed = g(K, tau) / z
-    cost = lambda x: float(np.sqrt(np.mean(np.abs((g(np.exp(x[0]), np.exp(x[1])) - delayed) / delayed) ** 2)))  # noqa: E731
+
+    def cost(x: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.abs((g(np.exp(x[0]), np.exp(x[1])) - delayed) / delayed) ** 2)))
+
     sol = scipy.optimize.minimize(cost, [np.log(K), np.log(tau)], method="Nelder-Mead",
                                   options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 20000})
     return float(sol.fun)

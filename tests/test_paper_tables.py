@@ -144,7 +144,7 @@ def test_max_abs_error_has_its_own_column_with_no_paper_value(outputs) -> None:
 
 def test_every_difference_is_labelled_and_computed_from_the_shown_numbers(outputs) -> None:
     text, md = outputs
-    for case, (table, _) in CASES.items():
+    for table, _ in CASES.values():
         header, rows = md_table(section_for(md_sections(md), table))
         names, _, text_rows = text_table(section_for(text_sections(text), table))
         diff_cols = [i for i, h in enumerate(header) if h == "diff"]

@@ -1,10 +1,15 @@
-"""Sweep: scenario expansion, one-line errors, streaming CSV, resume after a hard kill, the Dask executor."""
+"""Sweep: scenario expansion, one-line errors, streaming CSV, resume after a hard kill (and only by the same
+sweep), settings checked before the first case, parameter axes and user controllers, the Dask executor.
+
+Faults with several real processes (parent killed alone, two sweeps on one file, size guards, a Dask worker
+killed) are in test_sweep_faults.py."""
 
 from __future__ import annotations
 
 import csv
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -97,6 +102,8 @@ BAD = {
     "grid_key": "[[grid]]\neffect = { delay_samples = [1] }\n",
     "random_n": "[[random]]\nn = 0\neffects = { noise_rad = [0.0, 0.001] }\n",
     "random_range": "[[random]]\nn = 2\neffects = { noise_rad = [0.0, 0.001, 0.002] }\n",
+    "random_n_text": "[[random]]\nn = 'ten'\neffects = { noise_rad = [0.0, 0.001] }\n",
+    "random_n_list": "[[random]]\nn = [10]\neffects = { noise_rad = [0.0, 0.001] }\n",
     "mujoco_only": "[sweep]\nbackend = 'linear'\n[[grid]]\neffects = { backlash_rad = [0.01] }\n",
 }
 
@@ -134,6 +141,14 @@ def test_failing_case_becomes_an_error_row():
     row = _safe_run(case)
     assert row["case_id"] == "x" and "backlash_rad" in row["error"] and "\n" not in row["error"]
     assert row["backlash_rad"] == 0.01 and row["delay_samples"] == 0
+
+
+def test_user_code_that_exits_becomes_an_error_row(tmp_path):
+    # a controller calling sys.exit() mid-run must not end the sweep (or its worker): the case gets a row
+    (tmp_path / "quits.py").write_text("import sys\n\nclass Quits:\n    def step(self, obs):\n        sys.exit(3)\n")
+    case = {"case_id": "q", "controller": f"{tmp_path / 'quits.py'}:Quits", "backend": "linear", "duration_s": 0.1}
+    row = _safe_run(case)
+    assert row["case_id"] == "q" and row["error"].startswith("SystemExit")
 
 
 def test_in_process_sweep_then_resume_is_a_no_op(tmp_path, capsys):
@@ -226,3 +241,220 @@ def test_dask_unreachable_is_one_line(tmp_path, capsys, monkeypatch):
 
 def test_bench_scenarios_expand():
     assert len(expand(REPO / "bench" / "smoke.toml")) == 8
+
+
+# ------------------------------------------------------------------------------ resume only by the same sweep
+
+SWEEP_A = """
+[sweep]
+backend = "linear"
+duration_s = 0.5
+controllers = ["pd", "rc-cbf"]
+[[grid]]
+effects = { delay_samples = [1, 2] }
+"""
+
+
+@pytest.fixture(scope="module")
+def results_a(tmp_path_factory):
+    """Sweep A run to completion once: its scenario file and its results."""
+    folder = tmp_path_factory.mktemp("sweep_a")
+    scen, out = write(folder, SWEEP_A, "a.toml"), folder / "a.csv"
+    assert main(["sweep", str(scen), "--workers", "1", "--out", str(out)]) == 0
+    assert len(read_rows(out)) == 2 * (1 + 2)
+    return scen, out.read_bytes()
+
+
+OTHER_SWEEPS = {
+    "other_scenario": SWEEP_A.replace('["pd", "rc-cbf"]', '["rc"]'),
+    "more_cases": SWEEP_A.replace("[1, 2]", "[1, 2, 3]"),  # A's cases and more: a different sweep all the same
+    "other_duration": SWEEP_A.replace("0.5", "0.6"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(OTHER_SWEEPS))
+def test_resume_refuses_results_of_another_scenario(tmp_path, capsys, results_a, kind):
+    out = tmp_path / "out.csv"
+    out.write_bytes(results_a[1])
+    scen_b = write(tmp_path, OTHER_SWEEPS[kind], "b.toml")
+    capsys.readouterr()
+    assert main(["sweep", str(scen_b), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "another sweep" in err[0] and str(out) in err[0], err
+    assert out.read_bytes() == results_a[1]
+
+
+@pytest.mark.parametrize("change", ["rcbf_version", "mjcf"])
+def test_resume_refuses_results_of_another_version_or_model(tmp_path, capsys, monkeypatch, results_a, change):
+    out = tmp_path / "out.csv"
+    out.write_bytes(results_a[1])
+    if change == "rcbf_version":
+        import rcbf
+
+        monkeypatch.setattr(rcbf, "__version__", rcbf.__version__ + "+other")
+    else:
+        from rcbf.backends.mujoco import srv02
+
+        edited = tmp_path / "srv02.xml"
+        edited.write_bytes(srv02.MODEL_PATH.read_bytes() + b"\n<!-- edited -->\n")
+        monkeypatch.setattr(srv02, "MODEL_PATH", edited)
+    capsys.readouterr()
+    assert main(["sweep", str(results_a[0]), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "another sweep" in err[0], err
+    assert out.read_bytes() == results_a[1]
+
+
+def test_resume_accepts_the_same_sweep_from_another_file(tmp_path, capsys, results_a):
+    # the control for the refusals above: the same cases under another file name and layout are the same sweep
+    out = tmp_path / "out.csv"
+    out.write_bytes(results_a[1])
+    same = write(tmp_path, "# A again, reordered\n" + SWEEP_A.replace("[1, 2]", "[2, 1]"), "renamed.toml")
+    assert main(["sweep", str(same), "--out", str(out), "--resume"]) == 0
+    assert "0 of 0 cases" in capsys.readouterr().out
+    assert out.read_bytes() == results_a[1]
+
+
+# ------------------------------------------------------------------------------ settings checked up front
+
+BAD_SETTINGS = {  # scenario, what the one line must name
+    "duration_1e300": ('[sweep]\nbackend = "linear"\nduration_s = 1e300\n', "--duration"),
+    "physics_dt_not_dividing_5ms": ('[sweep]\nphysics_dt_s = 3e-4\ncontrollers = ["pd"]\n', "--physics-dt"),
+    "lambda_1e200_fixed": ('[sweep]\nbackend = "linear"\ncontrollers = ["pd-cbf"]\nparams = { lambda = 1e200 }\n',
+                           "lambda=1e+200"),
+    "lambda_1e200_in_a_grid": ('[sweep]\nbackend = "linear"\ncontrollers = ["rc-cbf"]\n'
+                               '[[grid]]\nparams = { lambda = [65.0, 1e200] }\n', "lambda=1e+200"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(BAD_SETTINGS))
+def test_bad_case_settings_are_refused_before_the_first_case(tmp_path, capsys, kind):
+    text, named = BAD_SETTINGS[kind]
+    scen, out = write(tmp_path, text, f"{kind}.toml"), tmp_path / "out.csv"
+    assert main(["sweep", str(scen), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(scen) in err[0] and named in err[0], err
+    assert re.search(r"case [0-9a-f]{12} ", err[0]), err  # the case, by its id
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"\n\n", b"# only a comment\n"], ids=["empty", "blank", "comment"])
+def test_empty_scenario_is_refused(tmp_path, capsys, content):
+    scen, out = tmp_path / "empty.toml", tmp_path / "out.csv"
+    scen.write_bytes(content)
+    assert main(["sweep", str(scen), "--out", str(out)]) == 2  # not the 4 nominal cases of the defaults
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(scen) in err[0] and "empty" in err[0], err
+    assert not out.exists()
+
+
+def test_non_utf8_scenario_is_one_line(tmp_path, capsys):
+    scen, out = tmp_path / "latin1.toml", tmp_path / "out.csv"
+    scen.write_bytes('[sweep]\nname = "réglage"\n'.encode("latin-1"))
+    assert main(["sweep", str(scen), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(scen) in err[0] and "UTF-8" in err[0], err
+    assert not out.exists()
+
+
+NOT_RESULTS = {
+    "binary": bytes(range(256)) * 4,  # invalid UTF-8, with line ends
+    "binary_one_line": b"\xff\xfe" * 50,  # no line end: not to be taken for a header cut short
+    "nul_bytes": b"\0" * 64 + b"\n" + b"\0" * 8,  # valid UTF-8, not a CSV of ours
+    "png_header": b"\x89PNG\r\n\x1a\n" + bytes(range(64)),
+    "other_csv": b"a,b,c\n1,2,3\n",
+}
+
+
+@pytest.mark.parametrize("kind", sorted(NOT_RESULTS))
+def test_resume_on_a_file_that_is_not_results_is_one_line_and_leaves_it(tmp_path, capsys, kind):
+    out = tmp_path / "out.csv"
+    out.write_bytes(NOT_RESULTS[kind])
+    assert main(["sweep", str(write(tmp_path, LINEAR)), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0], err
+    assert out.read_bytes() == NOT_RESULTS[kind]
+
+
+@pytest.mark.parametrize("special", ["/dev/null", "fifo"])
+def test_out_must_be_a_regular_file(tmp_path, capsys, special):
+    out = special
+    if special == "fifo":
+        out = str(tmp_path / "fifo")
+        os.mkfifo(out)
+    assert main(["sweep", str(write(tmp_path, LINEAR)), "--out", out]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "regular file" in err[0], err
+
+
+# ------------------------------------------------------------------------------ parameter axes, user code
+
+ZERO_CONTROLLER = '''
+class Zero:
+    """Applies no voltage: the servo stays at rest at 0, so the error is the reference itself."""
+
+    def step(self, obs):
+        return 0.0
+'''
+
+USER_SWEEP = """
+[sweep]
+backend = "linear"
+disturbance = "none"
+duration_s = 1.0
+controllers = ["ctrl/zero.py:Zero", "pd-cbf"]    # relative to this file
+[[grid]]
+params = { amplitude = [0.5, 1.0] }
+[[grid]]
+params = { lambda = [30.0, 130.0], theta_max = [0.8] }   # theta_max below the reference: the filter acts
+controllers = ["pd-cbf"]
+"""
+PAPER_AMPLITUDE_RAD = 1.134
+
+
+def test_parameter_axes_and_user_controllers_expand_run_and_are_columns(tmp_path, monkeypatch):
+    folder = tmp_path / "scenarios"
+    (folder / "ctrl").mkdir(parents=True)
+    (folder / "ctrl" / "zero.py").write_text(ZERO_CONTROLLER)
+    scen = write(folder, USER_SWEEP)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # the controller's path must be read relative to the scenario file
+    zero = f"{(folder / 'ctrl' / 'zero.py').resolve()}:Zero"
+
+    cases = expand(scen)
+    # nominal x 2 controllers + 2 amplitudes x 2 controllers + 2 lambdas x pd-cbf
+    assert len(cases) == 2 + 2 * 2 + 2
+    assert {c["controller"] for c in cases} == {zero, "pd-cbf"}
+    assert sorted(c["params"]["lambda"] for c in cases if "lambda" in c.get("params", {})) == [30.0, 130.0]
+
+    out = tmp_path / "out.csv"
+    assert main(["sweep", str(scen), "--workers", "1", "--out", str(out)]) == 0
+    rows = read_rows(out)
+    assert {"controller", "lambda", "amplitude", "theta_max"} <= set(rows[0])
+    assert sorted(r["case_id"] for r in rows) == sorted(c["case_id"] for c in cases)
+    assert all(r["error"] == "" for r in rows)
+    assert {r["controller"] for r in rows} == {zero, "pd-cbf"}
+    # Zero leaves the plant at rest, so max|e| = max|r| = A, reached at t = 0 where the paper's -A cos starts;
+    # the only rounding is the degree conversion (relative 1e-12 covers it).
+    zero_rows = [r for r in rows if r["controller"] == zero]
+    assert sorted(r["amplitude"] for r in zero_rows) == ["", "0.5", "1.0"]
+    for r in zero_rows:
+        amplitude = float(r["amplitude"]) if r["amplitude"] else PAPER_AMPLITUDE_RAD
+        assert float(r["max_error_deg"]) == pytest.approx(math.degrees(amplitude), rel=1e-12)
+    by_lambda = {r["lambda"]: r for r in rows if r["lambda"]}
+    assert sorted(by_lambda) == ["130.0", "30.0"] and {r["theta_max"] for r in by_lambda.values()} == {"0.8"}
+    # the filter acts (theta_max 0.8 < A), so its rate lambda changes the run: the rows differ
+    metrics = [tuple(by_lambda[k][m] for m in ("max_error_deg", "rms_ess_deg", "cbf_active_fraction"))
+               for k in ("30.0", "130.0")]
+    assert all(float(by_lambda[k]["cbf_active_fraction"]) > 0 for k in by_lambda)
+    assert metrics[0] != metrics[1]
+
+
+def test_a_missing_user_controller_is_refused_up_front(tmp_path, capsys):
+    scen = write(tmp_path, '[sweep]\nbackend = "linear"\ncontrollers = ["pd", "ctrl/missing.py:Mine"]\n')
+    out = tmp_path / "out.csv"
+    assert main(["sweep", str(scen), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.py" in err[0] and "not found" in err[0], err
+    assert not out.exists()

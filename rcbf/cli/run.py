@@ -113,9 +113,16 @@ def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: Backgroun
     with contextlib.ExitStack() as stack:
         trace = stack.enter_context(TraceWriter(args.trace)) if args.trace else None
 
+        trace_error: list[OSError] = []
+
         def write_chunk(arrays) -> None:  # the trace goes out as the run goes on; Ctrl-C waits for each chunk
-            with DeferredInterrupt():
-                trace.write(arrays)
+            if trace_error:
+                return
+            try:
+                with DeferredInterrupt():
+                    trace.write(arrays)
+            except OSError as ex:  # e.g. a full disk: the run goes on, the trace is dropped and said so
+                trace_error.append(ex)
 
         try:
             traj = run.simulate(progress, on_chunk=write_chunk if trace is not None else None)
@@ -126,8 +133,15 @@ def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: Backgroun
             failure, traj = ex, ex.trajectory
         finally:
             bar.close()
+        if trace_error:
+            trace.abort()
+            stack.pop_all()
         with DeferredInterrupt() as late:  # a Ctrl-C now must not cost the outputs of the run
             status = _report(args, spec, traj, recorder, failure, stack)
+        if trace_error:
+            print(f"rcbf: error: --trace {args.trace}: could not be written ({trace_error[0].strerror}); "
+                  "nothing was left there", file=sys.stderr)
+            status = status or EXIT_RUN_FAILED
     if late.pending and status == 0:
         return EXIT_INTERRUPTED
     return status

@@ -170,6 +170,8 @@ class CBFParams:
         return self.lambda_ if self.lambda_omega is None else self.lambda_omega
 
 
+# A reference beyond this is not a servo's (1e4 rad is 1600 turns); past it the CBF rows overflow double precision.
+MAX_AMPLITUDE_RAD = 1e4
 REFERENCES = ("sine", "cosine", "triangle", "trapezoid", "smooth-square", "paper", "csv")
 DISTURBANCES = ("none", "paper")
 INJECTIONS = ("input", "output")
@@ -229,8 +231,9 @@ class Scenario:
             f"--injection must be one of {', '.join(INJECTIONS)} (got {self.injection!r})",
         )
         _require(
-            _is_number(self.amplitude_rad) and math.isfinite(self.amplitude_rad) and self.amplitude_rad > 0,
-            f"--amplitude must be a finite number > 0 rad (got {self.amplitude_rad!r})",
+            _is_number(self.amplitude_rad) and math.isfinite(self.amplitude_rad)
+            and 0 < self.amplitude_rad <= MAX_AMPLITUDE_RAD,
+            f"--amplitude must be a number in (0, {MAX_AMPLITUDE_RAD:g}] rad (got {self.amplitude_rad!r})",
         )
         _finite_positive("--period", self.period_s)
         _finite_positive("--duration", self.duration_s)

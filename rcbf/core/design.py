@@ -121,9 +121,17 @@ def _fmt(values: list[complex]) -> str:
     return ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" if abs(v.imag) > 1e-12 else f"{v.real:.4g}" for v in values)
 
 
+# The RC keeps two delay lines of about N samples; past this N (a period of 14 h at 5 ms) they would not be a
+# repetitive controller's memory but most of the machine's.
+MAX_N_PERIOD = 10_000_000
+
+
 def n_period_for(period_s: float, ts: float) -> int:
     """N = Tr/Ts, which the RC's delay line needs to be a whole number of samples."""
     ratio = period_s / ts
+    if not ratio <= MAX_N_PERIOD:
+        raise ConfigError(f"--period {period_s:g} s is {ratio:.3g} samples of --ts; the RC's delay line takes at "
+                          f"most {MAX_N_PERIOD:.0e}")
     n = round(ratio)
     if n < 1 or abs(ratio - n) >= 1e-9 * max(1.0, ratio):
         raise ConfigError(f"--period must be a whole number of --ts for the RC (Tr/Ts = {ratio:.6g})")
@@ -157,6 +165,10 @@ def design_rc(
     validate_q(ctrl.q)
     n_period = n_period_for(period_s, ts)
     n_q = len(ctrl.q) - 1
+    pole = math.exp(-ts / plant.tau)
+    if not (0.0 < pole < 1.0 - 1e-12):
+        raise ConfigError(f"--tau {plant.tau:g} s against --ts {ts:g} s puts the plant's pole exp(-Ts/tau) = "
+                          f"{pole:.17g} on 0 or 1: the design is not defined (give Ts/tau in 1e-12 .. 700)")
     P = plant_tf_discrete(plant, ts) if P is None else P
     C = pd_controller(ctrl, ts)
     Ps = ct.minreal(ct.feedback(C * P, 1), tol=1e-10, verbose=False)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -89,6 +90,12 @@ def from_samples(samples: np.ndarray, A: float | None = None) -> Callable[[np.nd
 
 def load_samples_csv(path: str) -> np.ndarray:
     """Read one period of reference samples from a CSV: one column, or a header with an ``r`` column."""
+    with warnings.catch_warnings():  # numpy warns on an empty file; the one-line error below says it
+        warnings.simplefilter("ignore")
+        return _read_samples(path)
+
+
+def _read_samples(path: str) -> np.ndarray:
     try:
         with open(path) as fh:
             first = fh.readline()

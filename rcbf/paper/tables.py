@@ -195,6 +195,7 @@ class CaseRuns:
     paper: dict[str, dict]
 
     def label(self, c: str) -> str:
+        """The row name the paper uses (RC, RC-CBF, PD, PD-CBF)."""
         return c.upper()
 
 
@@ -220,15 +221,18 @@ COLUMN_HEADINGS = (
 )
 
 
+def _compared(m: dict, p: dict, column: tuple[str, str, str, int]) -> tuple[str, str]:
+    """The two cells of a compared column: ``ours / paper`` and the labelled difference."""
+    key, paper_key, _, dec = column
+    return f"{fmt(m[key], dec)} / {p[paper_key]:.{dec}f}", difference(m[key], p[paper_key], dec)
+
+
 def _row(runs: CaseRuns, c: str) -> tuple[str, ...]:
+    """One controller's cells, in COLUMN_HEADINGS order."""
     m, p = runs.metrics[c], runs.paper[c]
-    cells = [runs.label(c)]
-    for key, paper_key, _, dec in COMPARED:
-        cells += [f"{fmt(m[key], dec)} / {p[paper_key]:.{dec}f}", difference(m[key], p[paper_key], dec)]
-        if key == "max_error_signed_deg":
-            cells += [fmt(m["t_max_error_signed_s"], 3), fmt(m["max_error_deg"])]
-    cells.append(_violation(m))
-    return tuple(cells)
+    signed, rms, overshoot = (_compared(m, p, column) for column in COMPARED)
+    return (runs.label(c), *signed, fmt(m["t_max_error_signed_s"], 3), fmt(m["max_error_deg"]), *rms, *overshoot,
+            _violation(m))
 
 
 def heading(backend: str, case: str, variant: str) -> str:
@@ -267,16 +271,31 @@ def _count_word(n: int) -> str:
     return {2: "both", 3: "all three", 4: "all four"}.get(n, f"all {n}")
 
 
+def _filter_steps(trajs: list[Trajectory], k: int) -> str:
+    """When any filter acted up to sample ``k``: ``no filter acted`` or ``the filter acted only at t = ...``."""
+    times = sorted({float(t) for tr in trajs for t in tr.t[: k + 1][(tr.active_upper | tr.active_lower)[: k + 1]]})
+    if not times:
+        return "no filter acted"
+    if len(times) <= 3:
+        return "the filter acted only at t = " + ", ".join(f"{t:.3f}" for t in times) + " s"
+    return f"the filter acted at {len(times)} samples"
+
+
 def _what_happens_at(runs: CaseRuns, members: list[str], k: int) -> str:
-    """What the reference, the RC and the filter do at sample ``k`` of each member's run (generated)."""
+    """What the reference, the RC and the filter did up to sample ``k`` of each member's run (generated)."""
     trajs = [runs.trajectories[c] for c in members]
     tr = trajs[0]
     rising = k + 1 < tr.n_steps and tr.r[k + 1] > tr.r[k]
     text = f"r = {math.degrees(tr.r[k]):+.2f} deg and {'rising' if rising else 'falling'}"
-    text += f", y = {math.degrees(tr.y[k]):+.2f} deg lagging it" if tr.e[k] * (1 if rising else -1) > 0 else ""
-    bare = all(t.u_rc[k] == 0 and not (t.active_upper[k] or t.active_lower[k]) for t in trajs)
-    if bare:
-        text += "; there u_rc = 0 and no filter is active, so each of them is the bare PD loop at that point"
+    if tr.e[k] * (1 if rising else -1) > 0:
+        text += f", y = {math.degrees(tr.y[k]):+.2f} deg lagging it"
+    if all(not np.any(t.u_rc[: k + 1]) for t in trajs):
+        spread = math.degrees(max(abs(float(t.e[k] - tr.e[k])) for t in trajs))
+        acted = _filter_steps(trajs, k)
+        text += f"; up to then u_rc = 0 (the RC has not acted yet) and {acted}"
+        if acted != "no filter acted":
+            text += f", an effect that has died out there (their errors at that sample differ by {spread:.1g} deg)"
+        text += ": each is the PD loop's own lag"
     return text
 
 

@@ -257,6 +257,19 @@ def _read(path: Path) -> dict:
     return doc
 
 
+def _grid_size(block: dict) -> int:
+    """The number of effect/parameter sets of a [[grid]] block, from its lists' lengths alone (1 per non-list)."""
+    return math.prod(len(v) if isinstance(v, list) else 1
+                     for table in (block.get("effects"), block.get("params")) if isinstance(table, dict)
+                     for v in table.values())
+
+
+def _check_size(path: Path, where: str, n_cases: int) -> None:
+    if n_cases > MAX_CASES:
+        raise _fail(path, where, f"the sweep would have more than {MAX_CASES} cases ({n_cases:.3g} so far); "
+                    "split it into several files")
+
+
 Block = tuple[dict, dict, list, list, list, list]  # effects, params, controllers, filters, remedies, seeds
 
 
@@ -323,25 +336,24 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
                 if "remedies" in block else default["remedies"]
             seeds = _seed_list(path, f"{where}.seeds", block["seeds"]) \
                 if "seeds" in block else default["seeds"]
+            per_set = len(ctrls) * len(filters) * len(rems) * len(seeds)
             if kind == "grid":
                 if "effects" not in block and "params" not in block:
                     raise _fail(path, where, "needs effects = {...} or params = {...}")
+                # counted from the lists' lengths before a value is checked or a case is made
+                n_cases += _grid_size(block) * per_set
+                _check_size(path, where, n_cases)
                 e_levels = _levels(path, f"{where}.effects", block["effects"], _effect_value) \
                     if "effects" in block else []
                 p_levels = _levels(path, f"{where}.params", block["params"], _param_value) \
                     if "params" in block else []
-                size = math.prod(len(lv) for lv in e_levels + p_levels)
-                n_cases += size * len(ctrls) * len(filters) * len(rems) * len(seeds)
-                if n_cases > MAX_CASES:
-                    raise _fail(path, where, f"the sweep would have more than {MAX_CASES} cases "
-                                f"({n_cases:.3g} so far); split it into several files")
                 sets = [(dict(e), dict(p)) for e, p in itertools.product(
                     itertools.product(*e_levels), itertools.product(*p_levels))]
             else:
-                n_cases += int(block.get("n", 0) or 0) * len(ctrls) * len(filters) * len(rems) * len(seeds)
-                if n_cases > MAX_CASES:
-                    raise _fail(path, where, f"the sweep would have more than {MAX_CASES} cases; "
-                                "split it into several files")
+                n = block.get("n")
+                if isinstance(n, int) and not isinstance(n, bool):  # anything else: _random_sets says what n is
+                    n_cases += max(n, 0) * per_set
+                    _check_size(path, where, n_cases)
                 sets = [(e, {}) for e in _random_sets(path, where, block)]
             for effects, params in sets:
                 effects = _drop_neutral(effects)

@@ -200,7 +200,7 @@ def _safe_run(case: dict) -> dict:
         row = run_case(case)
         row.setdefault("error", "")
         return row
-    except Exception as ex:  # a sweep records failures instead of stopping
+    except (Exception, SystemExit) as ex:  # a sweep records failures (user code calling exit too), not stop
         return error_row(case, ex)
 
 

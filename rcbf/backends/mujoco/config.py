@@ -32,6 +32,9 @@ EFFECT_OPTIONS = ("cogging_poles",)  # settings of an effect, not effects themse
 EXPLICIT_STABILITY = {"RK4": 2.785, "Euler": 2.0}
 # Damping ratio of the compliant gear mesh's mode (estimate: lightly damped steel gearing is 0.02-0.1).
 MESH_DAMPING_RATIO = 0.05
+# Physics steps per control period at most: 1e5 (50 ns at Ts = 5 ms) is already 1000 times finer than RK4 needs
+# to hold the linear model to 1e-11 rad, and each costs about 5 us.
+MAX_SUBSTEPS = 100_000
 MESH_JOINT = "gear_mesh"  # the compliance/backlash hinge between gear_output and load, when added
 
 
@@ -79,6 +82,9 @@ class MujocoConfig:
         if not (math.isfinite(self.ts) and self.ts > 0):
             raise ConfigError(f"--ts must be a finite number > 0 s (got {self.ts!r})")
         ratio = self.ts / self.physics_dt_s
+        if ratio > MAX_SUBSTEPS:
+            raise ConfigError(f"--physics-dt {self.physics_dt_s:g} s is {ratio:.3g} physics steps per control "
+                              f"period; at most {MAX_SUBSTEPS:.0e} (--physics-dt >= {self.ts / MAX_SUBSTEPS:.3g} s)")
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
             raise ConfigError(
                 f"--physics-dt must divide the control period --ts {self.ts:g} s into whole steps "
