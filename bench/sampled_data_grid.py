@@ -58,7 +58,8 @@ def main() -> int:
             print(f"| {lam:g} | {lam * 0.005:.3g} | {ns} | {nc} | {ws:.2e} | {wc:.2e} |")
         worse = sorted((r for r in mine if r[7] > OUTSIDE_RAD), key=lambda r: -r[7])[:8]
         if worse:
-            print("\n| continuous (rad) | at samples (rad) | ratio | controller | reference | A (rad) | λ | period (s) |")
+            print("\n| continuous (rad) | at samples (rad) | ratio | controller | reference | A (rad) | λ "
+                  "| period (s) |")
             print("|---|---|---|---|---|---|---|---|")
             for r in worse:
                 ratio = r[7] / r[6] if r[6] > 0 else float("inf")

@@ -101,7 +101,7 @@ LIMITS: tuple[tuple[str, str, float], ...] = (
     ("/cbf/limit_upper", "limit_upper", 1.0),
     ("/cbf/limit_lower", "limit_lower", -1.0),
 )
-LIMITS_LEGEND = ("limits +-theta_max", "rad")
+LIMITS_LEGEND = ("limits ±theta_max", "rad")
 # One sample per complete reference period, at its end (rcbf.core.metrics.per_period): (entity, key, legend, unit).
 PERIOD_SERIES: tuple[tuple[str, str, str, str], ...] = (
     ("/periods/max_abs_error", "max_abs_error", "max |e| in the period", "rad"),
