@@ -14,7 +14,14 @@ from rcbf.cli.common import UsageError
 from rcbf.cli.common import check_output_path as _check_output_path
 from rcbf.core.trajectory import Trajectory
 from rcbf.views import recording, servo3d
-from rcbf.views.recording import SERIES, read_back, read_back_series, record_trajectory, save_recording
+from rcbf.views.recording import (
+    SERIES,
+    open_recording,
+    read_back,
+    read_back_series,
+    record_trajectory,
+    save_recording,
+)
 
 # A servo-like MJCF of our own, so these tests do not depend on models/srv02.xml: a base box, a motor
 # cylinder, and a load (bar box, disc cylinder, sphere, capsule, ellipsoid) on the hinge "load_shaft" (z).
@@ -49,8 +56,13 @@ def model_path(tmp_path: Path) -> str:
     return str(p)
 
 
-def synthetic(n: int = 801, cbf: bool = True, seed: int = 0, controller: str = "rc-cbf") -> Trajectory:
-    """A trajectory with distinct, known values in every column (no simulation)."""
+def synthetic(
+    n: int = 801, cbf: bool = True, seed: int = 0, controller: str = "rc-cbf", signals: dict | None = None
+) -> Trajectory:
+    """A trajectory with distinct, known values in every column (no simulation).
+
+    theta reaches 1.18 rad, past THETA_MAX, so the violation is positive at some steps.
+    """
     rng = np.random.default_rng(seed)
     t = np.arange(n) * TS
     r = 1.134 * np.sin(math.pi * t)
@@ -96,6 +108,7 @@ def synthetic(n: int = 801, cbf: bool = True, seed: int = 0, controller: str = "
         amplitude_rad=1.134,
         period_s=2.0,
         n_planned=n,
+        signals=signals or {},
         meta={
             "controller": controller,
             "backend": "linear",
@@ -397,7 +410,9 @@ def test_series_legends_as_rerun_logs_them(tmp_path: Path, model_path: str) -> N
     rec.save(str(tmp_path / "reference.rrd"))
     for sub, name, legend, unit in SERIES:
         step = name in {"active_upper", "active_lower", "qp_status", "qp_infeasible"}
+        rgb = recording.RUN_COLORS[0] if name in recording._RUN_COLORED else recording.COLORS.get(name)
         style = rr.SeriesLines(names=f"rc: {legend}" + (f" [{unit}]" if unit else ""),
+                               colors=None if rgb is None else [rgb], widths=recording.WIDTHS.get(name),
                                interpolation_mode="StepAfter" if step else None)
         rec.log(f"/rc{sub}", style, static=True)
     rec.flush()

@@ -120,7 +120,7 @@ USER_ROOT = "/user"
 # Rerun's own colour, one per entity, so that runs overlaid there differ too.
 ORANGE, SKY, GREEN, YELLOW = (230, 159, 0), (86, 180, 233), (0, 158, 115), (240, 228, 66)
 BLUE, VERMILLION, PURPLE, GREY = (0, 114, 178), (213, 94, 0), (204, 121, 167), (170, 170, 170)
-HOLD = (230, 159, 0, 150)  # orange, translucent: the curves inside the band between samples stay visible
+HOLD = ORANGE
 COLORS: dict[str, tuple[int, ...]] = {
     "r": GREY,
     "theta": YELLOW,
@@ -137,6 +137,11 @@ RUN_COLORS: tuple[tuple[int, int, int], ...] = (
     SKY, GREEN, PURPLE, BLUE, (170, 220, 245), (130, 215, 185), (235, 185, 215), (110, 170, 225)
 )
 _RUN_COLORED = {"y", "e", "violation", "max_abs_error"}
+# Line widths in points where not Rerun's default. Rerun draws a view's series in the order of their entity paths,
+# so in the angle view the output comes first and the hold extremes last; where they coincide (y = theta without
+# sensor effects, the hold extremes within a few mrad of theta) the output shows as a wide halo around theta,
+# with the hold extremes as thin lines on top.
+WIDTHS: dict[str, float] = {"y": 4.0, "r": 1.5, "theta": 2.5, "theta_hold_min": 1.0, "theta_hold_max": 1.0}
 
 # With ``max_samples``, how a window of ``stride`` control steps becomes one sample (at the window's first
 # instant): the extremes stay extremes over the longer hold, a flag is set if it was set at any step of the
@@ -303,7 +308,9 @@ def _series(
         name = _legend(label, legend, unit)
         rgb = RUN_COLORS[run_index % len(RUN_COLORS)] if key in _RUN_COLORED else COLORS.get(key)
         colors = None if rgb is None else [rgb]
-        lines = rr.SeriesLines(names=name, colors=colors, interpolation_mode="StepAfter" if step else None)
+        lines = rr.SeriesLines(
+            names=name, colors=colors, widths=WIDTHS.get(key), interpolation_mode="StepAfter" if step else None
+        )
         styles = (lines, rr.SeriesPoints(names=name, colors=colors, marker_sizes=4.0)) if points else (lines,)
         return styles, name
 
@@ -622,8 +629,8 @@ def _main_views(col: _Column, p: str, label: str, e_steady: float) -> list[int]:
     return [
         view(
             "Angle: reference r, output y, true θ and its min/max over each hold, limits ±θmax [rad]",
-            ["/signals/reference", "/signals/output", "/signals/theta", "/signals/theta_hold_min",
-             "/signals/theta_hold_max", "/cbf/limit_upper", "/cbf/limit_lower"],
+            ["/signals/theta_hold_min", "/signals/theta_hold_max", "/cbf/limit_upper", "/cbf/limit_lower",
+             "/signals/theta", "/signals/reference", "/signals/output"],
         ),
         view(
             "Tracking error e = r − y, zoomed on the steady state (±1.25 max |e| of the second half) [rad]",

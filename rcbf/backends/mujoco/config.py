@@ -32,6 +32,11 @@ EFFECT_OPTIONS = ("cogging_poles",)  # settings of an effect, not effects themse
 EXPLICIT_STABILITY = {"RK4": 2.785, "Euler": 2.0}
 # Damping ratio of the compliant gear mesh's mode (estimate: lightly damped steel gearing is 0.02-0.1).
 MESH_DAMPING_RATIO = 0.05
+# Time constant of the tooth contact at the ends of the backlash (the joint limit's solref), in s: a physical
+# property of the model, the same at every physics step (it was 4 physics steps at 0.1 ms before; tying it to the
+# step made the contact stiffer as the step shrank, so a finer step simulated another gear, not the same gear
+# better). MuJoCo needs the step at most half of it.
+MESH_CONTACT_TIMECONST_S = 4e-4
 # Physics steps per control period at most: 1e5 (50 ns at Ts = 5 ms) is already 1000 times finer than RK4 needs
 # to hold the linear model to 1e-11 rad, and each costs about 5 us.
 MAX_SUBSTEPS = 100_000
@@ -120,6 +125,9 @@ class MujocoConfig:
                 f"--effect inductance_H={inductance:g} needs --physics-dt <= {bound * inductance / RM_OHM:.3g} s "
                 f"with {self.integrator} (electrical time constant L/Rm = {inductance / RM_OHM:.3g} s)"
             )
+        if self.effect("backlash_rad") > 0 and self.physics_dt_s > MESH_CONTACT_TIMECONST_S / 2:
+            raise ConfigError(f"--effect backlash_rad needs --physics-dt <= {MESH_CONTACT_TIMECONST_S / 2:g} s "
+                              f"(half the tooth contact's time constant, {MESH_CONTACT_TIMECONST_S:g} s)")
         compliant = self.effect("backlash_rad") > 0 or math.isfinite(self.effect("gear_stiffness_Nm_per_rad"))
         if compliant and self.effect("load") == "none":
             raise ConfigError("--effect backlash_rad / gear_stiffness_Nm_per_rad need a load (not load=none)")

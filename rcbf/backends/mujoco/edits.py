@@ -7,7 +7,13 @@ import math
 import mujoco
 
 from rcbf.backends.mujoco import srv02 as P  # the load geometry, R' and Jeq come from the derivation
-from rcbf.backends.mujoco.config import EFFECT_NEUTRAL, MESH_DAMPING_RATIO, MESH_JOINT, MujocoConfig
+from rcbf.backends.mujoco.config import (
+    EFFECT_NEUTRAL,
+    MESH_CONTACT_TIMECONST_S,
+    MESH_DAMPING_RATIO,
+    MESH_JOINT,
+    MujocoConfig,
+)
 from rcbf.backends.mujoco.mjcf import load_geoms
 from rcbf.core.config import ConfigError
 
@@ -53,9 +59,9 @@ def apply_effects(spec: mujoco.MjSpec, config: MujocoConfig) -> None:
             damping = 2 * MESH_DAMPING_RATIO * math.sqrt(stiffness * j_load)
             mesh.damping = [damping, 0.0, 0.0]
         play = float(config.effect("backlash_rad"))
-        if play > 0:  # total play, centred; the tooth contact is a stiff joint limit (time constant 4 dt)
+        if play > 0:  # total play, centred; the tooth contact is a stiff joint limit (MESH_CONTACT_TIMECONST_S)
             mesh.limited, mesh.range = mujoco.mjtLimited.mjLIMITED_TRUE, [-play / 2, play / 2]
-            mesh.solref_limit = [4 * config.physics_dt_s, 1.0]
+            mesh.solref_limit = [MESH_CONTACT_TIMECONST_S, 1.0]
         elif not math.isfinite(stiffness):
             raise ConfigError("--effect gear_stiffness_Nm_per_rad must be finite, or give backlash_rad > 0")
 
