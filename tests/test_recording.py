@@ -433,27 +433,63 @@ SHIPPED_RUNS = {  # file: run prefixes (README, "Rerun")
 }
 
 
+SHIPPED_BUDGET = 5 * 2**20  # bytes, all shipped recordings together: each regeneration adds them to git history
+SHIPPED_STEPS = 4000  # 20 s at Ts = 5 ms
+
+
+def _steps(times: np.ndarray) -> np.ndarray:
+    """The control steps k = t / Ts that sample times fall on (checked to be whole steps)."""
+    k = np.rint(np.asarray(times) / TS).astype(int)
+    np.testing.assert_allclose(times, k * TS, rtol=0, atol=1e-9)
+    return k
+
+
+def _stride_of(times: np.ndarray) -> int:
+    """The decimation of a series sampled every ``stride`` steps from step 0 (asserted)."""
+    k = _steps(times)
+    stride = int(k[1] - k[0])
+    np.testing.assert_array_equal(k, np.arange(0, SHIPPED_STEPS, stride))
+    return stride
+
+
 def test_shipped_recordings_open_with_layout_and_fit() -> None:
     files = sorted(SHIPPED.glob("*.rrd"))
     assert {f.name for f in files} == set(SHIPPED_RUNS)
-    assert sum(f.stat().st_size for f in files) <= 30 * 2**20  # the issue's budget: 30 MiB together
+    assert sum(f.stat().st_size for f in files) <= SHIPPED_BUDGET
     for f in files:
         assert RrdReader(str(f)).blueprints(), f.name
-        series = read_back(f)
+        series = read_back_series(f)
         assert {"/" + k.split("/")[1] for k in series} == SHIPPED_RUNS[f.name]
         for prefix in SHIPPED_RUNS[f.name]:
-            assert {f"{prefix}{sub}" for sub, *_ in SERIES if not sub.startswith("/cbf/u_")} <= set(series)
-            assert len(series[f"{prefix}/signals/output"]) == 4000  # 20 s at Ts = 5 ms
+            expected = {f"{prefix}{sub}" for sub, *_ in SERIES if not sub.startswith("/cbf/u_")}
+            expected |= {f"{prefix}/cbf/violation", f"{prefix}/cbf/limit_upper", f"{prefix}/cbf/limit_lower"}
+            assert expected <= set(series), f.name
+            # Decimated evenly from step 0, to no coarser than 50 ms (400 samples of the 20 s).
+            stride = _stride_of(series[f"{prefix}/signals/output"][0])
+            assert 1 <= stride <= 10
+        names = {v["name"] for v in _blueprint_views(f).values()}
+        assert "Output y of every run [rad]" in names  # the "All runs" tab
+        tabs = _container_names(f)
+        assert {p.strip("/") for p in SHIPPED_RUNS[f.name]} | {"All runs"} <= tabs
 
 
 def test_shipped_recording_is_what_rcbf_recordings_makes_now() -> None:
     # A stale file (recorded before a change to the model or the controllers) fails here: rerun `rcbf recordings`.
     from rcbf.cli.figures import _runs
 
-    shipped = read_back(SHIPPED / "paper-mujoco-disturbance.rrd")
+    shipped = read_back_series(SHIPPED / "paper-mujoco-disturbance.rrd")
     fresh = _runs("mujoco", "paper", 20.0, controllers=("rc-cbf",))["rc-cbf"]
-    np.testing.assert_allclose(shipped["/rc-cbf/signals/output"], fresh.y, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(shipped["/rc-cbf/signals/u"], fresh.u, rtol=0, atol=1e-9)
+    t, y = shipped["/rc-cbf/signals/output"]
+    stride = _stride_of(t)
+    k = _steps(t)
+    np.testing.assert_allclose(y, fresh.y[k], rtol=0, atol=1e-9)  # the values at the steps kept, exactly
+    t, u = shipped["/rc-cbf/signals/u"]
+    np.testing.assert_allclose(u, fresh.u[_steps(t)], rtol=0, atol=1e-9)
+    # The hold extremes of each window of ``stride`` steps: the extremes over the longer hold.
+    t, lo = shipped["/rc-cbf/signals/theta_hold_min"]
+    np.testing.assert_allclose(lo, [fresh.theta_hold_min[i : i + stride].min() for i in _steps(t)], atol=1e-9)
+    t, hi = shipped["/rc-cbf/signals/theta_hold_max"]
+    np.testing.assert_allclose(hi, [fresh.theta_hold_max[i : i + stride].max() for i in _steps(t)], atol=1e-9)
 
 
 def test_correction_and_period_series(tmp_path: Path, model_path: str) -> None:

@@ -46,8 +46,8 @@ def _violation(traj):
 
 
 def _is_the_qp_optimum(traj):
-    # The scalar QP's optimum is the clip of u_nom to the rows' interval (closed form); a step where proxsuite did
-    # not converge (qp_fallback) applied that clip directly, so every step must equal it.
+    # The scalar QP's optimum is the clip of u_nom to the rows' interval (closed form), an independent check of
+    # proxsuite's answer at every step (within its 1e-11 V tolerance and the filter's 1e-9 V check).
     clip = np.clip(traj.u_nom, traj.u_lower, traj.u_upper)
     return np.allclose(traj.u, clip, rtol=0, atol=1e-9)
 
@@ -97,8 +97,8 @@ def test_paper_filter_within_disturbance_and_hold_bound(controller, reference, a
 @example(**BETWEEN)
 def test_sampled_cbf_is_safe_between_samples_on_the_linear_plant(controller, reference, amplitude, period, lam):
     traj = _run(controller, reference, amplitude, period, lam, flt="sampled-cbf")
-    violation, infeasible, _ = _violation(traj)
-    assert infeasible == 0
+    violation, infeasible, fallback = _violation(traj)
+    assert infeasible == 0 and fallback == 0
     assert violation <= LINEAR_TOL_RAD
     assert traj.complete and _is_the_qp_optimum(traj)
 
@@ -109,8 +109,8 @@ def test_sampled_cbf_is_safe_between_samples_on_the_linear_plant(controller, ref
 @example(**BETWEEN, D=0.44)
 def test_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(controller, reference, amplitude, period, lam, D):
     traj = _run(controller, reference, amplitude, period, lam, D, flt="sampled-cbf")
-    violation, infeasible, _ = _violation(traj)
-    assert infeasible == 0
+    violation, infeasible, fallback = _violation(traj)
+    assert infeasible == 0 and fallback == 0
     assert violation <= LINEAR_TOL_RAD
     assert _is_the_qp_optimum(traj)
 
@@ -120,6 +120,6 @@ def test_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(controller, refe
 @example(**BETWEEN)
 def test_sampled_cbf_is_safe_between_samples_on_mujoco(controller, reference, amplitude, period, lam):
     traj = _run(controller, reference, amplitude, period, lam, flt="sampled-cbf", backend="mujoco", duration=3.0)
-    violation, infeasible, _ = _violation(traj)
-    assert infeasible == 0
+    violation, infeasible, fallback = _violation(traj)
+    assert infeasible == 0 and fallback == 0
     assert violation <= MUJOCO_TOL_RAD

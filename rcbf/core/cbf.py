@@ -19,9 +19,9 @@ from rcbf.core.protocols import STATUS_FALLBACK, STATUS_INFEASIBLE, STATUS_SOLVE
 QP_EPS_ABS = 1e-11
 # Every answer is checked against the constraints to this many volts; a larger violation triggers the fallback.
 VERIFY_TOL_V = 1e-9
-# The scalar QP converges in about 10 iterations. When two rows of one side nearly tie at small values (a
-# servo parked on a limit under sampled-cbf) proxsuite may need 10^3-10^5 iterations or never reach eps_abs:
-# the cap ends those after about 2 ms, and the step falls back to the exact closed-form answer (qp_fallback).
+# The scalar QP converges in about 10 iterations. When two rows of one side nearly tie at small values proxsuite
+# was seen to need 10^3-10^5 iterations or never reach eps_abs (sampled-cbf therefore passes only the tightest
+# row of each side); the cap ends such a solve, and the step falls back to the exact closed-form answer.
 QP_MAX_ITER = 10000
 # proxsuite's infeasibility test (default 1e-4) declared feasible scalar QPs with a far-away u_nom "primal
 # infeasible" after two iterations (found by the property tests on sampled-cbf). The QP is only called once the

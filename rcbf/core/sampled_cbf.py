@@ -90,12 +90,11 @@ class SampledCBFFilter:
         self._step_limit = self.limit_rad - STEP_SLACK_RAD
         self._step = (lam * a00 + a10, lam * a01 + a11, g, lam * self._step_limit)
         self._omega_step = (a10, a11, b1)
-        ecbf_signs = [1.0 if lower else -1.0 for *_, lower in self._ecbf._coef] if self._ecbf else []
-        # Hold and step rows: upper sides bound u from above (sign -1), lower sides from below (+1).
-        extra_signs = [-1.0, 1.0, -1.0, 1.0] + ([-1.0, 1.0] if math.isfinite(self.omega_limit) else [])
-        self._n_ecbf = len(ecbf_signs)
-        self._qp = ScalarQP(ecbf_signs + extra_signs, cbf.u_min_V, cbf.u_max_V)
-        self._rows = [0.0] * (len(ecbf_signs) + len(extra_signs))
+        # Every row bounds u from one side, so the QP gets the tightest of each side: row 0 u <= hi (sign -1),
+        # row 1 u >= lo (sign +1). The feasible set is the same; near-ties between redundant rows of one side
+        # (a servo parked on a limit) made proxsuite take 10^4 iterations or not converge at all.
+        self._qp = ScalarQP([-1.0, 1.0], cbf.u_min_V, cbf.u_max_V)
+        self._rows = [0.0, 0.0]
 
     def reset(self) -> None:
         """Nothing to forget: the filter is memoryless."""
@@ -119,27 +118,24 @@ class SampledCBFFilter:
     def filter(self, u_nom: float, obs: Observation) -> FilterResult:
         """Solve the QP at the measured state (obs.y, obs.omega) for the nominal input u_nom (V)."""
         theta, omega = obs.y, obs.omega
-        rows = self._rows
         lo, hi = -math.inf, math.inf
-        for i, (m0, m1, c, g_abs, lower) in enumerate(self._ecbf._coef if self._ecbf else ()):
+        for m0, m1, c, g_abs, lower in self._ecbf._coef if self._ecbf else ():
             v = -(m0 * theta + m1 * omega + c) / g_abs
-            rows[i] = v
             if lower:
                 lo = max(lo, v)
             else:
                 hi = min(hi, -v)
         reachable = True
-        j = self._n_ecbf
         for k, b in enumerate(self._bounds(theta, omega)):
             if not math.isfinite(b):  # no input keeps this side inside over the hold: drop the row, say so
                 reachable = False
-                rows[j + k] = -_NO_BOUND
             elif k % 2 == 0:  # an upper bound on u
-                rows[j + k] = -b
                 hi = min(hi, b)
             else:
-                rows[j + k] = b
                 lo = max(lo, b)
+        rows = self._rows
+        rows[0] = -hi if math.isfinite(hi) else -_NO_BOUND
+        rows[1] = lo if math.isfinite(lo) else -_NO_BOUND
         u, status, dt = self._qp.solve(u_nom, rows, lo, hi)
         if status == STATUS_SOLVED:
             if not reachable:
