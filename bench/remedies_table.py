@@ -1,4 +1,4 @@
-"""Print the README's remedies table (max violation rad / RMS-ESS deg) from a remedies sweep CSV.
+"""Print the README's remedies table (max violation rad over continuous time / RMS-ESS deg) from a remedies CSV.
 
 Run: .venv/bin/python bench/remedies_table.py bench/results/remedies.csv
 """
@@ -11,7 +11,17 @@ import sys
 
 from rcbf.robustness.effects import EFFECTS, parse_effect
 
-COLUMNS = ("none", "predictive", "rc-freeze", "margin", "predictive+margin", "predictive+delay-rc+margin")
+COLUMNS = ("none", "predictive", "rc-freeze", "margin", "predictive+margin", "predictive+delay-rc+margin",
+           "sampled-cbf", "sampled-cbf+predictive+delay-rc", "sampled-cbf+margin")
+
+
+def label_and_column(row: dict) -> tuple[str, str]:
+    """The row's controller as the paper names it (rc-cbf, pd-cbf) and its column (remedy, or filter+remedy)."""
+    controller, flt, remedy = row["controller"], row.get("filter", ""), row["remedy"]
+    if flt in ("", "cbf"):
+        return (controller if controller.endswith("cbf") else f"{controller}-cbf"), remedy
+    column = flt if remedy == "none" else f"{flt}+{remedy}"
+    return f"{controller}-cbf", column
 
 
 def effects_of(row: dict) -> str:
@@ -40,7 +50,8 @@ def cell(row: dict | None) -> str:
 def main(path: str) -> None:
     table: dict[tuple[str, str], dict[str, dict]] = {}
     for row in csv.DictReader(open(path)):
-        table.setdefault((row["controller"], effects_of(row)), {})[row["remedy"]] = row
+        label, column = label_and_column(row)
+        table.setdefault((label, effects_of(row)), {})[column] = row
     print("| controller | effects | " + " | ".join(COLUMNS) + " |")
     print("|---" * (2 + len(COLUMNS)) + "|")
     for (controller, fx), rows in sorted(table.items(), key=lambda kv: (kv[0][0] != "rc-cbf", kv[0][1])):
@@ -48,8 +59,10 @@ def main(path: str) -> None:
         for c in COLUMNS:
             row = rows.get(c)
             if row is None and "delay-rc" in c and "delay_samples" not in fx:
-                # Without a delay, delay-rc changes nothing: the run is the one without it.
+                # Without a delay, delay-rc (and predictive) change nothing: the run is the one without them.
                 row = rows.get(c.replace("+delay-rc", "").replace("delay-rc+", ""))
+                if row is None and c.startswith("sampled-cbf"):
+                    row = rows.get("sampled-cbf")
             cells.append(cell(row))
         print(f"| {controller} | {fx} | " + " | ".join(cells) + " |")
 

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rerun as rr
+import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from rcbf.cli.common import UsageError
@@ -66,7 +68,7 @@ def synthetic(
     rng = np.random.default_rng(seed)
     t = np.arange(n) * TS
     r = 1.134 * np.sin(math.pi * t)
-    theta = r - 0.05 * np.cos(3 * t)
+    theta = 1.04 * r - 0.05 * np.cos(3 * t)
     y = theta + 1e-3 * rng.standard_normal(n)
     u_nom = 5.0 * np.sin(2 * t) + rng.standard_normal(n)
     if cbf:
@@ -545,3 +547,232 @@ def test_mesh_geoms_get_their_own_entity(tmp_path: Path) -> None:
         assert np.min(np.linalg.norm(placed - v, axis=1)) < 1e-6, v
     cylinders = _static_columns(store, "/servo/load/cylinders")
     assert cylinders["Cylinders3D:labels"] == [["disc"]] and "Transform3D:translation" not in cylinders
+
+
+# ------------------------------------------------------------------ safety between samples, user series, layout
+
+
+def _rgba(rgb: tuple[int, ...]) -> int:
+    """Rerun's packed colour 0xRRGGBBAA of an RGB (opaque) or RGBA tuple."""
+    r, g, b, a = (*rgb, 255) if len(rgb) == 3 else rgb
+    return (r << 24) | (g << 16) | (b << 8) | a
+
+
+def _blueprint_store(path: Path):
+    reader = RrdReader(str(path))
+    entries = reader.blueprints()
+    assert len(entries) == 1  # one layout per file, sent once the runs are known
+    return reader.store(store=entries[0])
+
+
+def _blueprint_views(path: Path) -> dict[str, dict]:
+    """Every view of the file's blueprint by id: name, class, legend corner/visibility, axis ranges, contents."""
+    views: dict[str, dict] = {}
+    for chunk in _blueprint_store(path).stream().to_chunks():
+        parts = chunk.entity_path.strip("/").split("/")
+        if parts[0] != "view":
+            continue
+        batch = chunk.to_record_batch()
+        cols = {n: batch.column(n).to_pylist()[-1] for n in batch.schema.names if ":" in n}
+        view = views.setdefault(parts[1], {})
+        if len(parts) == 2:
+            view["name"] = cols["ViewBlueprint:display_name"][0]
+            view["class"] = cols["ViewBlueprint:class_identifier"][0]
+        elif parts[2] == "PlotLegend":
+            view["corner"], view["legend_visible"] = cols["PlotLegend:corner"][0], cols["PlotLegend:visible"][0]
+        elif parts[2] == "ScalarAxis":
+            view["y_range"] = cols["ScalarAxis:range"][0]
+        elif parts[2] == "TimeAxis":
+            view["time_range"] = cols["TimeAxis:view_range"][0]
+        elif parts[2] == "ViewContents":
+            view["contents"] = cols["ViewContents:query"]
+    return views
+
+
+def _container_names(path: Path) -> set[str]:
+    names = set()
+    for chunk in _blueprint_store(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path.startswith("/container/") and "ContainerBlueprint:display_name" in batch.schema.names:
+            names.update(n for row in batch.column("ContainerBlueprint:display_name").to_pylist() for n in row or [])
+    return names
+
+
+def test_hold_extremes_and_violation_read_back(tmp_path: Path, model_path: str) -> None:
+    traj = synthetic()
+    record_to(tmp_path / "run.rrd", [("/rc", traj)], model_path)
+    series = read_back_series(tmp_path / "run.rrd")
+    for name in ("theta_hold_min", "theta_hold_max"):
+        t, v = series[f"/rc/signals/{name}"]
+        np.testing.assert_allclose(t, traj.t, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(v, getattr(traj, name))
+    # The continuous-time violation: how far |theta| left the safe set anywhere in the hold, 0 inside it.
+    peak = np.max(np.abs(np.stack([traj.theta_hold_min, traj.theta_hold_max, traj.theta])), axis=0)
+    expected = np.maximum(peak - THETA_MAX, 0.0)
+    assert (expected > 0).any() and (expected == 0).any()  # both cases occur in this run
+    t, v = series["/rc/cbf/violation"]
+    np.testing.assert_allclose(t, traj.t, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(v, expected)
+    # The limits: +-theta_max at the first and last instants, drawn as lines beside theta.
+    for entity, sign in (("/rc/cbf/limit_upper", 1.0), ("/rc/cbf/limit_lower", -1.0)):
+        t, v = series[entity]
+        np.testing.assert_allclose(t, traj.t[[0, -1]], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(v, [sign * THETA_MAX] * 2)
+    store = RrdReader(str(tmp_path / "run.rrd")).store()
+    lo, hi = _static_columns(store, "/rc/signals/theta_hold_min"), _static_columns(store, "/rc/signals/theta_hold_max")
+    assert lo["SeriesLines:names"] == hi["SeriesLines:names"] == [["rc: true angle, min/max over the hold [rad]"]]
+    assert lo["SeriesLines:colors"] == hi["SeriesLines:colors"]  # one legend entry, one colour
+    up, down = _static_columns(store, "/rc/cbf/limit_upper"), _static_columns(store, "/rc/cbf/limit_lower")
+    assert up["SeriesLines:names"] == down["SeriesLines:names"]
+    assert up["SeriesLines:colors"] == down["SeriesLines:colors"]
+
+
+def test_no_limits_without_a_safe_set(tmp_path: Path, model_path: str) -> None:
+    traj = replace(synthetic(n=50), theta_max_rad=math.inf)
+    record_to(tmp_path / "run.rrd", [("", traj)], model_path)
+    got = read_back(tmp_path / "run.rrd")
+    assert "/cbf/limit_upper" not in got and "/cbf/limit_lower" not in got
+    np.testing.assert_array_equal(got["/cbf/violation"], np.zeros(50))
+
+
+def test_user_signals_read_back(tmp_path: Path, model_path: str) -> None:
+    n = 801
+    barrier = 0.9 - np.sin(np.arange(n) * 0.01) ** 2
+    traj = synthetic(n=n)
+    traj = replace(traj, signals={"my_barrier": barrier, "h(x) 2": -barrier, "u_rc": traj.u_rc.copy()})
+    record_to(tmp_path / "run.rrd", [("/mine", traj)], model_path)
+    series = read_back_series(tmp_path / "run.rrd")
+    t, v = series["/mine/user/my_barrier"]
+    np.testing.assert_allclose(t, traj.t, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(v, barrier)
+    np.testing.assert_array_equal(series["/mine/user/h_x__2"][1], -barrier)  # entity name made safe
+    assert "/mine/user/u_rc" not in series  # the same as /signals/u_rc: not logged twice
+    store = RrdReader(str(tmp_path / "run.rrd")).store()
+    assert _static_columns(store, "/mine/user/my_barrier")["SeriesLines:names"] == [["mine: my_barrier"]]
+    assert _static_columns(store, "/mine/user/h_x__2")["SeriesLines:names"] == [["mine: h(x) 2"]]
+
+
+def test_user_signal_of_wrong_length_raises(tmp_path: Path, model_path: str) -> None:
+    traj = replace(synthetic(n=20), signals={"short": np.zeros(19)})
+    with pytest.raises(ValueError, match="short"):
+        save_recording(tmp_path / "run.rrd", [("/a", traj)], model_path=model_path)
+    assert not (tmp_path / "run.rrd").exists()
+
+
+def test_own_series_through_open_recording(tmp_path: Path, model_path: str) -> None:
+    # The module docstring's second way: log beside the run on the stream open_recording yields.
+    traj = synthetic(n=200)
+    energy = 0.5 * traj.omega**2
+    with open_recording(tmp_path / "run.rrd", ["/mine"], model_path=model_path) as add:
+        add("/mine", traj)
+        add.rec.send_columns("/mine/user/energy", indexes=[rr.TimeColumn("sim_time", duration=traj.t)],
+                             columns=rr.Scalars.columns(scalars=energy))
+    t, v = read_back_series(tmp_path / "run.rrd")["/mine/user/energy"]
+    np.testing.assert_allclose(t, traj.t, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(v, energy)
+    signals = [v for v in _blueprint_views(tmp_path / "run.rrd").values() if v["name"].startswith("Controller")]
+    assert len(signals) == 1 and signals[0]["contents"] == ["/mine/user/**"]  # the view that shows them
+
+
+def test_blueprint_legends_beside_the_data(tmp_path: Path, model_path: str) -> None:
+    traj = synthetic(n=801)
+    save_recording(tmp_path / "run.rrd", [("/rc", traj)], model_path=model_path)
+    views = _blueprint_views(tmp_path / "run.rrd")
+    plots = [v for v in views.values() if v["class"] == "TimeSeries"]
+    assert len(plots) >= 12
+    right_top = rrb.components.Corner2D.RightTop.value
+    t0_ns, t1_ns = 0, round(traj.t[-1] * 1e9)
+    for v in plots:
+        assert (v["corner"], v["legend_visible"]) == (right_top, True), v["name"]
+        # The time axis starts with the run and runs on past its end: the legend sits in that margin.
+        start, end = v["time_range"]["start"], v["time_range"]["end"]
+        assert start == t0_ns and end > t1_ns + 0.2 * (t1_ns - t0_ns), v["name"]
+    zoom = [v for v in plots if "zoomed" in v["name"]]
+    assert len(zoom) == 1 and zoom[0]["contents"] == ["/rc/signals/error"]
+    steady = np.max(np.abs(traj.e[400:]))  # the second half of the run
+    np.testing.assert_allclose(zoom[0]["y_range"], [-1.25 * steady, 1.25 * steady], rtol=1e-12)
+    angle = next(v for v in plots if v["name"].startswith("Angle"))
+    assert {"/rc/signals/theta", "/rc/signals/theta_hold_min", "/rc/signals/theta_hold_max", "/rc/cbf/limit_upper",
+            "/rc/cbf/limit_lower"} <= set(angle["contents"])
+
+
+def test_series_colours(tmp_path: Path, model_path: str) -> None:
+    runs = [("/pd", synthetic(seed=1, cbf=False)), ("/rc-cbf", synthetic(seed=2)), ("/rc", synthetic(seed=3))]
+    save_recording(tmp_path / "all.rrd", runs, model_path=model_path)
+    store = RrdReader(str(tmp_path / "all.rrd")).store()
+
+    def colour(entity: str) -> int:
+        return _static_columns(store, entity)["SeriesLines:colors"][0][0]
+
+    # The voltages: u_nom orange, u sky blue, the CBF bounds bluish green and reddish purple (Okabe-Ito).
+    expected = {"/signals/u_nom": (230, 159, 0), "/signals/u": (86, 180, 233), "/cbf/u_lower": (0, 158, 115),
+                "/cbf/u_upper": (204, 121, 167)}
+    got = {sub: colour(f"/rc-cbf{sub}") for sub in expected}
+    assert got == {sub: _rgba(rgb) for sub, rgb in expected.items()}
+    assert len(set(got.values())) == 4
+    # The series overlaid in "All runs" have one colour per run.
+    for sub in ("/signals/output", "/signals/error", "/cbf/violation"):
+        assert len({colour(f"{p}{sub}") for p, _ in runs}) == 3, sub
+    # Within the angle view no two legends share a colour.
+    angle = [colour(f"/rc-cbf{sub}") for sub in ("/signals/reference", "/signals/output", "/signals/theta",
+                                                 "/signals/theta_hold_min", "/cbf/limit_upper")]
+    assert len(set(angle)) == 5
+
+
+def test_several_runs_get_a_tab_each_and_all_runs(tmp_path: Path, model_path: str) -> None:
+    runs = [("/pd", synthetic(seed=1, cbf=False)), ("/rc-cbf", synthetic(seed=2))]
+    runs[0] = (runs[0][0], replace(runs[0][1], e=runs[0][1].e * 3))  # the larger steady-state error
+    save_recording(tmp_path / "two.rrd", runs, model_path=model_path)
+    assert {"pd", "rc-cbf", "All runs"} <= _container_names(tmp_path / "two.rrd")
+    views = list(_blueprint_views(tmp_path / "two.rrd").values())
+    # Each run's tab shows that run alone.
+    for p, _ in runs:
+        angle = [v for v in views if v["name"].startswith("Angle") and v["contents"][0].startswith(p + "/")]
+        assert len(angle) == 1 and all(c.startswith(p + "/") for c in angle[0]["contents"])
+    compare = next(v for v in views if v["name"].startswith("Tracking error e of every run"))
+    assert compare["contents"] == ["/pd/signals/error", "/rc-cbf/signals/error"]
+    steady = max(np.max(np.abs(traj.e[400:])) for _, traj in runs)
+    np.testing.assert_allclose(compare["y_range"], [-1.25 * steady, 1.25 * steady], rtol=1e-12)
+
+
+def test_blueprint_without_runs_builds() -> None:
+    bp = recording.default_blueprint(["/pd", "/rc-cbf"])
+    assert bp is not None
+    assert recording._zoom(0.0) == (-0.02, 0.02)  # no run known: +-20 mrad
+
+
+def test_max_samples_decimates_keeping_the_extremes(tmp_path: Path, model_path: str) -> None:
+    n, m = 801, 100
+    traj = synthetic(n=n)
+    traj = replace(traj, qp_status=np.zeros(n, dtype=int))  # constant: thinned to its ends
+    save_recording(tmp_path / "small.rrd", [("/rc", traj)], model_path=model_path, max_samples=m)
+    series = read_back_series(tmp_path / "small.rrd")
+    stride = math.ceil(n / m)  # 9 steps per sample
+    starts = np.arange(0, n, stride)
+    t, y = series["/rc/signals/output"]
+    np.testing.assert_allclose(t, traj.t[starts], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(y, traj.y[starts])  # the values at the steps kept
+    windows = [slice(i, i + stride) for i in starts]
+    for name, reduce in (("theta_hold_min", np.min), ("theta_hold_max", np.max)):
+        expected = [reduce(getattr(traj, name)[w]) for w in windows]  # the extremes over each longer hold
+        np.testing.assert_array_equal(series[f"/rc/signals/{name}"][1], expected)
+
+    def kept(times: np.ndarray) -> np.ndarray:
+        """Which windows a thinned series kept (a sample per window start, some dropped)."""
+        return np.searchsorted(traj.t[starts], times - 1e-12)
+
+    peak = np.max(np.abs(np.stack([traj.theta_hold_min, traj.theta_hold_max, traj.theta])), axis=0)
+    violation = np.array([np.maximum(peak - THETA_MAX, 0.0)[w].max() for w in windows])
+    t, v = series["/rc/cbf/violation"]  # thinned where it stays 0, so compare where kept ...
+    np.testing.assert_array_equal(v, violation[kept(t)])
+    np.testing.assert_allclose(np.interp(traj.t[starts], t, v), violation, rtol=0, atol=1e-15)  # ... and the line
+    t, active = series["/rc/cbf/active_upper"]  # set if set at any step of the window
+    flags = np.array([traj.active_upper[w].any() for w in windows], dtype=float)
+    np.testing.assert_array_equal(active, flags[kept(t)])
+    t, status = series["/rc/cbf/qp_status"]  # constant: its first and last samples only
+    np.testing.assert_allclose(t, traj.t[starts][[0, -1]], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(status, [0.0, 0.0])
+    t, _ = series["/rc/periods/max_abs_error"]
+    np.testing.assert_allclose(t, [2.0, 4.0], rtol=0, atol=1e-9)  # the period series stay complete
+    with pytest.raises(ValueError, match="max_samples"):
+        save_recording(tmp_path / "bad.rrd", [("/rc", traj)], model_path=model_path, max_samples=0)
