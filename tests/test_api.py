@@ -113,3 +113,23 @@ def test_sampled_cbf_keeps_the_velocity_limit_between_samples():
     m = rcbf.compute_metrics(traj)
     assert m["max_omega_violation_rad_s"] <= 1e-9 and m["max_violation_rad"] <= 1e-9
     assert m["qp_infeasible"] == 0
+
+
+def test_the_readme_scenario_example_is_valid_and_runs(tmp_path, capsys):
+    from rcbf.robustness.scenarios import expand
+
+    text = README.read_text()
+    block = re.search(r"```toml\n(.*?)```", text[text.index("## Scenario files"):], re.S).group(1)
+    path = tmp_path / "example.toml"
+    path.write_text(block.replace('backend = "mujoco"', 'backend = "linear"').replace("backlash_rad = ", "_b = ")
+                    .replace(', _b = ["default", 0.0087]', ""))
+    cases = expand(path)
+    # 2 controllers x 2 remedies, nominal + 2 delays; 3 lambdas x 2 filters x 2 remedies; 4 random x 2 x 2;
+    # the first seed only for the nominal block
+    assert len(cases) == 2 * 2 * 1 + 2 * 2 * 2 * 2 + 3 * 2 * 2 * 2 + 4 * 2 * 2 * 2
+    assert all(c.get("params", {}).get("theta_max") == 1.1 for c in cases)
+    out = tmp_path / "out.csv"
+    small = tmp_path / "small.toml"
+    small.write_text(path.read_text().replace("duration_s = 4.0", "duration_s = 0.2"))
+    assert main(["sweep", str(small), "--workers", "2", "--out", str(out)]) == 0
+    assert "cases run" in capsys.readouterr().out

@@ -1,20 +1,21 @@
 """Trajectory to Rerun: columnar scalar series, a default blueprint, atomic .rrd files (3D servo: views.servo3d).
 
 What a recording holds, on the ``sim_time`` timeline (s), below the run's prefix: the per-step arrays of
-:data:`SERIES` (``/signals/...``, ``/cbf/...``), the derived series of :data:`DERIVED` (the CBF's correction
-u - u_nom, the continuous-time violation, the limits +-theta_max), one sample per complete reference period
-(:data:`PERIOD_SERIES`), the controller's own signals under ``/user`` and the servo in 3D (``/servo``). Every
-series carries its legend and colour as a static ``rr.SeriesLines``; the default blueprint
-(:func:`default_blueprint`) lays them out with the legends beside the data.
+:data:`SERIES` (``/signals/...``, ``/cbf/...``, among them the extremes of the true angle between samples), the
+per-step series of :data:`DERIVED` (the CBF's correction u - u_nom and the continuous-time violation), the
+limits +-theta_max (:data:`LIMITS`), one sample per complete reference period (:data:`PERIOD_SERIES`), the
+controller's own signals under ``/user`` and the servo in 3D (``/servo``). Every series carries its legend (and
+for most, its colour) as a static ``rr.SeriesLines``; the default blueprint (:func:`default_blueprint`) lays them
+out with the legends beside the data.
 
 Adding your own series
 ----------------------
 Two ways, both shown in the viewer beside the built-in ones:
 
-- **As a controller signal.** Give the controller a ``signals`` tuple of attribute names; the loop reads each
-  attribute after every ``step`` into ``Trajectory.signals[name]``, and the recording logs it at
-  ``{prefix}/user/{name}`` (legend ``"{run}: {name}"``), one sample per control step, in the "Controller
-  signals" tab. Your own barrier, for instance::
+- **As a controller signal.** Give the controller a ``signals`` tuple of attribute names (floats); the loop
+  reads each attribute at every control step into ``Trajectory.signals[name]``, and the recording logs it at
+  ``{prefix}/user/{name}`` (legend ``"{run}: {name}"``), one sample per control step, shown in the
+  "Controller signals" detail tab. Your own barrier, for instance::
 
       class MyController:
           signals = ("my_barrier",)
@@ -22,6 +23,9 @@ Two ways, both shown in the viewer beside the built-in ones:
           def step(self, obs):
               self.my_barrier = 0.9 - obs.y**2  # h(x), safe while >= 0
               return 2.0 * obs.e
+
+      traj = rcbf.simulate(controller=MyController)  # or: rcbf run --controller mine.py:MyController --rerun r.rrd
+      save_recording("run.rrd", [("/mine", traj)])    # /mine/user/my_barrier
 
   A name outside ``[A-Za-z0-9_-]`` is made an entity name with ``_`` in place of the other characters (the
   legend keeps it as written). A signal equal to the Trajectory column of the same name (the paper's RC
@@ -34,7 +38,7 @@ Two ways, both shown in the viewer beside the built-in ones:
           add.rec.send_columns("/mine/user/energy", indexes=[rr.TimeColumn("sim_time", duration=traj.t)],
                                columns=rr.Scalars.columns(scalars=0.5 * traj.omega**2))
 
-  Whatever is logged under ``{prefix}/user`` appears in that run's "Controller signals" view.
+  Whatever is logged under ``{prefix}/user`` appears in the "Controller signals" view too.
 """
 
 from __future__ import annotations
@@ -120,12 +124,11 @@ USER_ROOT = "/user"
 # Rerun's own colour, one per entity, so that runs overlaid there differ too.
 ORANGE, SKY, GREEN, YELLOW = (230, 159, 0), (86, 180, 233), (0, 158, 115), (240, 228, 66)
 BLUE, VERMILLION, PURPLE, GREY = (0, 114, 178), (213, 94, 0), (204, 121, 167), (170, 170, 170)
-HOLD = ORANGE
 COLORS: dict[str, tuple[int, ...]] = {
     "r": GREY,
     "theta": YELLOW,
-    "theta_hold_min": HOLD,
-    "theta_hold_max": HOLD,
+    "theta_hold_min": ORANGE,
+    "theta_hold_max": ORANGE,
     "limit_upper": VERMILLION,
     "limit_lower": VERMILLION,
     "u_nom": ORANGE,
