@@ -12,8 +12,10 @@ from rcbf.cli.common import check_output_folder, finite_float
 # the delay-predictive filter (safe, but the RC still diverges) and the full remedy (README, "Robustness").
 ROBUSTNESS_EFFECT = {"delay_samples": 2}
 ROBUSTNESS_REMEDIES = ("none", "predictive", "predictive+delay-rc+margin")
-# Shipped recordings draw the servo at this many evenly spaced instants (README: the recordings stay small).
+# Shipped recordings draw the servo at this many evenly spaced instants and keep this many samples per series
+# (every 8th step of a 20 s run, window extremes kept): they stay within 5 MiB together (README, Rerun).
 SHIPPED_3D_FRAMES = 200
+SHIPPED_SAMPLES = 500
 
 
 def add_parsers(sub) -> None:
@@ -84,7 +86,7 @@ def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
     for case, dist in (("no_disturbance", "none"), ("disturbance", "paper")):
         runs = [(f"/{c}", tr) for c, tr in _runs("mujoco", dist, duration_s).items()]
         path = os.path.join(out_dir, f"paper-mujoco-{case}.rrd")
-        recording.save_recording(path, runs, max_3d_frames=SHIPPED_3D_FRAMES)
+        recording.save_recording(path, runs, max_3d_frames=SHIPPED_3D_FRAMES, max_samples=SHIPPED_SAMPLES)
         written.append(path)
         print(f"rcbf: wrote {path}", file=sys.stderr)
     base = RunSpec(controller="rc-cbf", backend="mujoco", effects=ROBUSTNESS_EFFECT,
@@ -94,7 +96,7 @@ def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
         print(f"rcbf: simulating rc-cbf on mujoco, delay 2 samples, remedy {remedy}", file=sys.stderr, flush=True)
         runs.append((f"/delay2-{remedy.replace('+', '-')}", simulate(base.replace(remedy=remedy))))
     path = os.path.join(out_dir, "robustness-delay2-mujoco.rrd")
-    recording.save_recording(path, runs, max_3d_frames=SHIPPED_3D_FRAMES)
+    recording.save_recording(path, runs, max_3d_frames=SHIPPED_3D_FRAMES, max_samples=SHIPPED_SAMPLES)
     written.append(path)
     print(f"rcbf: wrote {path}", file=sys.stderr)
     return written
