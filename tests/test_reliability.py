@@ -137,3 +137,30 @@ def test_ctrl_c_while_the_trace_is_written_keeps_the_steps_and_the_metrics(tmp_p
     assert result["interrupted"] is True and 0 < result["steps_run"] < 600000
     assert len(read_trace_csv(trace)["t"]) == result["steps_run"]  # every step computed is in the trace
     assert not glob.glob(str(tmp_path / ".t.csv.*.part"))
+
+
+def _small_disk():
+    """A 64 KiB file-size limit, as a nearly full disk leaves (the write fails with EFBIG instead of a signal)."""
+    import resource
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))
+
+
+@pytest.mark.parametrize("command", ["run", "paper"])
+def test_a_recording_cut_short_is_an_error_and_leaves_no_file(tmp_path, command):
+    # Before: Rerun logged its write errors and the run exited 0 with a truncated .rrd ("Missing RRD footer").
+    if command == "run":
+        args, target = ["run", "--duration", "20", "--rerun", str(tmp_path / "r.rrd"), "--json"], tmp_path / "r.rrd"
+    else:
+        args, target = ["paper", "--duration", "2", "--rerun", str(tmp_path), "--markdown", ""], tmp_path
+    res = subprocess.run([sys.executable, "-m", "rcbf", *args], preexec_fn=_small_disk, capture_output=True,
+                         text=True, cwd=tmp_path, timeout=300)  # the timeout guards against a hang only
+    errors = [line for line in res.stderr.splitlines() if "error" in line.lower()]
+    assert res.returncode == 1 and len(errors) == 1 and "not written in full" in errors[0], res.stderr
+    assert "Traceback" not in res.stderr
+    if command == "run":
+        assert json.loads(res.stdout)["steps_run"] == 4000  # the metrics are out before the recording
+        assert os.listdir(tmp_path) == []
+    else:
+        assert not any(p.suffix in (".rrd", ".part") for p in target.iterdir())

@@ -1,4 +1,6 @@
-"""Report: markdown and plots from a constructed results table; first-violation sizes named correctly."""
+"""Report: markdown and plots from constructed results tables (never from a run): first-violation sizes named
+correctly, controllers named with their filters, both violations shown, diverged runs never safe, plots that
+draw only what was measured, swept parameters, older results layouts."""
 
 from __future__ import annotations
 
@@ -9,23 +11,53 @@ import pytest
 
 from rcbf.cli.main import main
 from rcbf.robustness.cases import effect_columns
-from rcbf.robustness.report import PRACTICAL_RAD, STRICT_RAD, first_violations, make_report
+from rcbf.robustness.report import (
+    CONTINUOUS,
+    PRACTICAL_RAD,
+    SAMPLED,
+    STRICT_RAD,
+    axis_figure,
+    combined_cases,
+    combined_figure,
+    controller_label,
+    effect_axis,
+    first_violations,
+    labels_of,
+    load_results,
+    make_report,
+    parameter_axes,
+    read_results,
+    split_rows,
+)
 from rcbf.robustness.sweep import result_columns
 
 CONTROLLERS = ("pd", "pd-cbf", "rc", "rc-cbf")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 # RC-CBF's worst violation at each size, constructed (not run): the expected first sizes follow by inspection.
-DELAY = {1: 0.0, 2: 5e-4, 3: 2e-3}  # > 0 from 2 steps, > 1e-3 rad from 3 steps
+# Every row's sampled violation is half its continuous one (see _row).
+DELAY = {1: 0.0, 2: 5e-4, 3: 2e-3}  # > 0 from 2 steps, > 1e-3 rad from 3 steps; sampled never > 1e-3
 STIFFNESS = {200.0: 0.0, 50.0: 3e-3, 5.0: 1e-2}  # smaller stiffness = larger effect: both from 50 N m/rad
 VELOCITY = {"diff": 0.0, "filtered": 0.0, "observer": 4e-3}  # only the observer violates
 K_SCALE = {0.8: 2e-3, 0.9: 0.0, 1.1: 0.0, 1.25: 5e-4}  # two-sided: below 1 from 0.8; above 1 only > 0 at 1.25
 
+# The results layout before the filter, sampled-violation, outcome and parameter columns (its max_violation_rad
+# was taken at the control instants).
+OLD_COLUMNS = ["case_id", "controller", "backend", "remedy", "seed", *effect_columns({}), "max_violation_rad",
+               "rms_ess_deg", "max_error_deg", "overshoot_pct", "qp_infeasible", "qp_fallback", "steps_outside",
+               "peak_u_V", "cbf_active_fraction", "t_ss_s", "rc_growth", "rc_diverged", "error"]
 
-def _row(i: int, controller: str, effects: dict, violation: float, remedy: str = "none") -> dict:
-    row = {"case_id": f"c{i:03d}", "controller": controller, "backend": "mujoco", "remedy": remedy, "seed": 0,
-           **effect_columns(effects), "max_violation_rad": violation, "rms_ess_deg": 0.1 + violation,
-           "max_error_deg": 1.0, "rc_growth": 1.0 if controller.startswith("rc") else math.nan,
-           "rc_diverged": controller.startswith("rc") and violation > 5e-3, "error": ""}
+
+def _row(i: int, controller: str, effects: dict, violation: float, remedy: str = "none", flt: str = "",
+         sampled: float | None = None, **extra) -> dict:
+    row = {"case_id": f"c{i:03d}", "controller": controller, "filter": flt, "backend": "mujoco", "remedy": remedy,
+           "seed": 0, **effect_columns(effects), "max_violation_rad": violation,
+           "max_violation_sampled_rad": violation / 2 if sampled is None else sampled,
+           "rms_ess_deg": 0.1 + violation, "rms_ess_window_s": 10.0, "max_error_deg": 1.0,
+           "rc_growth": 1.0 if controller.startswith("rc") else math.nan,
+           "rc_diverged": controller.startswith("rc") and violation > 5e-3, "diverged": False, "steps_run": 4000,
+           "stop_reason": "", "error": ""}
+    row.update(extra)
     return row
 
 
@@ -45,6 +77,25 @@ def _table() -> list[dict]:
     return rows
 
 
+def _write(path, rows: list[dict], columns: list[str] | None = None):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=columns or result_columns(), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def _cells(md: str, heading: str, first: str) -> dict[str, str]:
+    """The cells, by column header, of the line starting with ``| first |`` in the first table after ``heading``."""
+    lines = md.split(heading + "\n", 1)[1].splitlines()
+    start = next(i for i, x in enumerate(lines) if x.startswith("|"))
+    end = next((i for i, x in enumerate(lines[start:]) if not x.startswith("|")), len(lines) - start)
+    table = lines[start:start + end]
+    header = [c.strip() for c in table[0].strip("|").split(" | ")]
+    line = next(x for x in table[2:] if x.startswith(f"| {first} |"))
+    return dict(zip(header, (c.strip() for c in line.strip("|").split(" | ")), strict=True))
+
+
 @pytest.fixture(autouse=True)
 def no_prediction(monkeypatch):
     """The real predictor simulates stepped sines for every value (minutes); these tests check the table."""
@@ -53,18 +104,14 @@ def no_prediction(monkeypatch):
 
 @pytest.fixture
 def results_csv(tmp_path):
-    path = tmp_path / "results.csv"
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=result_columns(), extrasaction="ignore")
-        w.writeheader()
-        w.writerows(_table())
-    return path
+    return _write(tmp_path / "results.csv", _table())
 
 
-def _findings(path) -> dict:
-    from rcbf.robustness.report import read_results
+def _findings(path, metric: str = CONTINUOUS) -> dict:
+    return {(f.effect, f.side, f.threshold_rad): f for f in first_violations(read_results(path), "rc-cbf", metric)}
 
-    return {(f.effect, f.side, f.threshold_rad): f for f in first_violations(read_results(path), "rc-cbf")}
+
+# --------------------------------------------------------------------------------------------- findings
 
 
 def test_first_violating_sizes(results_csv):
@@ -78,6 +125,11 @@ def test_first_violating_sizes(results_csv):
     assert f[("K_scale", "above 1", STRICT_RAD)].value == 1.25
     assert f[("K_scale", "above 1", PRACTICAL_RAD)].value is None
     assert all(not x.nominal_violates for x in f.values())
+    # the same test at the samples: half the violation, so 3 steps (1e-3 rad) is not above 1e-3 rad
+    s = _findings(results_csv, SAMPLED)
+    assert s[("delay_samples", "", STRICT_RAD)].value == 2
+    assert s[("delay_samples", "", PRACTICAL_RAD)].value is None
+    assert s[("gear_stiffness_Nm_per_rad", "", PRACTICAL_RAD)].value == 50.0
 
 
 def test_report_files_and_text(results_csv, tmp_path):
@@ -87,9 +139,13 @@ def test_report_files_and_text(results_csv, tmp_path):
     for name in ("delay_samples", "gear_stiffness_Nm_per_rad", "velocity", "K_scale"):
         assert (out / f"{name}.png").stat().st_size > 0
         assert f"### {name}" in md
-    assert "| delay_samples | 2 control steps | 3 control steps | no |" in md
-    assert "| gear_stiffness_Nm_per_rad | 50 N m/rad and below | 50 N m/rad and below | no |" in md
-    assert "| velocity | observer | observer | no |" in md
+    # continuous > 0, continuous > 1e-3 rad, sampled > 1e-3 rad, nominal
+    assert ("| delay_samples | 2 control steps | 3 control steps | none up to 3 control steps (largest size tried) "
+            "| no |") in md
+    assert ("| gear_stiffness_Nm_per_rad | 50 N m/rad and below | 50 N m/rad and below | 50 N m/rad and below "
+            "| no |") in md
+    assert "| velocity | observer | observer | observer | no |" in md
+    assert "Judged on the continuous-time violation" in md
     assert "## Combined" in md and "noise_rad=" in md
     assert "constructed failure" in md
 
@@ -97,6 +153,7 @@ def test_report_files_and_text(results_csv, tmp_path):
 def test_prediction_column_when_a_predictor_exists(results_csv, tmp_path, monkeypatch):
     from rcbf.robustness.report import PREDICTED
 
+    assert "|" not in PREDICTED  # a pipe would split its markdown cell
     assert PREDICTED not in make_report(results_csv, tmp_path / "a").read_text()
     fake = {("delay_samples", 3): 1.5}
     monkeypatch.setattr("rcbf.robustness.report._predictor", lambda: lambda name, value: fake.get((name, value), 0.25))
@@ -125,11 +182,246 @@ def test_report_when_no_run_of_an_effect_settled(tmp_path):
         row = _row(len(rows), c, {"gear_stiffness_Nm_per_rad": 5.0}, 900.0)
         row["rms_ess_deg"] = math.nan
         rows.append(row)
-    path = tmp_path / "diverged.csv"
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=result_columns(), extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
+    path = _write(tmp_path / "diverged.csv", rows)
     out = tmp_path / "rep"
     make_report(path, out)
     assert (out / "gear_stiffness_Nm_per_rad.png").stat().st_size > 0
+
+
+# --------------------------------------------------------------------------------------------- labels
+
+
+def test_controller_labels_pair_controller_and_filter():
+    assert controller_label("rc-cbf") == "rc-cbf"
+    assert controller_label("rc", "cbf") == "rc-cbf"
+    assert controller_label("rc-cbf", "cbf") == "rc-cbf"
+    assert controller_label("rc") == "rc"
+    assert controller_label("rc", "none") == "rc"
+    assert controller_label("rc", "sampled-cbf") == "rc+sampled-cbf"
+    assert controller_label("pd", "sampled-cbf") == "pd+sampled-cbf"
+    assert controller_label("pd", "cbf") == "pd-cbf"
+    assert controller_label("ctl.py:Mine", "flt.py:Guard") == "ctl.py:Mine+flt.py:Guard"
+    assert controller_label("ctl.py:Mine", "cbf") == "ctl.py:Mine+cbf"
+
+
+def test_sampled_cbf_rows_are_not_the_unfiltered_rc(tmp_path):
+    # (rc, "") is unsafe everywhere; (rc, sampled-cbf) violates from 2 steps; (rc, cbf) and (rc-cbf, "") are one
+    # controller, violating from 1 step.
+    pairs = {("rc", ""): (0.9, {1: 1.0, 2: 1.0}), ("rc", "sampled-cbf"): (0.0, {1: 0.0, 2: 3e-3}),
+             ("rc", "cbf"): (0.0, {1: 2e-3, 2: 5e-3}), ("rc-cbf", ""): (None, {})}
+    rows = []
+    for (c, flt), (nominal, sizes) in pairs.items():
+        if nominal is not None:
+            rows.append(_row(len(rows), c, {}, nominal, flt=flt))
+        rows += [_row(len(rows), c, {"delay_samples": k}, v, flt=flt) for k, v in sizes.items()]
+    rows.append(_row(len(rows), "rc-cbf", {"delay_samples": 3}, 8e-3))
+    path = _write(tmp_path / "labels.csv", rows)
+    typed = read_results(path)
+    assert labels_of(typed) == ["rc", "rc-cbf", "rc+sampled-cbf"]
+    assert {r["label"] for r in typed if r["filter"] == "sampled-cbf"} == {"rc+sampled-cbf"}
+
+    def practical(label):
+        return next(f for f in first_violations(typed, label) if f.threshold_rad == PRACTICAL_RAD)
+
+    assert practical("rc+sampled-cbf").value == 2
+    assert practical("rc-cbf").value == 1  # (rc, cbf) rows at 1 and 2 steps, (rc-cbf, "") at 3
+    assert practical("rc-cbf").largest == 3
+    assert practical("rc").nominal_violates
+
+    md = make_report(path, tmp_path / "rep").read_text()
+    one = _cells(md, "### delay_samples", "1 control steps")
+    assert one["rc violation cont. / sampled, rad"] == "1.00e+00 / 5.00e-01"
+    assert one["rc+sampled-cbf violation cont. / sampled, rad"] == "0 / 0"
+    assert one["rc-cbf violation cont. / sampled, rad"] == "2.00e-03 / 1.00e-03"
+    assert "## Where rc+sampled-cbf first leaves the safe set" in md
+    assert "## Where rc-cbf first leaves the safe set" in md
+    assert "## Where rc first leaves" not in md  # the unfiltered RC has no safety claim to test
+    overview = _cells(md, "## Overview", "rc+sampled-cbf")
+    assert overview["cases run"] == "3" and overview["> 0.001 rad continuous"] == "1"
+
+
+def test_both_violations_with_the_csv_values(tmp_path):
+    rows = [_row(0, "rc-cbf", {}, 0.0, sampled=0.0),
+            _row(1, "rc-cbf", {"backlash_rad": 0.004}, 2.5e-3, sampled=4e-4),  # between samples only
+            _row(2, "rc-cbf", {"backlash_rad": 0.008}, 7.25e-3, sampled=3.5e-3)]
+    md = make_report(_write(tmp_path / "both.csv", rows), tmp_path / "rep").read_text()
+    small = _cells(md, "### backlash_rad", "0.004 rad (0.229 deg)")
+    assert small["rc-cbf violation cont. / sampled, rad"] == "2.50e-03 / 4.00e-04"
+    large = _cells(md, "### backlash_rad", "0.008 rad (0.458 deg)")
+    assert large["rc-cbf violation cont. / sampled, rad"] == "7.25e-03 / 3.50e-03"
+    finding = _cells(md, "## Where rc-cbf first leaves the safe set", "backlash_rad")
+    assert finding["smallest size with continuous violation > 0.001 rad"] == "0.004 rad (0.229 deg)"
+    assert finding["smallest size with sampled violation > 0.001 rad"] == "0.008 rad (0.458 deg)"
+    assert _cells(md, "## Overview", "rc-cbf")["worst violation cont. / sampled, rad"] == "7.25e-03 / 3.50e-03"
+
+
+# --------------------------------------------------------------------------------------------- outcomes
+
+
+def test_a_diverged_run_is_flagged_and_never_safe(tmp_path):
+    # 2 steps: the run diverged, and its (partial) numbers show no violation; 3 steps: interrupted, no violation.
+    rows = [_row(0, "rc-cbf", {}, 0.0), _row(1, "rc-cbf", {"delay_samples": 1}, 0.0),
+            _row(2, "rc-cbf", {"delay_samples": 2}, 0.0, sampled=0.0, diverged=True, steps_run=321,
+                 stop_reason="diverged", rc_growth=math.inf, rc_diverged=True),
+            _row(3, "rc-cbf", {"delay_samples": 3}, 0.0, sampled=0.0, steps_run=100, stop_reason="interrupted"),
+            _row(4, "rc-cbf", {"delay_samples": 1, "noise_rad": 1e-3}, 0.0, sampled=0.0, steps_run=50,
+                 stop_reason="unstable: physics", diverged=""),  # an older writer: diverged only in stop_reason
+            ]
+    path = _write(tmp_path / "div.csv", rows)
+    typed = {r["case_id"]: r for r in read_results(path)}
+    assert typed["c002"]["diverged"] and typed["c004"]["diverged"] and not typed["c003"]["diverged"]
+    assert typed["c003"]["early"]
+    f = {x.threshold_rad: x for x in first_violations(list(typed.values()), "rc-cbf")}
+    assert f[STRICT_RAD].value == 2 and f[PRACTICAL_RAD].value == 2  # counted as violating at both thresholds
+    assert f[STRICT_RAD].diverged == (2,) and f[STRICT_RAD].stopped_early == (3,)
+
+    md = make_report(path, tmp_path / "rep").read_text()
+    cells = _cells(md, "### delay_samples", "2 control steps")
+    assert cells["rc-cbf violation cont. / sampled, rad"] == "0 / 0 (diverged after 321 steps)"
+    cells = _cells(md, "### delay_samples", "3 control steps")
+    assert cells["rc-cbf violation cont. / sampled, rad"] == "0 / 0 (stopped early (interrupted) after 100 steps)"
+    overview = _cells(md, "## Overview", "rc-cbf")
+    assert overview["safe (continuous = 0, ran to the end)"] == "2"  # the nominal and 1 step only
+    assert overview["diverged (not safe)"] == "2" and overview["stopped early otherwise"] == "1"
+    assert "1 of 1 combined cases violate by more than 0.001 rad over continuous time (1 at the samples); 1 diverged" \
+        in md
+    finding = _cells(md, "## Where rc-cbf first leaves the safe set", "delay_samples")
+    assert finding["smallest size with continuous violation > 0"] == (
+        "2 control steps (not at every larger size) [diverged at 2 control steps; stopped early at 3 control steps: "
+        "numbers over the steps run]")
+    early = md.split("## Runs that stopped early", 1)[1]
+    assert all(case in early for case in ("c002", "c003", "c004")) and "cover only the steps" in early
+
+
+# --------------------------------------------------------------------------------------------- plots
+
+
+def _split(path):
+    rows = read_results(path)
+    single, nominal, combined, _ = split_rows(rows)
+    return rows, single, nominal, combined
+
+
+def test_symlog_panel_draws_markers_and_no_line_between_sizes(results_csv):
+    rows, single, nominal, _ = _split(results_csv)
+    fig = axis_figure(effect_axis("delay_samples"), single["delay_samples"], nominal, labels_of(rows), ["none"])
+    violation, rms = fig.axes[:2]
+    assert violation.get_yscale() == "symlog"
+    data = [line for line in violation.get_lines() if line.get_gid() != "threshold"]
+    assert len(data) == 2 * len(CONTROLLERS)  # continuous and sampled per controller, no diverged run here
+    assert all(line.get_linestyle() == "None" and line.get_marker() not in ("None", "", None) for line in data)
+    assert sum(len(line.get_xdata()) for line in data) == 2 * len(CONTROLLERS) * 4  # nominal + 3 sizes
+    rc_cbf = next(line for line in data if line.get_label() == "rc-cbf (continuous)")
+    assert list(rc_cbf.get_xdata()) == [0.0, 1.0, 2.0, 3.0] and list(rc_cbf.get_ydata()) == [0.0, 0.0, 5e-4, 2e-3]
+    sampled = next(line for line in data if line.get_label() == "rc-cbf (sampled)")
+    assert sampled.get_markerfacecolor() == "none" and list(sampled.get_ydata()) == [0.0, 0.0, 2.5e-4, 1e-3]
+
+
+def test_rms_panel_breaks_the_line_at_a_missing_size(tmp_path):
+    rows = [_row(0, "pd-cbf", {}, 0.0)] + [_row(k, "pd-cbf", {"delay_samples": k}, 0.0) for k in (1, 2, 3)]
+    rows[2]["rms_ess_deg"] = ""  # 2 steps: the window was shorter than a period
+    _, single, nominal, _ = _split(_write(tmp_path / "gap.csv", rows))
+    fig = axis_figure(effect_axis("delay_samples"), single["delay_samples"], nominal, ["pd-cbf"], ["none"])
+    (line,) = fig.axes[1].get_lines()
+    y = list(line.get_ydata())
+    assert math.isnan(y[2]) and all(math.isfinite(v) for v in y[:2] + y[3:])  # no segment from 1 to 3 steps
+
+
+def test_combined_plot_is_a_png_with_a_line_per_case(results_csv, tmp_path):
+    out = tmp_path / "rep"
+    md = make_report(results_csv, out).read_text()
+    png = out / "combined.png"
+    assert png.read_bytes()[:8] == PNG_SIGNATURE
+    import matplotlib.image
+
+    image = matplotlib.image.imread(png)
+    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    assert "![combined](combined.png)" in md
+
+    rows, _, _, combined = _split(results_csv)
+    cases = combined_cases(combined)
+    assert [text for text, _ in cases] == ["delay 1, noise 0.057deg"]
+    fig = combined_figure(cases, labels_of(rows))
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    assert isinstance(fig.canvas, FigureCanvasAgg)  # headless
+    (ax,) = fig.axes
+    assert ax.get_xscale() == "symlog"
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["#1 delay 1, noise 0.057deg"]
+    lines = [line for line in ax.get_lines() if line.get_gid() != "threshold"]
+    sampled = [line for line in lines if line.get_label().endswith("(sampled)")]
+    assert len(sampled) == len(CONTROLLERS) and all(line.get_markerfacecolor() == "none" for line in sampled)
+    assert all(list(line.get_xdata()) == [0.25] for line in sampled)  # half of 0.5 rad
+    assert all(line.get_linestyle() == "None" for line in lines)
+
+
+# --------------------------------------------------------------------------------------------- parameters
+
+
+def test_a_swept_parameter_gets_its_table_and_plot(tmp_path):
+    rows = [_row(0, "rc-cbf", {}, 0.0, kd=1.0), _row(1, "rc-cbf", {"delay_samples": 1}, 0.0, kd=1.0),
+            _row(2, "rc-cbf", {}, 0.0, **{"lambda": 30.0, "kd": 1.0}),
+            _row(3, "rc-cbf", {}, 4e-3, sampled=1e-3, **{"lambda": 130.0, "kd": 1.0}),
+            _row(4, "rc-cbf", {"delay_samples": 1}, 6e-3, **{"lambda": 130.0, "kd": 1.0})]
+    path = _write(tmp_path / "params.csv", rows)
+    typed = read_results(path)
+    (axis,) = parameter_axes(typed)  # kd is the same everywhere: fixed, not an axis
+    assert (axis.name, axis.baseline, axis.default) == ("lambda", None, 65.0)
+    single, nominal, combined, _ = split_rows(typed)
+    assert [r["case_id"] for r in nominal] == ["c000"]  # a lambda row is not a nominal one
+    assert [r["case_id"] for r in single["lambda"]] == ["c002", "c003"]
+    assert [r["case_id"] for r in combined] == ["c004"]
+
+    out = tmp_path / "rep"
+    md = make_report(path, out).read_text()
+    assert "## One parameter at a time" in md and "### lambda (parameter)" in md
+    assert _cells(md, "### lambda (parameter)", "130 1/s")["rc-cbf violation cont. / sampled, rad"] == \
+        "4.00e-03 / 1.00e-03"
+    assert _cells(md, "### lambda (parameter)", "nominal (default, 65 1/s)")[
+        "rc-cbf violation cont. / sampled, rad"] == "0 / 0"
+    assert _cells(md, "### delay_samples", "nominal")["rc-cbf violation cont. / sampled, rad"] == "0 / 0"
+    assert "lambda=130 1/s" in md.split("## Combined", 1)[1]
+    assert "Parameters set in every case: kd = 1 V s/rad." in md
+    assert (out / "param-lambda.png").read_bytes()[:8] == PNG_SIGNATURE
+
+
+def test_a_parameter_set_in_every_row_has_the_common_value_as_baseline(tmp_path):
+    # [sweep].params = {lambda = 65} with a grid over lambda = [30, 130]: no row leaves lambda empty.
+    rows = [_row(0, "rc-cbf", {}, 0.0, **{"lambda": 65.0}), _row(1, "rc-cbf", {"delay_samples": 1}, 0.0,
+                                                                  **{"lambda": 65.0}),
+            _row(2, "rc-cbf", {"delay_samples": 2}, 0.0, **{"lambda": 65.0}),
+            _row(3, "rc-cbf", {}, 0.0, **{"lambda": 30.0}), _row(4, "rc-cbf", {}, 0.0, **{"lambda": 130.0})]
+    typed = read_results(_write(tmp_path / "fixed.csv", rows))
+    (axis,) = parameter_axes(typed)
+    assert axis.baseline == 65.0
+    single, nominal, _, _ = split_rows(typed)
+    assert [r["case_id"] for r in nominal] == ["c000"] and len(single["lambda"]) == 2
+
+
+# --------------------------------------------------------------------------------------------- older files
+
+
+def test_an_older_results_layout_is_read_with_defaults(tmp_path, capsys):
+    rows = [_row(0, "rc-cbf", {}, 0.0), _row(1, "rc-cbf", {"delay_samples": 2}, 3e-3),
+            _row(2, "rc", {}, 0.9), _row(3, "rc", {"delay_samples": 2}, 1.0)]
+    path = _write(tmp_path / "old.csv", rows, OLD_COLUMNS)
+    typed, missing = load_results(path)
+    assert {"filter", SAMPLED, "diverged", "stop_reason", "lambda"} <= set(missing)
+    assert [r["label"] for r in typed] == ["rc-cbf", "rc-cbf", "rc", "rc"]
+    # its max_violation_rad was taken at the samples: the continuous-time figure is unknown
+    assert typed[1][SAMPLED] == 3e-3 and math.isnan(typed[1][CONTINUOUS])
+    f = {x.threshold_rad: x for x in first_violations(typed, "rc-cbf", SAMPLED)}
+    assert f[PRACTICAL_RAD].value == 2
+    assert not first_violations(typed, "rc-cbf")  # nothing to judge over continuous time
+
+    assert main(["report", str(path), "--out", str(tmp_path / "rep")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "older results layout" in err[0] and "max_violation_sampled_rad" in err[0]
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "This file has an older layout" in md and "`max_violation_sampled_rad`" in md
+    assert _cells(md, "### delay_samples", "2 control steps")["rc-cbf violation cont. / sampled, rad"] == \
+        "- / 3.00e-03"
+    finding = _cells(md, "## Where rc-cbf first leaves the safe set", "delay_samples")
+    assert finding["smallest size with sampled violation > 0.001 rad"] == "2 control steps"
+    assert "Judged on the violation at the control instants" in md
+    assert _cells(md, "## Overview", "rc-cbf")["> 0.001 rad continuous"] == "n/a"

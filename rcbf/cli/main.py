@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -65,6 +66,9 @@ def _dispatch(args) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rcbf`` console script; returns the exit status."""
+    # Rerun's own log lines (its write errors, for one) would interleave with rcbf's one-line reports; rcbf
+    # checks every recording it writes and says what failed. RUST_LOG set by the user is kept.
+    os.environ.setdefault("RUST_LOG", "off")
     try:
         args = build_parser().parse_args(argv)
         return _dispatch(args)

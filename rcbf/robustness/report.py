@@ -907,7 +907,8 @@ def _overview(rows: list[dict], labels: list[str], judge: str) -> list[str]:
                       str(sum(r["diverged"] for r in sel)), str(sum(r["early"] and not r["diverged"] for r in sel))])
     name = {CONTINUOUS: "continuous", SAMPLED: "sampled"}
     headers = ["controller", "cases run", "worst violation cont. / sampled, rad",
-               f"safe ({name[judge]} = 0, ran to the end)", f"> {PRACTICAL_RAD:g} rad {name[judge]}", f"> {PRACTICAL_RAD:g} rad {name[other]}",
+               f"safe ({name[judge]} = 0, ran to the end)", f"> {PRACTICAL_RAD:g} rad {name[judge]}",
+               f"> {PRACTICAL_RAD:g} rad {name[other]}",
                "diverged (not safe)", "stopped early otherwise"]
     return ["## Overview", "", *_table(headers, lines), ""]
 

@@ -44,6 +44,7 @@ Two ways, both shown in the viewer beside the built-in ones:
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 import os
 import re
@@ -869,6 +870,24 @@ def open_recording(
                 rec.disconnect()
             raise
         rec.disconnect()  # flushes: the file is complete when this returns
+        check_complete(tmp)
+
+
+# Every .rrd that Rerun 0.41 finished writing ends with this footer; a file cut short (a full disk, a write limit)
+# does not, and the viewer refuses it ("Missing RRD footer"). Rerun only logs its write errors.
+RRD_FOOTER = b"RRF2FOOT"
+
+
+def check_complete(path: str | os.PathLike) -> None:
+    """Raise OSError when the .rrd at ``path`` does not end with Rerun's footer (it was not written in full)."""
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 12))
+        tail = f.read()
+    if tail[:8] != RRD_FOOTER:
+        raise OSError(errno.EIO, f"the recording was not written in full ({size} bytes, no Rerun footer; is the "
+                      "disk full?)")
 
 
 def viewer_executable() -> str:
