@@ -110,10 +110,12 @@ def run_case(case: Mapping) -> dict:
     row = case_row_head(case)
     row.update({k: m.get(k) for k in ROW_METRICS})
     row["rc_growth"] = growth
-    # NaN growth (a run shorter than three periods) is "not measured", not divergence.
-    row["rc_diverged"] = bool(uses_rc and (growth == math.inf or growth > RC_GROWTH_LIMIT))
+    # NaN growth (a run shorter than three periods) is "not measured": left empty, neither True nor False.
+    measured = uses_rc and not math.isnan(growth)
+    row["rc_diverged"] = bool(growth == math.inf or growth > RC_GROWTH_LIMIT) if measured else None
     row["diverged"] = traj.diverged
     row["steps_run"] = traj.n_steps
+    row["n_planned"] = traj.n_planned
     row["stop_reason"] = traj.stop_reason
     return row
 

@@ -403,10 +403,33 @@ def _values_of(name: str, rows: list[dict], flag: str) -> tuple:
     return tuple(dict.fromkeys(r[name] for r in rows if r[flag]))
 
 
-def _categorical_finding(name, label, remedy, side, thr, pts, nominal_violates, metric, flags) -> Finding:
-    bad = [str(v) for v, w in pts if w > thr]
-    return Finding(name, label, remedy, side, thr, ", ".join(bad) or None, len(bad) == len(pts), None,
-                   nominal_violates, metric, *flags)
+def _finding(name: str, label: str, remedy: str, side: str, thr: float, pts: list[tuple[object, float]],
+             nominal_violates: bool | None, metric: str, flags: tuple[tuple, tuple]) -> Finding:
+    """The finding of one effect, side and threshold from its (value, worst violation) points."""
+    if EFFECTS[name].kind is str:
+        bad = [str(v) for v, w in pts if w > thr]
+        return Finding(name, label, remedy, side, thr, ", ".join(bad) or None, len(bad) == len(pts), None,
+                       nominal_violates, metric, *flags)
+    pts = sorted(pts, key=lambda p: effect_size(name, p[0]))
+    first = next((i for i, (_, w) in enumerate(pts) if w > thr), None)
+    return Finding(name, label, remedy, side, thr, None if first is None else pts[first][0],
+                   first is not None and all(w > thr for _, w in pts[first:]), pts[-1][0], nominal_violates,
+                   metric, *flags)
+
+
+def _effect_findings(name: str, group: list[dict], nominal: list[dict], label: str, remedy: str,
+                     metric: str) -> list[Finding]:
+    values = list(dict.fromkeys(r[name] for r in group))
+    nom = _worst(_select(nominal, label, remedy), metric)
+    out = []
+    for side in dict.fromkeys(_side(name, v) for v in values):
+        sel = {v: _select([r for r in group if r[name] == v], label, remedy) for v in values if _side(name, v) == side}
+        pts = [(v, w) for v, w in ((v, _worst(s, metric)) for v, s in sel.items()) if not math.isnan(w)]
+        used = [r for v, _ in pts for r in sel[v]]
+        flags = (_values_of(name, used, "diverged"), _values_of(name, [r for r in used if not r["diverged"]], "early"))
+        out += [_finding(name, label, remedy, side, thr, pts, None if math.isnan(nom) else nom > thr, metric, flags)
+                for thr in THRESHOLDS if pts]
+    return out
 
 
 def first_violations(rows: list[dict], controller: str = "rc-cbf", metric: str = CONTINUOUS) -> list[Finding]:
@@ -421,39 +444,17 @@ def first_violations(rows: list[dict], controller: str = "rc-cbf", metric: str =
     metric : str
         ``max_violation_rad`` (continuous time, the default) or ``max_violation_sampled_rad``.
 
-    The worst violation over the rows of one value (several seeds) counts; a diverged run counts as violating
-    at every threshold. The nominal rows are the size-0 point of every effect. Sizes whose violation is
-    unknown (an empty column) are left out.
+    Returns
+    -------
+    list of Finding
+        In effect order, then remedy, side and threshold. The worst violation over the rows of one value
+        (several seeds) counts; a diverged run counts as violating at every threshold. The nominal rows are
+        the size-0 point of every effect. Sizes whose violation is unknown (an empty column) are left out.
     """
     single, nominal, _, _ = split_rows(rows)
     remedies = list(dict.fromkeys(r["remedy"] for r in rows if r["label"] == controller))
-    findings = []
-    for name, group in ((n, single[n]) for n in EFFECTS if n in single):
-        values = list(dict.fromkeys(r[name] for r in group))
-        for remedy, side, thr in ((m, s, t) for m in remedies
-                                  for s in dict.fromkeys(_side(name, v) for v in values) for t in THRESHOLDS):
-            nom = _worst(_select(nominal, controller, remedy), metric)
-            nominal_violates = None if math.isnan(nom) else nom > thr
-            sel = {v: _select([r for r in group if r[name] == v], controller, remedy) for v in values
-                   if _side(name, v) == side}
-            pts = [(v, _worst(s, metric)) for v, s in sel.items()]
-            pts = [(v, w) for v, w in pts if not math.isnan(w)]
-            if not pts:
-                continue
-            used = [r for v, _ in pts for r in sel[v]]
-            flags = (_values_of(name, used, "diverged"), _values_of(name, [r for r in used if not r["diverged"]],
-                                                                     "early"))
-            if EFFECTS[name].kind is str:
-                findings.append(_categorical_finding(name, controller, remedy, side, thr, pts, nominal_violates,
-                                                     metric, flags))
-                continue
-            pts.sort(key=lambda p: effect_size(name, p[0]))
-            first = next((i for i, (_, w) in enumerate(pts) if w > thr), None)
-            findings.append(Finding(
-                name, controller, remedy, side, thr, None if first is None else pts[first][0],
-                first is not None and all(w > thr for _, w in pts[first:]), pts[-1][0], nominal_violates,
-                metric, *flags))
-    return findings
+    return [f for name in EFFECTS if name in single for remedy in remedies
+            for f in _effect_findings(name, single[name], nominal, controller, remedy, metric)]
 
 
 # --------------------------------------------------------------------------------------------- formatting
@@ -524,7 +525,7 @@ def rms_cell(rows: list[dict]) -> str:
     return f"- (window {max(windows):.3g} s)" if windows else "-"
 
 
-def _diverged(rows: list[dict]) -> str:
+def _rc_diverged_cell(rows: list[dict]) -> str:
     flags = [r["rc_diverged"] for r in rows if r["rc_diverged"] is not None]
     if not flags:
         return "-"
@@ -588,7 +589,7 @@ def _label_cells(rows: list[dict], labels: list[str], bases: dict[str, str], rem
         sel = _select(rows, c, remedy)
         line += [violation_cell(sel), rms_cell(sel)]
         if bases.get(c) == "rc":
-            line.append(_diverged(sel))
+            line.append(_rc_diverged_cell(sel))
     return line
 
 
@@ -890,7 +891,7 @@ def _intro(path: Path, rows: list[dict], parts: tuple, ctx: dict, missing: list[
 
 def _count_above(rows: list[dict], metric: str) -> str:
     """How many rows violate by more than PRACTICAL_RAD on ``metric`` (n/a when no row has the metric)."""
-    if not any(math.isfinite(judged_violation(r, metric)) for r in rows):
+    if all(math.isnan(judged_violation(r, metric)) for r in rows):
         return "n/a"
     return str(sum(judged_violation(r, metric) > PRACTICAL_RAD for r in rows))
 
@@ -958,7 +959,7 @@ def _axis_section(axis: Axis, group: list[dict], ctx: dict, out: Path) -> list[s
                  f"({spec.source}).")
         title = f"### {axis.name}"
     else:
-        about = f"Unit: {axis.unit}; nominal {_parameter_nominal(axis)}; the other rows change only this parameter."
+        about = f"Unit: {axis.unit}; nominal {_parameter_nominal(axis)}; each other line changes only this parameter."
         title = f"### {axis.name} (parameter)"
     md = [title, "", about, ""]
     md += axis_table(axis, group, nominal, labels, remedies, ctx["bases"],
@@ -994,7 +995,7 @@ def _early_section(rows: list[dict], params: list[Axis]) -> list[str]:
     if not early:
         return []
     lines = [[r["case_id"], r["label"], _long_effects(r, params), r["stop_reason"] or "diverged",
-              _fmt(r["steps_run"]), violation_pair([r])] for r in early]
+              str(int(r["steps_run"])) if math.isfinite(r["steps_run"]) else "?", violation_pair([r])] for r in early]
     return ["## Runs that stopped early", "",
             "Their safety numbers cover only the steps they ran; a diverged one counts as violating everywhere.", "",
             *_table(["case_id", "controller", "effects", "stop_reason", "steps_run", "violation cont. / sampled, rad"],

@@ -40,7 +40,8 @@ DASK_RESUBMITS = 2  # times a case is submitted again after the cluster gave up 
 def result_columns() -> list[str]:
     """The CSV header of a results file: identification, every effect and parameter, the metrics, outcome."""
     return ["case_id", "controller", "filter", "backend", "remedy", "seed", *EFFECTS, *PARAMETERS, *ROW_METRICS,
-            "rc_growth", "rc_diverged", "diverged", "steps_run", "stop_reason", "error", "fingerprint"]
+            "rc_growth", "rc_diverged", "diverged", "steps_run", "n_planned", "stop_reason", "error",
+            "fingerprint"]
 
 
 # --------------------------------------------------------------------------------------------- results file
