@@ -119,8 +119,8 @@ def _resolve_ref(path: Path, ref: str) -> str:
     return ref
 
 
-def _controller_list(path: Path, where: str, value: object) -> list[str]:
-    allowed = (*CONTROLLERS, *CONTROLLER_ALIASES)
+def _names_or_code(path: Path, where: str, value: object, allowed: tuple[str, ...]) -> list[str]:
+    """A non-empty list of registered names or user code ("file.py:Name", resolved against the scenario file)."""
     if not isinstance(value, list) or not value:
         raise _fail(path, where, f"must be a non-empty list of {', '.join(allowed)} or \"file.py:Name\"")
     out = []
@@ -134,18 +134,12 @@ def _controller_list(path: Path, where: str, value: object) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def _controller_list(path: Path, where: str, value: object) -> list[str]:
+    return _names_or_code(path, where, value, (*CONTROLLERS, *CONTROLLER_ALIASES))
+
+
 def _filter_list(path: Path, where: str, value: object) -> list[str | None]:
-    if not isinstance(value, list) or not value:
-        raise _fail(path, where, f"must be a non-empty list of {', '.join(FILTERS)} or \"file.py:Name\"")
-    out: list[str | None] = []
-    for item in value:
-        if isinstance(item, str) and is_reference(item):
-            out.append(_resolve_ref(path, item))
-        elif isinstance(item, str) and item in FILTERS:
-            out.append(item)
-        else:
-            raise _fail(path, where, f"{item!r} is not one of {', '.join(FILTERS)} or \"file.py:Name\"")
-    return list(dict.fromkeys(out))
+    return list(_names_or_code(path, where, value, tuple(FILTERS)))
 
 
 def _remedy_list(path: Path, where: str, value: object) -> list[str]:
