@@ -12,7 +12,7 @@ import sys
 from rcbf.robustness.effects import EFFECTS, parse_effect
 
 COLUMNS = ("none", "predictive", "rc-freeze", "margin", "predictive+margin", "predictive+delay-rc+margin",
-           "sampled-cbf", "sampled-cbf+predictive+delay-rc", "sampled-cbf+margin")
+           "sampled-cbf", "sampled-cbf D", "sampled-cbf D+predictive+delay-rc", "sampled-cbf D+margin")
 
 
 def label_and_column(row: dict) -> tuple[str, str]:
@@ -20,7 +20,9 @@ def label_and_column(row: dict) -> tuple[str, str]:
     controller, flt, remedy = row["controller"], row.get("filter", ""), row["remedy"]
     if flt in ("", "cbf"):
         return (controller if controller.endswith("cbf") else f"{controller}-cbf"), remedy
-    column = flt if remedy == "none" else f"{flt}+{remedy}"
+    told = row.get("disturbance_bound", "") not in ("", "0", "0.0")
+    name = f"{flt} D" if told else flt
+    column = name if remedy == "none" else f"{name}+{remedy}"
     return f"{controller}-cbf", column
 
 
@@ -62,7 +64,7 @@ def main(path: str) -> None:
                 # Without a delay, delay-rc (and predictive) change nothing: the run is the one without them.
                 row = rows.get(c.replace("+delay-rc", "").replace("delay-rc+", ""))
                 if row is None and c.startswith("sampled-cbf"):
-                    row = rows.get("sampled-cbf")
+                    row = rows.get(c.split("+")[0])
             cells.append(cell(row))
         print(f"| {controller} | {fx} | " + " | ".join(cells) + " |")
 
