@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rcbf.build import RunSpec, simulate
 from rcbf.core.config import Scenario
-from rcbf.runner import simulate
 from rcbf.views.recording import save_recording
 
 TARGET_OVERHEAD = 0.20  # recording may add at most 20 % to the run
@@ -35,13 +35,13 @@ CASES = (("linear", 20.0), ("linear", 100.0), ("linear", 400.0), ("mujoco", 20.0
 
 
 def _time_case(backend: str, duration: float, repeats: int, max_frames: int, tmp: Path) -> dict:
-    scenario = Scenario(controller="rc-cbf", disturbance="paper", duration_s=duration)
+    spec = RunSpec(controller="rc-cbf", backend=backend, scenario=Scenario(disturbance="paper", duration_s=duration))
     sim_s, rec_s, steps, size = [], [], 0, 0
     for i in range(repeats):
         t0 = time.perf_counter()
-        simulate(scenario, backend=backend)
+        simulate(spec)
         sim_s.append(time.perf_counter() - t0)
-        traj = simulate(scenario, backend=backend)
+        traj = simulate(spec)
         path = tmp / f"{backend}-{duration:g}-{i}.rrd"
         t1 = time.perf_counter()
         save_recording(path, [("/rc-cbf", traj)], max_3d_frames=max_frames)
@@ -85,12 +85,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1 (got {args.repeats})")
 
-    warm = Scenario(controller="rc-cbf", disturbance="paper", duration_s=1.0)
+    warm = RunSpec(controller="rc-cbf", scenario=Scenario(disturbance="paper", duration_s=1.0))
     results = []
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         for backend in ("linear", "mujoco"):  # imports, first QP set-up, first recording
-            save_recording(tmp / "warm.rrd", [("/w", simulate(warm, backend=backend))])
+            save_recording(tmp / "warm.rrd", [("/w", simulate(warm.replace(backend=backend)))])
         for backend, duration in CASES:
             print(f"timing {backend} {duration:g} s ...", file=sys.stderr, flush=True)
             results.append(_time_case(backend, duration, args.repeats, args.max_3d_frames, tmp))

@@ -66,15 +66,15 @@ from pathlib import Path
 import numpy as np
 
 from rcbf.backends.linear import LinearBackend
-from rcbf.core.cbf import SafetyFilter
-from rcbf.core.config import CBFParams, ControllerParams, PlantParams, Scenario
-from rcbf.core.controllers import Nominal
+from rcbf.build import simulate
+from rcbf.core.cbf import CBFFilter
+from rcbf.core.config import CBFParams, ControllerParams, PlantParams
+from rcbf.core.controllers import PDController, RCController
 from rcbf.core.design import design_rc
 from rcbf.core.loop import run
 from rcbf.core.metrics import compute_metrics, overshoot_pct, rms_ess, settling_index
 from rcbf.core.plant import continuous_model
 from rcbf.core.references import paper_disturbance, smooth_square, trapezoid, triangle
-from rcbf.runner import simulate
 
 HERE = Path(__file__).resolve().parent
 TABLES = Path(__file__).resolve().parents[1] / "rcbf" / "paper" / "paper_tables.json"
@@ -136,7 +136,7 @@ METRIC_VARIANTS = ("samples",) + tuple(f"from{t0:g}" for t0 in WINDOWS) + ("cont
 
 # ----------------------------------------------------------------------------------------------- simulation
 def simulate_run(ref_fn, controller: str, disturbance: str, duration: float, sim_variant: str):
-    """One run with the same components rcbf.runner.simulate uses, but any reference array and PD/L variant."""
+    """One run with the same components rcbf.simulate uses, but any reference array and PD/L variant."""
     plant, cbf = PlantParams(), CBFParams()
     tf_c, tf_l = SIM_VARIANTS[sim_variant]
     design = design_rc(plant, ControllerParams(pd_filter_s=tf_l))
@@ -146,10 +146,10 @@ def simulate_run(ref_fn, controller: str, disturbance: str, duration: float, sim
     t = np.arange(n) * TS
     r = ref_fn(t)
     d = paper_disturbance(t) if disturbance == "paper" else np.zeros(n)
-    safety = SafetyFilter(continuous_model(plant), cbf) if controller.endswith("cbf") else None
-    nominal = Nominal(design, use_rc=controller.startswith("rc"))
-    meta = {"amplitude_rad": A, "theta_max_rad": cbf.theta_max_rad}
-    return run(LinearBackend(plant, TS), nominal, safety, r, d, cbf.theta_max_rad, meta=meta)
+    safety = CBFFilter(continuous_model(plant), cbf) if controller.endswith("cbf") else None
+    nominal = RCController(design) if controller.startswith("rc") else PDController(design)
+    return run(LinearBackend(plant, TS), nominal, safety, r, d, theta_max_rad=cbf.theta_max_rad, amplitude_rad=A,
+               period_s=2.0)
 
 
 def _metrics(e: np.ndarray, y: np.ndarray, r: np.ndarray) -> dict[str, float]:
@@ -218,24 +218,24 @@ def score(rows: dict, paper: dict) -> tuple[float, list[float]]:
 
 
 def self_check() -> list[str]:
-    """The custom runner equals rcbf.runner.simulate + compute_metrics, and truncation equals a shorter run."""
+    """The custom runner equals rcbf.simulate + compute_metrics, and truncation equals a shorter run."""
     notes = []
     sh = shapes()
     for kind, name in (("sine", "sin@0"), ("cosine", "sin@270")):
         for ctrl in ("pd", "rc-cbf"):
-            ref = simulate(Scenario(controller=ctrl, reference=kind, amplitude_rad=A, disturbance="paper",
-                                    duration_s=8.0))
+            ref = simulate(controller=ctrl, reference=kind, amplitude_rad=A, disturbance="paper", duration_s=8.0)
             mine = simulate_run(sh[name], ctrl, "paper", 8.0, "spec")
             assert np.allclose(ref.y, mine.y, atol=1e-9, rtol=0), (kind, ctrl)
             m_ref = compute_metrics(ref)
             m_mine = _metrics(mine.e, mine.y, mine.r)
             for c in COLS:
                 a, b = m_ref[c], m_mine[c]
+                a = math.nan if a is None else a  # rcbf reports an unsettled RMS-ESS as None
                 assert (math.isnan(a) and math.isnan(b)) or abs(a - b) < 1e-9, (kind, ctrl, c, a, b)
     long = simulate_run(sh["sin@270"], "rc-cbf", "paper", 12.0, "spec")
     short = simulate_run(sh["sin@270"], "rc-cbf", "paper", 6.0, "spec")
     assert np.allclose(long.y[: short.n_steps], short.y, atol=1e-12, rtol=0)
-    notes.append("self-check: custom runner == rcbf.runner.simulate (sine, cosine; pd, rc-cbf; y within 1e-9 rad, "
+    notes.append("self-check: custom runner == rcbf.simulate (sine, cosine; pd, rc-cbf; y within 1e-9 rad, "
                  "metrics within 1e-9); a 6 s run == first 6 s of a 12 s run.")
     return notes
 
