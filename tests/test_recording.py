@@ -16,6 +16,7 @@ from rcbf.cli.common import UsageError
 from rcbf.cli.common import check_output_path as _check_output_path
 from rcbf.core.trajectory import Trajectory
 from rcbf.views import recording, servo3d
+from rcbf.views.blueprint import _zoom
 from rcbf.views.recording import (
     SERIES,
     open_recording,
@@ -24,6 +25,7 @@ from rcbf.views.recording import (
     record_trajectory,
     save_recording,
 )
+from rcbf.views.series import _RUN_COLORED
 
 # A servo-like MJCF of our own, so these tests do not depend on models/srv02.xml: a base box, a motor
 # cylinder, and a load (bar box, disc cylinder, sphere, capsule, ellipsoid) on the hinge "load_shaft" (z).
@@ -412,7 +414,7 @@ def test_series_legends_as_rerun_logs_them(tmp_path: Path, model_path: str) -> N
     rec.save(str(tmp_path / "reference.rrd"))
     for sub, name, legend, unit in SERIES:
         step = name in {"active_upper", "active_lower", "qp_status", "qp_infeasible"}
-        rgb = recording.RUN_COLORS[0] if name in recording._RUN_COLORED else recording.COLORS.get(name)
+        rgb = recording.RUN_COLORS[0] if name in _RUN_COLORED else recording.COLORS.get(name)
         style = rr.SeriesLines(names=f"rc: {legend}" + (f" [{unit}]" if unit else ""),
                                colors=None if rgb is None else [rgb], widths=recording.WIDTHS.get(name),
                                interpolation_mode="StepAfter" if step else None)
@@ -738,7 +740,7 @@ def test_several_runs_get_a_tab_each_and_all_runs(tmp_path: Path, model_path: st
 def test_blueprint_without_runs_builds() -> None:
     bp = recording.default_blueprint(["/pd", "/rc-cbf"])
     assert bp is not None
-    assert recording._zoom(0.0) == (-0.02, 0.02)  # no run known: +-20 mrad
+    assert _zoom(0.0) == (-0.02, 0.02)  # no run known: +-20 mrad
 
 
 def test_max_samples_decimates_keeping_the_extremes(tmp_path: Path, model_path: str) -> None:

@@ -1,0 +1,176 @@
+"""The report's markdown tables: values with units, cells of violations, RMS-ESS and findings, a table per axis."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+from rcbf.robustness.axes import SMALLER_IS_LARGER, Axis, _axis_values, axis_value, off_baseline
+from rcbf.robustness.cases import PARAMETERS
+from rcbf.robustness.effects import EFFECTS
+from rcbf.robustness.findings import Finding, _max
+from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
+
+PREDICTED = "predicted ‖(1 - L Ps~) Q‖inf"  # not "||": a pipe splits a markdown table cell
+
+
+def format_value(name: str, value: object) -> str:
+    """An effect or parameter value for a table, with its unit (rad also in degrees; None: the default)."""
+    if value is None:
+        return "default"
+    if isinstance(value, str):
+        return value
+    unit = EFFECTS[name].unit if name in EFFECTS else PARAMETERS[name][1]
+    text = str(value) if isinstance(value, int) else f"{value:.4g}"
+    if unit == "rad" and math.isfinite(value):
+        return f"{text} rad ({math.degrees(value):.3g} deg)"
+    return text if unit == "-" else f"{text} {unit}"
+
+
+def _fmt(x: float | None, kind: str = "g") -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a" if kind == "sampled" else "-"
+    if kind in ("viol", "sampled"):
+        return "0" if x == 0 else f"{x:.2e}"
+    return f"{x:.3g}"
+
+
+def _steps(rows: list[dict]) -> str:
+    steps = [int(r["steps_run"]) for r in rows if math.isfinite(r["steps_run"])]
+    return f" after {min(steps)} steps" if steps else ""
+
+
+def run_flags(rows: list[dict]) -> str:
+    """What a cell's numbers cover: "" for complete runs, else which runs diverged or stopped early."""
+    div = [r for r in rows if r["diverged"]]
+    early = [r for r in rows if r["early"] and not r["diverged"]]
+    parts = []
+    if div:
+        count = "diverged" if len(rows) == 1 else f"{len(div)}/{len(rows)} diverged"
+        parts.append(count + _steps(div))
+    if early:
+        count = "stopped early" if len(rows) == 1 else f"{len(early)}/{len(rows)} stopped early"
+        reasons = ", ".join(dict.fromkeys(r["stop_reason"] for r in early))
+        parts.append(f"{count} ({reasons}){_steps(early)}")
+    return "; ".join(parts)
+
+
+def violation_pair(rows: list[dict]) -> str:
+    """The worst continuous / sampled violation of ``rows`` (rad): ``2.10e-03 / 8.00e-04``; ``-`` for no row."""
+    if not rows:
+        return "-"
+    return f"{_fmt(_max(r[CONTINUOUS] for r in rows), 'viol')} / {_fmt(_max(r[SAMPLED] for r in rows), 'sampled')}"
+
+
+def violation_cell(rows: list[dict]) -> str:
+    """:func:`violation_pair`, with how the runs ended when not all complete (``diverged after 300 steps``)."""
+    text = violation_pair(rows)
+    flags = run_flags(rows)
+    return f"{text} ({flags})" if flags else text
+
+
+def rms_cell(rows: list[dict]) -> str:
+    """The mean RMS-ESS (deg) of the rows that have one; ``-`` with the window when it was too short."""
+    values = [r["rms_ess_deg"] for r in rows if math.isfinite(r["rms_ess_deg"])]
+    if values:
+        text = _fmt(sum(values) / len(values))
+        return text if len(values) == len(rows) else f"{text} ({len(values)}/{len(rows)} settled)"
+    windows = [r["rms_ess_window_s"] for r in rows if math.isfinite(r["rms_ess_window_s"])]
+    return f"- (window {max(windows):.3g} s)" if windows else "-"
+
+
+def _rc_diverged_cell(rows: list[dict]) -> str:
+    flags = [r["rc_diverged"] for r in rows if r["rc_diverged"] is not None]
+    if not flags:
+        return "-"
+    if len(flags) == 1:
+        return "yes" if flags[0] else "no"
+    return f"{sum(flags)}/{len(flags)}"
+
+
+def _predict(fn, name: str, value: object) -> str:
+    try:
+        return _fmt(float(fn(name, value)))
+    except Exception:  # a prediction that does not cover this effect leaves a gap, not a broken report
+        return "n/a"
+
+
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _table(headers: list[str], lines: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(map(_cell, headers)) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(map(_cell, line)) + " |" for line in lines]
+    return out
+
+
+def _label_headers(labels: list[str], bases: dict[str, str]) -> list[str]:
+    headers = []
+    for c in labels:
+        headers += [f"{c} violation cont. / sampled, rad", f"{c} rms_ess_deg"]
+        if bases.get(c) == "rc":
+            headers.append(f"{c} rc_diverged")
+    return headers
+
+
+def _label_cells(rows: list[dict], labels: list[str], bases: dict[str, str], remedy: str) -> list[str]:
+    line = []
+    for c in labels:
+        sel = _select(rows, c, remedy)
+        line += [violation_cell(sel), rms_cell(sel)]
+        if bases.get(c) == "rc":
+            line.append(_rc_diverged_cell(sel))
+    return line
+
+
+def _parameter_nominal(axis: Axis) -> str:
+    if axis.baseline is None and axis.default is not None:
+        return f"default, {format_value(axis.name, axis.default)}"
+    return format_value(axis.name, axis.baseline)
+
+
+def axis_table(axis: Axis, group: list[dict], nominal: list[dict], labels: list[str], remedies: list[str],
+               bases: dict[str, str], predict=None) -> list[str]:
+    """The markdown table of one axis: a line per value (the nominal rows first) and remedy, cells per label."""
+    headers = ["value"] + (["remedy"] if len(remedies) > 1 else []) + _label_headers(labels, bases)
+    use_predict = axis.kind == "effect" and predict is not None and "rc" in bases.values()
+    if use_predict:
+        headers.append(PREDICTED)
+    lines = []
+    nominal_label = "nominal" if axis.kind == "effect" else f"nominal ({_parameter_nominal(axis)})"
+    for value, rows in [(axis.baseline, nominal)] + [(v, [r for r in group if axis_value(axis, r) == v])
+                                                     for v in _axis_values(axis, group)]:
+        label = nominal_label if rows is nominal else format_value(axis.name, value)
+        for remedy in remedies:
+            line = [label] + ([remedy] if len(remedies) > 1 else []) + _label_cells(rows, labels, bases, remedy)
+            if use_predict:
+                line.append(_predict(predict, axis.name, value))
+            lines.append(line)
+    return _table(headers, lines)
+
+
+def _finding_text(f: Finding) -> str:
+    if f.value is None and EFFECTS[f.effect].kind is str:
+        text = "none of the choices tried"
+    elif EFFECTS[f.effect].kind is str:
+        text = f.value
+    elif f.value is None:
+        bound = "down to" if f.effect in SMALLER_IS_LARGER else "up to"
+        text = f"none {bound} {format_value(f.effect, f.largest)} (largest size tried)"
+    else:
+        text = format_value(f.effect, f.value)
+        if f.effect in SMALLER_IS_LARGER:
+            text = f"{text} and below"
+        text = text if f.monotone else f"{text} (not at every larger size)"
+    notes = []
+    if f.diverged:
+        notes.append("diverged at " + ", ".join(format_value(f.effect, v) for v in f.diverged))
+    if f.stopped_early:
+        notes.append("stopped early at " + ", ".join(format_value(f.effect, v) for v in f.stopped_early)
+                     + ": numbers over the steps run")
+    return text + (f" [{'; '.join(notes)}]" if notes else "")
+
+
+def _long_effects(row: dict, params: Iterable[Axis] = ()) -> str:
+    return "; ".join(f"{n}={format_value(n, row[n])}" for n in off_baseline(row, params)) or "nominal"
