@@ -257,11 +257,27 @@ def run(
             reset()
     sensor.reset()
     actuator.reset()
+    # The ideal sensor and actuator change nothing: skip their calls (three per step) when they are the ones.
+    measure = None if type(sensor) is Sensor else sensor.measure
+    record_input = None if type(sensor) is Sensor else sensor.record_input
+    apply = None if type(actuator) is Actuator else actuator.apply
+    step_controller, step_backend = controller.step, backend.step
+    filter_ = safety.filter if safety is not None else None
+    # Bound appends: about 20 a step, each an attribute lookup saved.
+    y_a, ym_a, e_a, un_a, u_a = y_l.append, ym_l.append, e_l.append, un_l.append, u_l.append
+    th_a, om_a, lo_a, hi_a, qt_a = th_l.append, om_l.append, lo_l.append, hi_l.append, qt_l.append
+    au_a, al_a, st_a = au_l.append, al_l.append, st_l.append
+    tmin_a, tmax_a, wmin_a, wmax_a = tmin_l.append, tmax_l.append, wmin_l.append, wmax_l.append
+    sig_a = [(sig_l[name].append, name) for name in signal_names]
+    theta_k, omega_k = meas.theta_rad, meas.omega_rad_s
     done = 0
     k = 0
     try:
         for k in range(n):
-            y, omega_meas = sensor.measure(meas, meas.theta_rad, meas.omega_rad_s, k)
+            if measure is None:
+                y, omega_meas = theta_k, omega_k
+            else:
+                y, omega_meas = measure(meas, theta_k, omega_k, k)
             dk = d_list[k]
             if out_inject:
                 y += dk
@@ -270,58 +286,60 @@ def run(
             obs = Observation(k, k * ts, rk, y, omega_meas, e)
             part = "controller"
             try:
-                u_nom = controller.step(obs)
+                u_nom = step_controller(obs)
                 if type(u_nom) is not float:
                     u_nom = _as_volts(u_nom)
-                if safety is not None:
+                if filter_ is not None:
                     part = "filter"
-                    res = safety.filter(u_nom, obs)
+                    res = filter_(u_nom, obs)
                     if type(res) is not FilterResult:
                         res = _as_result(res)
                     u_cmd = res.u
-                    lo_l.append(res.u_lower)
-                    hi_l.append(res.u_upper)
-                    au_l.append(res.active_upper)
-                    al_l.append(res.active_lower)
-                    st_l.append(res.status)
-                    qt_l.append(res.qp_time_s)
+                    lo_a(res.u_lower)
+                    hi_a(res.u_upper)
+                    au_a(res.active_upper)
+                    al_a(res.active_lower)
+                    st_a(res.status)
+                    qt_a(res.qp_time_s)
                 else:
                     u_cmd = u_nom
                     res = None
-                    lo_l.append(-inf)
-                    hi_l.append(inf)
-                    au_l.append(False)
-                    al_l.append(False)
-                    st_l.append(STATUS_NONE)
-                    qt_l.append(0.0)
+                    lo_a(-inf)
+                    hi_a(inf)
+                    au_a(False)
+                    al_a(False)
+                    st_a(STATUS_NONE)
+                    qt_a(0.0)
                 if after_filter is not None:
                     part = "controller"
                     after_filter(res if res is not None else FilterResult(u_nom, status=STATUS_NONE))
             except Exception as ex:
                 failure = (part, f"{type(ex).__name__}: {ex}", k)
                 break
-            u = actuator.apply(u_cmd)
-            sensor.record_input(u)
-            y_l.append(y)
-            ym_l.append(omega_meas)
-            e_l.append(e)
-            un_l.append(u_nom)
-            u_l.append(u)
-            th_l.append(meas.theta_rad)
-            om_l.append(meas.omega_rad_s)
-            for name in signal_names:
-                sig_l[name].append(getattr(controller, name))
+            u = u_cmd if apply is None else apply(u_cmd)
+            if record_input is not None:
+                record_input(u)
+            y_a(y)
+            ym_a(omega_meas)
+            e_a(e)
+            un_a(u_nom)
+            u_a(u)
+            th_a(theta_k)
+            om_a(omega_k)
+            for append, name in sig_a:
+                append(getattr(controller, name))
             try:
-                meas = backend.step(u + (0.0 if out_inject else dk))
+                meas = step_backend(u + (0.0 if out_inject else dk))
             except UnstableError as ex:
                 stop_reason = f"unstable: {ex}"
                 break
-            tmin_l.append(meas.theta_hold_min)
-            tmax_l.append(meas.theta_hold_max)
-            wmin_l.append(meas.omega_hold_min)
-            wmax_l.append(meas.omega_hold_max)
+            theta_k, omega_k, t_lo, t_hi, w_lo, w_hi = meas
+            tmin_a(t_lo)
+            tmax_a(t_hi)
+            wmin_a(w_lo)
+            wmax_a(w_hi)
             done = k + 1
-            if not abs(meas.theta_rad) < DIVERGED_RAD:
+            if not abs(theta_k) < DIVERGED_RAD:
                 stop_reason = "diverged"
                 break
             if done == next_flush:
