@@ -8,12 +8,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rcbf.backends.mujoco.config import LOAD_CHOICES
 from rcbf.backends.mujoco.srv02 import (
     AMPLIFIER_RANGE_V,
     ENCODER_CPR,
     KT_NM_PER_A,
     LM_H,
-    LOADS,
     RM_OHM,
     load_inertia,
     torque_per_volt,
@@ -41,7 +41,6 @@ VELOCITY_FILTER_S = 0.01  # time constant of the `filtered` velocity estimate, s
 OBSERVER_POLES = (0.6, 0.65)  # discrete observer poles for the `observer` velocity estimate (a stated choice)
 
 VELOCITY_MODES = ("true", "diff", "filtered", "observer")
-LOAD_CHOICES = ("nominal", *LOADS)  # "nominal": the load the MJCF has (the disc)
 
 
 @dataclass(frozen=True)
