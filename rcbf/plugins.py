@@ -10,17 +10,12 @@ import os
 import sys
 from collections.abc import Callable
 
-from rcbf.core.config import ConfigError
+from rcbf.core.config import ConfigError, describe
 
 
 def is_reference(text: object) -> bool:
     """Whether ``text`` names user code (``FILE.py:NAME`` or ``module:NAME``) rather than a registered name."""
     return isinstance(text, str) and ":" in text
-
-
-def _one_line(ex: BaseException) -> str:
-    text = " ".join(str(ex).split())
-    return f"{type(ex).__name__}: {text}" if text else type(ex).__name__
 
 
 def load_reference(ref: str, flag: str) -> object:
@@ -53,14 +48,14 @@ def load_reference(ref: str, flag: str) -> object:
                 del sys.modules[mod_name]
                 if isinstance(ex, KeyboardInterrupt):
                     raise
-                raise ConfigError(f"{flag} {ref}: importing {where} failed ({_one_line(ex)})") from None
+                raise ConfigError(f"{flag} {ref}: importing {where} failed ({describe(ex)})") from None
     else:
         try:
             module = importlib.import_module(where)
         except ModuleNotFoundError as ex:
-            raise ConfigError(f"{flag} {ref}: module {where} not found ({_one_line(ex)})") from None
+            raise ConfigError(f"{flag} {ref}: module {where} not found ({describe(ex)})") from None
         except Exception as ex:
-            raise ConfigError(f"{flag} {ref}: importing {where} failed ({_one_line(ex)})") from None
+            raise ConfigError(f"{flag} {ref}: importing {where} failed ({describe(ex)})") from None
     try:
         return getattr(module, name)
     except AttributeError:
@@ -96,12 +91,12 @@ def instantiate(obj: object, context: object, flag: str, label: str, method: str
     try:
         made = obj(context) if _takes_context(obj) else obj()
     except TypeError as ex:
-        raise ConfigError(f"{flag} {label}: cannot be called with no argument or the context ({_one_line(ex)})") \
+        raise ConfigError(f"{flag} {label}: cannot be called with no argument or the context ({describe(ex)})") \
             from None
     except ConfigError:
         raise
     except Exception as ex:
-        raise ConfigError(f"{flag} {label}: building it raised {_one_line(ex)}") from None
+        raise ConfigError(f"{flag} {label}: building it raised {describe(ex)}") from None
     if not callable(getattr(made, method, None)):
         raise ConfigError(f"{flag} {label}: the object it makes ({type(made).__name__}) has no {method}() method")
     return made

@@ -13,6 +13,17 @@ class ConfigError(ValueError):
     """
 
 
+def one_line(text: object) -> str:
+    """``text`` with its line breaks and runs of blanks made single spaces (for a one-line error message)."""
+    return " ".join(str(text).split())
+
+
+def describe(ex: BaseException) -> str:
+    """An exception in one line: ``"TypeName: message"``, or the type's name alone when it has no message."""
+    text = one_line(ex)
+    return f"{type(ex).__name__}: {text}" if text else type(ex).__name__
+
+
 def _require(ok: bool, message: str) -> None:
     if not ok:
         raise ConfigError(message)

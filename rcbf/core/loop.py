@@ -7,6 +7,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from rcbf.core.config import describe
 from rcbf.core.protocols import (
     STATUS_INFEASIBLE,
     STATUS_NONE,
@@ -314,7 +315,7 @@ def run(
                     part = "controller"
                     after_filter(res if res is not None else FilterResult(u_nom, status=STATUS_NONE))
             except Exception as ex:
-                failure = (part, f"{type(ex).__name__}: {ex}", k)
+                failure = (part, describe(ex), k)
                 break
             u = u_cmd if apply is None else apply(u_cmd)
             if record_input is not None:

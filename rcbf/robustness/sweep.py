@@ -28,7 +28,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-from rcbf.core.config import ConfigError
+from rcbf.core.config import ConfigError, describe, one_line
 from rcbf.robustness.cases import PARAMETERS, ROW_METRICS, case_row_head
 from rcbf.robustness.effects import EFFECTS
 
@@ -47,13 +47,9 @@ def result_columns() -> list[str]:
 # --------------------------------------------------------------------------------------------- results file
 
 
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
-
-
 def error_row(case: dict, exc: BaseException) -> dict:
     """The result row of a case that raised: its identification, effects and parameters, the message."""
-    return {**case_row_head(case), "error": _one_line(f"{type(exc).__name__}: {exc}") or type(exc).__name__}
+    return {**case_row_head(case), "error": describe(exc)}
 
 
 class ResultsFile:
@@ -119,7 +115,7 @@ class ResultsFile:
         try:
             rows = list(csv.reader(io.StringIO(text, newline="")))
         except csv.Error as ex:
-            raise ConfigError(f"--out {self.path}: not a results CSV ({_one_line(ex)})") from None
+            raise ConfigError(f"--out {self.path}: not a results CSV ({one_line(ex)})") from None
         if not rows or rows[0] != self.columns:
             raise ConfigError(f"--out {self.path}: its columns differ from this version's results layout; "
                               "use a new --out file")
@@ -243,7 +239,7 @@ def connect_dask(address: str):
     try:
         return Client(address, timeout=DASK_CONNECT_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as ex:
-        raise ConfigError(f"--dask {address}: cannot connect to a Dask scheduler ({_one_line(ex)})") from None
+        raise ConfigError(f"--dask {address}: cannot connect to a Dask scheduler ({one_line(ex)})") from None
 
 
 def run_dask(cases: list[dict], client) -> Iterator[dict]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from rcbf.backends.mujoco.config import MESH_JOINT, MujocoConfig
 from rcbf.backends.mujoco.edits import apply_effects
-from rcbf.core.config import ConfigError
+from rcbf.core.config import ConfigError, one_line
 from rcbf.core.protocols import Measurement, UnstableError, at_rest
 
 # Sensors the backend adds to any model: the angle and velocity of the load shaft (and of the gear mesh when
@@ -23,7 +23,7 @@ _WARNINGS: list[str] = []
 
 def _take_warning(message: str) -> None:
     del _WARNINGS[:-9]
-    _WARNINGS.append(" ".join(str(message).split()))
+    _WARNINGS.append(one_line(message))
 
 
 def _capture_warnings() -> None:
@@ -33,9 +33,8 @@ def _capture_warnings() -> None:
 
 
 def _one_line(exc: Exception) -> str:
-    """MuJoCo's multi-line error text joined into one line."""
-    text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
-    return text or type(exc).__name__
+    """MuJoCo's multi-line error text joined into one line (its type's name when it has no text)."""
+    return one_line(exc) or type(exc).__name__
 
 
 def _load_spec(path: Path) -> mujoco.MjSpec:
