@@ -6,18 +6,17 @@ killed) are in test_sweep_faults.py."""
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import re
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
+from sweep_files import read_rows, write
 
 from rcbf.cli.main import main
 from rcbf.robustness.effects import EFFECTS
@@ -48,17 +47,6 @@ velocity = ["diff", "observer"]
 """
 # nominal + 3 delays + 2 x 2 sensor combinations + 3 random sets, each for 2 controllers
 N_LINEAR = 2 * (1 + 3 + 4 + 3)
-
-
-def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-def read_rows(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def test_expansion_count_ids_and_random_draws(tmp_path):

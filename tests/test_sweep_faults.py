@@ -7,17 +7,16 @@ shared cores); no test asserts on speed.
 
 from __future__ import annotations
 
-import csv
 import os
 import signal
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from sweep_files import read_rows, write
 
 from rcbf.cli.main import main
 from rcbf.robustness.scenarios import MAX_CASES, expand
@@ -26,17 +25,6 @@ from rcbf.robustness.sweep import result_columns
 REPO = Path(__file__).resolve().parents[1]
 HANG_GUARD_S = 180.0  # a sweep step that takes this long is hung (each needs seconds)
 GONE_WITHIN_S = 10.0  # the workers poll their parent every 0.5 s; the kernel's PDEATHSIG acts at once
-
-
-def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-def read_rows(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def n_rows(path: Path) -> int:

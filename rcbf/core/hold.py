@@ -288,14 +288,13 @@ class HoldModel:
             lo, hi = theta0, theta1
         else:
             lo, hi = theta1, theta0
-        if omega0 > 0.0 > omega1:  # rises, then falls: an interior maximum
-            peak = theta0 + self.tau * omega0 * _peak_phi(-omega0 / (self.K * u))
-            if peak > hi:
-                hi = peak
-        elif omega0 < 0.0 < omega1:  # falls, then rises: an interior minimum
-            trough = theta0 + self.tau * omega0 * _peak_phi(-omega0 / (self.K * u))
-            if trough < lo:
-                lo = trough
+        if (omega0 > 0.0 > omega1) or (omega0 < 0.0 < omega1):  # omega changes sign: an interior extremum
+            extremum = theta0 + self.tau * omega0 * _peak_phi(-omega0 / (self.K * u))
+            if omega0 > 0.0:  # rises, then falls: a maximum
+                if extremum > hi:
+                    hi = extremum
+            elif extremum < lo:  # falls, then rises: a minimum
+                lo = extremum
         return lo, hi
 
     def omega_extremes(self, theta0: float, omega0: float, u: float) -> tuple[float, float]:
