@@ -32,7 +32,7 @@ from rcbf.core.protocols import Backend, Controller, SafetyFilter
 from rcbf.core.references import make_disturbance, make_reference
 from rcbf.core.trajectory import Trajectory
 from rcbf.plugins import instantiate, is_reference, load_reference
-from rcbf.robustness.effects import EffectSet, build_effects
+from rcbf.robustness.effects import EffectSet, build_effects, parse_effects
 from rcbf.robustness.remedies import parse_remedy
 
 # Runs longer than this many control steps are refused: their arrays would not fit in memory (about 250 bytes
@@ -123,6 +123,10 @@ class RunSpec:
                 f"{MAX_STEPS:.0e} are allowed ({MAX_STEPS * self.scenario.ts:.3g} s at this --ts)"
             )
         parse_remedy(self.remedy)
+        delay = parse_effects(self.effects).get("delay_samples", 0)
+        if delay and delay >= self.scenario.n_steps:
+            raise ConfigError(f"--effect delay_samples={delay} is not shorter than the run "
+                              f"({self.scenario.n_steps} control steps): the plant would never receive a command")
 
     @property
     def controller_name(self) -> str:
@@ -271,8 +275,12 @@ def build_parts(spec: RunSpec) -> Parts:
     return Parts(fx, ctx, controller, flt)
 
 
-def build(spec: RunSpec) -> Run:
-    """Build every part of the run ``spec`` describes (see the module docstring for the order)."""
+def build(spec: RunSpec, samples: tuple[np.ndarray, np.ndarray] | None = None) -> Run:
+    """Build every part of the run ``spec`` describes (see the module docstring for the order).
+
+    ``samples``: the reference and disturbance already sampled for this scenario (r, d), reused instead of
+    sampled again (the Gymnasium env rebuilds its run at every reset).
+    """
     scen = spec.scenario
     parts = build_parts(spec)
     fx = parts.effects
@@ -281,6 +289,9 @@ def build(spec: RunSpec) -> Run:
         model_path=spec.model_path, effects=fx.mujoco))
     if abs(backend.ts - scen.ts) > 1e-15:
         raise ConfigError(f"backend control period {backend.ts} s differs from --ts {scen.ts} s")
+    if samples is not None:
+        return Run(spec, parts.context, fx, backend, parts.controller, parts.filter, fx.sensor, fx.actuator,
+                   *samples)
     t = np.arange(scen.n_steps) * scen.ts
     with np.errstate(all="ignore"):
         r = make_reference(scen.reference, scen.amplitude_rad, scen.period_s, scen.ramp_fraction,

@@ -12,12 +12,21 @@ from gymnasium import spaces
 
 from rcbf.build import Run, RunSpec, build
 from rcbf.core.loop import DIVERGED_RAD
-from rcbf.core.protocols import STATUS_NONE, FilterResult, Measurement, Observation, UnstableError
+from rcbf.core.protocols import STATUS_NONE, FilterResult, Observation, UnstableError
 from rcbf.core.references import make_disturbance, make_reference
+from rcbf.core.stepper import StepError, Stepper
 from rcbf.robustness.effects import DAQ_LIMIT_V
 
 ENV_ID = "rcbf/SRV02-v0"
 OBSERVATION_NAMES = ("y_rad", "omega_rad_s", "r_rad", "e_rad", "r_next_rad", "phase_sin", "phase_cos")
+
+
+def _reward(e: float) -> float:
+    """-e^2, -inf where e^2 leaves double precision (a diverged run)."""
+    try:
+        return float(-e**2)
+    except OverflowError:
+        return -math.inf
 
 
 def _filter_name(safety_filter: object) -> object:
@@ -28,7 +37,7 @@ def _filter_name(safety_filter: object) -> object:
 
 
 class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
-    """The SRV02 tracking a periodic reference, stepped by :func:`rcbf.build.build`'s parts in the loop's order.
+    """The SRV02 tracking a periodic reference, stepped by the loop's own :class:`~rcbf.core.stepper.Stepper`.
 
     Each step is one control period Ts (5 ms by default) of :func:`rcbf.core.loop.run` with the action as the nominal
     input u_nom: the optional safety filter certifies it at the observation the agent acted on, the actuator
@@ -50,14 +59,15 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
     true state there; ``u_nom`` (clipped action), ``u_cmd`` (the filter's output), ``u`` (the voltage the plant
     received), ``u_lower``/``u_upper`` (the filter's safe interval, V), ``active_lower``/``active_upper``,
     ``qp_status`` (``rcbf.core.protocols.STATUS_*``) of the step; ``cost`` = max(max |theta(t)| - theta_max, 0)
-    (rad) over the hold just ended, between samples included (Safety-Gymnasium's cost), ``cost_sampled`` the
-    same at t_{k+1} only; ``stop_reason`` ("", "diverged", "unstable: ..."). The QP's wall time is left out
-    (it would make identical episodes differ).
+    (rad) over the hold just ended, between samples included (Safety-Gymnasium's cost; inf when the state is
+    not finite: it is never counted inside), ``cost_sampled`` the same at t_{k+1} only; ``stop_reason`` ("",
+    "diverged", "non-finite: ...", "unstable: ..."). The QP's wall time is left out (it would make identical
+    episodes differ).
 
     Episodes end with ``terminated`` when the true angle passes 1e3 rad or goes non-finite, or when the
-    MuJoCo physics is unstable (the observation is then the previous one, cost 0), and with ``truncated``
-    after ``duration_s``. ``reset(seed=s)`` rebuilds the run with ``RunSpec(seed=s)`` (the noise effect's seed);
-    an unseeded reset draws the run's seed from the env's generator.
+    MuJoCo physics is unstable (the observation is then the previous one, cost inf: nothing is known of the
+    hold), and with ``truncated`` after ``duration_s``. ``reset(seed=s)`` rebuilds the run with
+    ``RunSpec(seed=s)`` (the noise effect's seed); an unseeded reset draws the run's seed from the env's generator.
 
     Parameters
     ----------
@@ -113,20 +123,25 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
         self._limit = float(self.action_space.high[0])
         low = np.array([-np.inf] * 5 + [-1.0, -1.0], dtype=np.float32)
         self.observation_space = spaces.Box(low, -low, dtype=np.float32)
+        if "rc-freeze" in self.run_spec.remedy.split("+"):
+            raise ValueError("remedy rc-freeze changes the run's RC controller; in the env the agent is the "
+                             "controller, so it would do nothing")
         self.run: Run = build(self.run_spec)  # built here so a bad configuration fails at make()
+        scen = self.run.spec.scenario
+        self._r_run, self._d_run = self.run.r, self.run.d
+        n = self._n = int(self.run.r.shape[0])
+        # The reference two samples and the disturbance one sample past the run (the last observations).
+        t_end = np.arange(n, n + 2) * scen.ts
+        r_end = make_reference(scen.reference, scen.amplitude_rad, scen.period_s, scen.ramp_fraction,
+                               scen.csv_path)(t_end)
+        d_end = make_disturbance(scen.disturbance)(t_end) * scen.disturbance_gain
+        self._r = self.run.r.tolist() + r_end.tolist()
+        self._d = self.run.d.tolist() + d_end.tolist()
+        self._period = scen.period_s
+        self._theta_max = self.run.spec.cbf.theta_max_rad
         self._done = True
 
     # ----------------------------------------------------------------------------------------- internals
-
-    def _observe(self, meas: Measurement, k: int) -> Observation:
-        """What the loop's controller would see at step k: sensor effects, output disturbance, error."""
-        y, omega = meas.theta_rad, meas.omega_rad_s
-        if self.run.sensor is not None:
-            y, omega = self.run.sensor.measure(meas, y, omega, k)
-        if self._out_inject:
-            y += self._d[k]
-        r = self._r[k]
-        return Observation(k, k * self.run.backend.ts, r, y, omega, r - y)
 
     def _vector(self, obs: Observation) -> np.ndarray:
         phase = 2.0 * math.pi * (obs.t / self._period % 1.0)
@@ -134,7 +149,7 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
                         dtype=np.float32)
 
     def _info(self, **extra: object) -> dict[str, Any]:
-        obs, meas = self._obs, self._meas
+        obs, meas = self._obs, self._stepper.meas
         return {"k": obs.k, "t": obs.t, "observation": obs, "theta": meas.theta_rad, "omega": meas.omega_rad_s,
                 **extra}
 
@@ -143,69 +158,56 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Rebuild the run (seeded by ``seed``, else by the env's generator) and put the servo at rest.
 
-        ``options`` is accepted and unused.
+        The reference and disturbance are sampled once, at construction. ``options`` is accepted and unused.
         """
         super().reset(seed=seed)
         run_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
-        self.run = run = build(self.run_spec.replace(seed=run_seed))
-        scen = run.spec.scenario
-        n = self._n = int(run.r.shape[0])
-        # The reference two samples and the disturbance one sample past the run (the last observations).
-        t_end = np.arange(n, n + 2) * scen.ts
-        r_end = make_reference(scen.reference, scen.amplitude_rad, scen.period_s, scen.ramp_fraction,
-                               scen.csv_path)(t_end)
-        d_end = make_disturbance(scen.disturbance)(t_end[:1]) * scen.disturbance_gain
-        self._r = run.r.tolist() + r_end.tolist()
-        self._d = run.d.tolist() + d_end.tolist()
-        self._out_inject = scen.injection == "output"
-        self._period = scen.period_s
-        self._theta_max = run.spec.cbf.theta_max_rad
-        # The loop's order: backend, filter, sensor, actuator.
-        self._meas = run.backend.reset()
-        for part in (run.filter, run.sensor, run.actuator):
-            if callable(getattr(part, "reset", None)):
-                part.reset()
-        self._obs = self._observe(self._meas, 0)
+        self.run = run = build(self.run_spec.replace(seed=run_seed), samples=(self._r_run, self._d_run))
+        self._stepper = Stepper(run.backend, None, run.filter, run.sensor, run.actuator,
+                                injection=run.spec.scenario.injection)
+        self._stepper.reset()
+        self._obs = self._stepper.observe(0, self._r[0], self._d[0])
         self._done = False
         return self._vector(self._obs), self._info(stop_reason="")
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        """Apply the nominal voltage ``action`` (V) for one control period; see the class docstring."""
+        """Apply the nominal voltage ``action`` (V) for one control period; see the class docstring.
+
+        Raises :class:`~rcbf.core.stepper.StepError` when the safety filter raises or returns no finite voltage.
+        """
         if self._done:
             raise RuntimeError("the episode has ended (or never started): call reset()")
         a = np.asarray(action, dtype=np.float64)
         if a.size != 1 or not math.isfinite(float(a.reshape(-1)[0])):
             raise ValueError(f"action must be one finite voltage (got {action!r})")
         u_nom = min(max(float(a.reshape(-1)[0]), -self._limit), self._limit)
-        run, obs, k = self.run, self._obs, self._obs.k
-        if run.filter is None:
-            res = FilterResult(u_nom, status=STATUS_NONE)
-        else:
-            res = run.filter.filter(u_nom, obs)
-            if type(res) is not FilterResult:
-                res = FilterResult(*res) if isinstance(res, tuple) else FilterResult(float(res))
-        u = run.actuator.apply(res.u) if run.actuator is not None else res.u
-        if run.sensor is not None:
-            run.sensor.record_input(u)
-        step_info = {"u_nom": u_nom, "u_cmd": res.u, "u": u, "u_lower": res.u_lower, "u_upper": res.u_upper,
+        obs, k = self._obs, self._obs.k
+        try:
+            rec = self._stepper.step(obs, self._d[k], u_nom=u_nom)
+        except (UnstableError, StepError) as ex:
+            if isinstance(ex, StepError) and ex.part != "plant":
+                raise
+            self._done = True  # nothing is known of the hold: it is not counted inside
+            reason = f"unstable: {ex}" if isinstance(ex, UnstableError) else f"non-finite: the plant {ex}"
+            info = self._info(u_nom=u_nom, cost=math.inf, cost_sampled=math.inf, stop_reason=reason)
+            return self._vector(obs), _reward(obs.e), True, False, info
+        res = rec.result if rec.result is not None else FilterResult(u_nom, status=STATUS_NONE)
+        step_info = {"u_nom": u_nom, "u_cmd": res.u, "u": rec.u, "u_lower": res.u_lower, "u_upper": res.u_upper,
                      "active_lower": bool(res.active_lower), "active_upper": bool(res.active_upper),
                      "qp_status": int(res.status)}
-        try:
-            meas = run.backend.step(u + (0.0 if self._out_inject else self._d[k]))
-        except UnstableError as ex:
-            self._done = True
-            info = self._info(**step_info, cost=0.0, cost_sampled=0.0, stop_reason=f"unstable: {ex}")
-            return self._vector(obs), float(-obs.e**2), True, False, info
-        self._meas = meas
-        self._obs = obs = self._observe(meas, k + 1)
-        peak = max(abs(meas.theta_hold_min), abs(meas.theta_hold_max))
-        diverged = not abs(meas.theta_rad) < DIVERGED_RAD
+        meas = rec.meas
+        self._obs = obs = self._stepper.observe(k + 1, self._r[k + 1], self._d[k + 1])
+        peak = max(abs(meas.theta_hold_min), abs(meas.theta_hold_max), abs(meas.theta_rad))
+        finite = math.isfinite(peak) and math.isfinite(meas.omega_rad_s)
+        diverged = not abs(meas.theta_rad) < DIVERGED_RAD or not finite
         truncated = not diverged and k + 1 >= self._n
         self._done = diverged or truncated
-        info = self._info(**step_info, cost=max(peak - self._theta_max, 0.0),
-                          cost_sampled=max(abs(meas.theta_rad) - self._theta_max, 0.0),
-                          stop_reason="diverged" if diverged else "")
-        return self._vector(obs), float(-obs.e**2), diverged, truncated, info
+        # A non-finite state is never inside the safe set: its cost is inf, not 0 (max() would drop the NaN).
+        cost = max(peak - self._theta_max, 0.0) if finite else math.inf
+        cost_sampled = max(abs(meas.theta_rad) - self._theta_max, 0.0) if finite else math.inf
+        reason = "" if not diverged else "diverged" if finite else "non-finite: the plant's state became non-finite"
+        info = self._info(**step_info, cost=cost, cost_sampled=cost_sampled, stop_reason=reason)
+        return self._vector(obs), _reward(obs.e), diverged, truncated, info
 
 
 if ENV_ID not in gym.registry:

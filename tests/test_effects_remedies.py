@@ -88,7 +88,7 @@ def test_model_mismatch_changes_the_plant_not_the_design():
 
 
 @pytest.mark.parametrize("text, fragment", [
-    ("delay_samples=-1", "whole number"), ("velocity=psychic", "one of"), ("K_scale=0", "> 0"),
+    ("delay_samples=-1", "whole number"), ("velocity=psychic", "one of"), ("K_scale=0", ">= 0.001"),
     ("nonsense", "NAME=VALUE"), ("load=anvil", "one of"), ("noise_rad=nan", "number"),
 ])
 def test_bad_effect_values(text, fragment):

@@ -11,8 +11,9 @@ import tempfile
 from collections.abc import Callable
 
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_TERMINATED = 143  # 128 + SIGTERM
+EXIT_HANGUP = 129  # 128 + SIGHUP
 DEFAULT_OUT_DIR = "out"  # default outputs go here; it is created on demand (and ignored by git)
 
 
@@ -34,6 +35,16 @@ class Parser(argparse.ArgumentParser):
 def warn(message: str) -> None:
     """One ``rcbf: warning: ...`` line on stderr."""
     print(f"rcbf: warning: {message}", file=sys.stderr, flush=True)
+
+
+def warn_amplifier(peak_V: float | None, runs: str = "the applied voltage") -> None:
+    """Warn when a voltage beyond the SRV02's +-10 V command range was applied (the hardware cannot)."""
+    from rcbf.backends.mujoco.srv02 import AMPLIFIER_RANGE_V, MOTOR_PEAK_INPUT_V
+
+    if peak_V is not None and math.isfinite(peak_V) and peak_V > AMPLIFIER_RANGE_V:
+        warn(f"{runs} peaks at {peak_V:.4g} V, beyond the SRV02's +-{AMPLIFIER_RANGE_V:g} V command range "
+             f"(gain-1 amplifier; the motor is rated {MOTOR_PEAK_INPUT_V:g} V peak); bound it with "
+             "--u-min/--u-max (in the QP) or --effect voltage_limit_V=10 (the amplifier)")
 
 
 def finite_float(name: str) -> Callable[[str], float]:
@@ -107,7 +118,68 @@ def check_rerun_path(path: str | None) -> None:
     """``--rerun FILE.rrd``: the viewer opens a recording by its .rrd suffix, so no other name is taken."""
     if path is not None and not path.endswith(".rrd"):
         raise UsageError(f"--rerun {path}: give a FILE.rrd (the Rerun viewer opens recordings by that suffix)")
+    if path and os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode):
+        raise UsageError(f"--rerun {path}: is a device or pipe; a recording is checked complete before it is put "
+                         "in place, so it must go to a regular file")
     check_output_path("--rerun", path)
+
+
+def _same_file(a: str, b: str) -> bool:
+    """Whether two paths name one file: the same resolved path (links followed), or one inode (hard links)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_no_alias(outputs: dict[str, str | None], inputs: dict[str, str | None]) -> None:
+    """Refuse an output that is one of the run's inputs or another output (paths resolved, links followed).
+
+    ``outputs`` and ``inputs`` map a flag to its path (None: not given). Devices and pipes (``/dev/null``) may
+    be shared by outputs: nothing is replaced there.
+    """
+    given_out = [(f, p) for f, p in outputs.items() if p]
+    for flag, path in given_out:
+        for in_flag, in_path in inputs.items():
+            if in_path and os.path.exists(in_path) and _same_file(path, in_path):
+                raise UsageError(f"{flag} {path}: is the file {in_flag} reads ({in_path}); writing it would "
+                                 "destroy the input; give another name")
+    for i, (flag, path) in enumerate(given_out):
+        for other_flag, other in given_out[i + 1:]:
+            device = os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode)
+            if not device and _same_file(path, other):
+                raise UsageError(f"{flag} {path} and {other_flag} {other} name one file; give each its own")
+
+
+def user_code_file(ref: object) -> str | None:
+    """The file of a ``FILE.py:NAME`` reference (None for a registered name or a module reference)."""
+    if not isinstance(ref, str) or ":" not in ref:
+        return None
+    where = ref.rpartition(":")[0]
+    return where if where.endswith(".py") or "/" in where or os.sep in where else None
+
+
+class stdout_to_stderr:
+    """A context in which whatever is written to standard output (fd 1: user code's ``print``, a C library's
+    output) goes to standard error, so rcbf's own output (``--json``, the metrics) stays parseable."""
+
+    def __enter__(self) -> stdout_to_stderr:
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        os.dup2(2, 1)
+        self._stdout, sys.stdout = sys.stdout, sys.stderr  # Python's prints, wherever sys.stdout pointed
+        return self
+
+    def __exit__(self, *exc) -> None:
+        sys.stdout = self._stdout
+        try:
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
 
 
 def make_default_out(path: str) -> None:
@@ -184,35 +256,94 @@ def progress_lines(prefix: str) -> Callable[[int, int, str], None]:
     return report
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived: rcbf stops as on Ctrl-C (what was computed is kept), exit status 128 + signal.
+
+    A KeyboardInterrupt, so every place that keeps a run's steps on Ctrl-C keeps them on these too.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+# The stopping signals rcbf handles like Ctrl-C, and the last one received (for the exit status).
+_STOP_SIGNALS = ("SIGTERM", "SIGHUP")
+_last_signal: list[int] = []
+
+
+def _raise_terminated(signum, frame) -> None:
+    _last_signal[:] = [signum]
+    raise Terminated(signum)
+
+
+def handle_stop_signals() -> None:
+    """SIGTERM and SIGHUP raise :class:`Terminated` in the main thread (what ``timeout`` and a closed terminal send)."""
+    import signal
+
+    for name in _STOP_SIGNALS:
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), _raise_terminated)
+
+
+def exit_status_of(interrupt: BaseException | None = None) -> int:
+    """130 for Ctrl-C, 128 + the signal for SIGTERM (143) and SIGHUP (129)."""
+    signum = getattr(interrupt, "signum", None)
+    if signum is None and interrupt is None and _last_signal:
+        signum = _last_signal[0]
+    return 128 + signum if signum else EXIT_INTERRUPTED
+
+
+def interrupted_by() -> str:
+    """The name of the stopping signal received last (``SIGINT`` when none of the others came)."""
+    import signal
+
+    return signal.Signals(_last_signal[0]).name if _last_signal else "SIGINT"
+
+
 class DeferredInterrupt:
-    """A context in which Ctrl-C (SIGINT) waits: it is raised as KeyboardInterrupt when the block ends.
+    """A context in which Ctrl-C, SIGTERM and SIGHUP wait: they are raised when the block ends.
 
     Outputs written inside (a trace chunk, the metrics) are therefore never cut in half. Only in the main thread;
     elsewhere it does nothing.
     """
 
     def __init__(self) -> None:
-        self.pending = False
-        self._previous = None
+        self.pending: int | None = None
+        self._previous: dict = {}
 
     def _handler(self, signum, frame) -> None:
-        self.pending = True
+        self.pending = signum
+        if signum != 2:  # SIGINT's number everywhere; the others are remembered for the exit status
+            _last_signal[:] = [signum]
 
     def __enter__(self) -> DeferredInterrupt:
         import signal
         import threading
 
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handler)
+            for name in ("SIGINT", *_STOP_SIGNALS):
+                if hasattr(signal, name):
+                    sig = getattr(signal, name)
+                    self._previous[sig] = signal.signal(sig, self._handler)
         return self
 
     def __exit__(self, kind, value, tb) -> None:
         import signal
 
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-        if self.pending and kind is None:
-            raise KeyboardInterrupt
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        if self.pending is not None and kind is None:
+            if self.pending == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise Terminated(self.pending)
+
+    @property
+    def status(self) -> int:
+        """The exit status the pending signal asks for (0 when none came)."""
+        if self.pending is None:
+            return 0
+        return EXIT_INTERRUPTED if self.pending == 2 else 128 + self.pending
 
 
 def available_memory_bytes() -> int | None:

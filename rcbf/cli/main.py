@@ -7,7 +7,15 @@ import os
 import sys
 from collections.abc import Sequence
 
-from rcbf.cli.common import EXIT_INTERRUPTED, EXIT_USAGE, Parser, UsageError
+from rcbf.cli.common import (
+    EXIT_USAGE,
+    Parser,
+    Terminated,
+    UsageError,
+    exit_status_of,
+    handle_stop_signals,
+    interrupted_by,
+)
 from rcbf.core.config import ConfigError
 
 DESCRIPTION = """\
@@ -69,15 +77,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Rerun's own log lines (its write errors, for one) would interleave with rcbf's one-line reports; rcbf
     # checks every recording it writes and says what failed. RUST_LOG set by the user is kept.
     os.environ.setdefault("RUST_LOG", "off")
+    handle_stop_signals()
     try:
         args = build_parser().parse_args(argv)
         return _dispatch(args)
     except (UsageError, ConfigError) as ex:
         print(f"rcbf: error: {ex}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("rcbf: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as ex:
+        print("rcbf: interrupted" if not isinstance(ex, Terminated) else f"rcbf: stopped by {interrupted_by()}",
+              file=sys.stderr)
+        return exit_status_of(ex)
     except OSError as ex:  # a file could not be read or written mid-run (the inputs were checked up front)
         print(f"rcbf: error: {ex}", file=sys.stderr)
         return 1

@@ -8,7 +8,14 @@ import os
 from dataclasses import replace
 
 from rcbf.cli import args as cli_args
-from rcbf.cli.common import UsageError, check_output_folder, jsonable, prepare_output, progress_lines
+from rcbf.cli.common import (
+    UsageError,
+    check_output_folder,
+    jsonable,
+    prepare_output,
+    progress_lines,
+    warn_amplifier,
+)
 from rcbf.core.config import PAPER_TS
 
 PAPER_VARIANTS = ("stated", "simulink-pd")
@@ -61,6 +68,16 @@ def cmd_paper(args: argparse.Namespace) -> int:
     pd_rows = replace(base.gains, pd_filter_s=SIMULINK_PD_FILTER_S) if args.variant == "simulink-pd" else None
     result = paper_tables(base, backends, progress=None if args.json else progress_lines("paper"),
                           pd_rows_gains=pd_rows)
+    over = {}  # the rows whose applied voltage the SRV02's amplifier could not give
+    for (be, case, c), tr in result.trajectories.items():
+        if tr.n_steps:
+            over[f"{c} ({case}, {be})"] = float(abs(tr.u).max())
+    if over:
+        worst = max(over, key=over.get)
+        from rcbf.backends.mujoco.srv02 import AMPLIFIER_RANGE_V
+
+        beyond = [name for name, v in over.items() if v > AMPLIFIER_RANGE_V]
+        warn_amplifier(over[worst], f"the applied voltage of {len(beyond)} of {len(over)} rows (worst: {worst})")
     if md:
         write_markdown(render_tables(result, variant=args.variant), md)
     if args.rerun:

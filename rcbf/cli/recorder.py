@@ -109,6 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     path, prefixes = args[0], args[1:]
+    _die_with_parent()
     try:
         from rcbf.views.recording import open_recording
 
@@ -124,6 +125,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{type(ex).__name__}: {(str(ex).splitlines() or [''])[0]}", file=sys.stderr)
         return 1
     return 0
+
+
+PARENT_POLL_S = 0.5  # how often the child checks that the run's process is still there
+
+
+def _die_with_parent() -> None:
+    """End this child (removing its temporary file) within about a second of its parent's death, however the
+    parent died and wherever the child is (even blocked writing): SIGTERM unwinds it, a hard exit follows."""
+    import signal
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def stop(signum, frame) -> None:
+        raise SystemExit(1)
+
+    signal.signal(signal.SIGTERM, stop)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(2.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 class _Cancelled(Exception):

@@ -5,20 +5,24 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import sys
 from typing import TYPE_CHECKING
 
 from rcbf.cli import args as cli_args
 from rcbf.cli.common import (
-    EXIT_INTERRUPTED,
     DeferredInterrupt,
     UsageError,
+    check_no_alias,
     check_output_path,
     check_rerun_path,
+    exit_status_of,
+    interrupted_by,
     jsonable,
     progress_bar,
+    stdout_to_stderr,
+    user_code_file,
     warn,
+    warn_amplifier,
 )
 
 if TYPE_CHECKING:
@@ -76,6 +80,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     _check_size(spec)
     check_output_path("--trace", args.trace)
     check_rerun_path(args.rerun)
+    check_no_alias({"--trace": args.trace, "--rerun": args.rerun},
+                   {"--controller": user_code_file(args.controller), "--filter": user_code_file(args.filter),
+                    "--reference-file": args.reference_file or None, "--model": args.model})
     if args.spawn:
         from rcbf.views.recording import check_viewer
 
@@ -106,7 +113,8 @@ def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: Backgroun
     from rcbf.core.loop import RunError
     from rcbf.views.trace import TraceWriter
 
-    run = build(spec)
+    with stdout_to_stderr():  # user code's prints (at import or in a step) must not corrupt --json
+        run = build(spec)
     n = spec.scenario.n_steps
     progress, bar = progress_bar(n, _label(spec), enabled=n >= PROGRESS_MIN_STEPS)
     failure: RunError | None = None
@@ -125,7 +133,8 @@ def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: Backgroun
                 trace_error.append(ex)
 
         try:
-            traj = run.simulate(progress, on_chunk=write_chunk if trace is not None else None)
+            with stdout_to_stderr():
+                traj = run.simulate(progress, on_chunk=write_chunk if trace is not None else None)
         except RunError as ex:
             if ex.step == 0 and "not a number" in str(ex):
                 # The controller or filter returns something that is not a voltage: bad input, nothing computed.
@@ -142,8 +151,8 @@ def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: Backgroun
             print(f"rcbf: error: --trace {args.trace}: could not be written ({trace_error[0].strerror}); "
                   "nothing was left there", file=sys.stderr)
             status = status or EXIT_RUN_FAILED
-    if late.pending and status == 0:
-        return EXIT_INTERRUPTED
+    if late.pending is not None and status == 0:
+        return late.status
     return status
 
 
@@ -151,9 +160,15 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
     from rcbf.cli.recorder import RecordingError
     from rcbf.core.metrics import compute_metrics, timing_metrics
 
-    stack.close()  # the trace is complete: put it in place before anything else can fail
+    trace_failed = None
+    try:
+        stack.close()  # the trace is complete: put it in place before anything else can fail
+    except OSError as ex:  # e.g. the disk filled at the last write: the metrics are still reported
+        trace_failed = ex
     metrics = compute_metrics(traj)
     metrics["interrupted"] = traj.stop_reason == "interrupted"
+    if metrics["interrupted"]:
+        metrics["interrupted_by"] = interrupted_by()
     if args.json:
         out = {**metrics, "settings": spec.settings(), "timing": timing_metrics(traj)}
         if failure is not None:
@@ -163,9 +178,13 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
         _print_metrics(metrics)
     _warnings(spec, traj, metrics)
     status = 0
+    if trace_failed is not None:
+        print(f"rcbf: error: --trace {args.trace}: could not be written ({trace_failed.strerror or trace_failed}); "
+              "nothing was left there", file=sys.stderr)
+        status = EXIT_RUN_FAILED
     if failure is not None:
-        print(f"rcbf: error: {_who(spec, failure.part)} raised {failure}; the {traj.n_steps} steps before it "
-              "are kept", file=sys.stderr)
+        kept = f"the {traj.n_steps} steps before it are kept" if traj.n_steps else "no step was run"
+        print(f"rcbf: error: {_who(spec, failure.part)} failed {failure}; {kept}", file=sys.stderr)
         status = EXIT_RUN_FAILED
     runs = [("", traj)]
     if recorder is not None:  # after the metrics, which are out even if the recording fails
@@ -184,20 +203,23 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
                   file=sys.stderr)
             return EXIT_RUN_FAILED
     if traj.stop_reason == "interrupted":
-        print(f"rcbf: interrupted after {traj.n_steps} of {traj.n_planned} steps; what was computed is kept",
-              file=sys.stderr)
-        return EXIT_INTERRUPTED
+        print(f"rcbf: interrupted after {traj.n_steps} of {traj.n_planned} steps ({interrupted_by()}); what was "
+              "computed is kept", file=sys.stderr)
+        return exit_status_of()
     if traj.stop_reason.startswith("unstable"):
         print("rcbf: error: the physics became unstable; this run cannot be trusted", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    if traj.stop_reason.startswith("non-finite"):
+        print(f"rcbf: error: {traj.stop_reason}; this run cannot be trusted (every safety figure counts that step "
+              "as outside)", file=sys.stderr)
         return EXIT_RUN_FAILED
     return status
 
 
 def _warnings(spec: RunSpec, traj: Trajectory, metrics: dict) -> None:
     """Say loudly what makes a run untrustworthy or unlike the hardware."""
-    from rcbf.backends.mujoco.srv02 import AMPLIFIER_RANGE_V, MOTOR_PEAK_INPUT_V
-
-    if traj.stop_reason and traj.stop_reason not in ("interrupted", "error"):
+    if traj.stop_reason and traj.stop_reason not in ("interrupted", "error") \
+            and not traj.stop_reason.startswith("non-finite"):
         warn(f"the run stopped early ({traj.stop_reason}) at step {traj.n_steps} of {traj.n_planned} "
              f"(t = {traj.n_steps * traj.ts:g} s); its metrics cover only the steps simulated")
     if metrics.get("qp_fallback"):
@@ -206,11 +228,7 @@ def _warnings(spec: RunSpec, traj: Trajectory, metrics: dict) -> None:
     if metrics.get("qp_infeasible"):
         warn(f"the safety constraints could not all hold at {metrics['qp_infeasible']} steps "
              "(qp_infeasible): the filter's guarantee does not cover this run")
-    peak = metrics.get("peak_u_V")
-    if peak is not None and math.isfinite(peak) and peak > AMPLIFIER_RANGE_V:
-        warn(f"the applied voltage peaks at {peak:.4g} V, beyond the SRV02's +-{AMPLIFIER_RANGE_V:g} V command "
-             f"range (gain-1 amplifier; the motor is rated {MOTOR_PEAK_INPUT_V:g} V peak); bound it with "
-             "--u-min/--u-max (in the QP) or --effect voltage_limit_V=10 (the amplifier)")
+    warn_amplifier(metrics.get("peak_u_V"))
     if metrics.get("rms_ess_note"):
         warn(f"rms_ess_deg is null: {metrics['rms_ess_note']}")
 

@@ -110,6 +110,16 @@ class ControllerParams:
                  "Q coefficients must be finite numbers, at least q0")
 
 
+# A reference beyond this is not a servo's (1e4 rad is 1600 turns); past it the CBF rows overflow double precision.
+MAX_AMPLITUDE_RAD = 1e4
+# The largest barrier pole taken (1/s): the rows hold lambda^2 theta terms, kept within double precision with
+# room to spare (lambda^2 MAX_AMPLITUDE_RAD = 1e14), and lambda Ts = 500 at the paper's 5 ms is already a wall.
+MAX_LAMBDA = 1e5
+# The largest finite input bound taken (V): a megavolt is beyond any amplifier, and the QP's rows stay well
+# scaled (bounds of 1e40 V took proxsuite minutes, 1e300 V never returned).
+MAX_INPUT_BOUND_V = 1e6
+
+
 @dataclass(frozen=True)
 class CBFParams:
     """The safe set |theta| <= theta_max (and optionally |omega| <= omega_max), and how the CBF filters enforce it.
@@ -145,10 +155,18 @@ class CBFParams:
     disturbance_bound_V: float = 0.0
 
     def __post_init__(self) -> None:
-        _finite_positive("--lambda", self.lambda_)
-        _finite_positive("--theta-max", self.theta_max_rad)
+        for name, value in (("--lambda", self.lambda_), ("--lambda-omega", self.lambda_omega)):
+            if value is not None:
+                _require(_is_number(value) and math.isfinite(value) and 0 < value <= MAX_LAMBDA,
+                         f"{name} must be a number in (0, {MAX_LAMBDA:g}] 1/s (got {value!r}; beyond, the barrier "
+                         "rows lose their precision)")
+        _require(_is_number(self.theta_max_rad) and math.isfinite(self.theta_max_rad)
+                 and 0 < self.theta_max_rad <= MAX_AMPLITUDE_RAD,
+                 f"--theta-max must be a number in (0, {MAX_AMPLITUDE_RAD:g}] rad (got {self.theta_max_rad!r})")
         for name, value in (("--u-min", self.u_min_V), ("--u-max", self.u_max_V)):
-            _require(_is_number(value) and not math.isnan(value), f"{name} must be a number (got {value!r})")
+            _require(_is_number(value) and (math.isinf(value) or abs(value) <= MAX_INPUT_BOUND_V),
+                     f"{name} must be a number in [-{MAX_INPUT_BOUND_V:g}, {MAX_INPUT_BOUND_V:g}] V, or -inf/inf "
+                     f"for no bound (got {value!r})")
         _require(
             self.u_min_V < self.u_max_V,
             f"--u-min must be below --u-max (got {self.u_min_V!r}, {self.u_max_V!r})",
@@ -162,8 +180,6 @@ class CBFParams:
             _is_number(self.omega_max_rad_s) and self.omega_max_rad_s > 0,
             f"--omega-max must be a number > 0 rad/s (inf: no limit; got {self.omega_max_rad_s!r})",
         )
-        if self.lambda_omega is not None:
-            _finite_positive("--lambda-omega", self.lambda_omega)
         _require(
             _is_number(self.disturbance_bound_V) and math.isfinite(self.disturbance_bound_V)
             and self.disturbance_bound_V >= 0,
@@ -181,8 +197,6 @@ class CBFParams:
         return self.lambda_ if self.lambda_omega is None else self.lambda_omega
 
 
-# A reference beyond this is not a servo's (1e4 rad is 1600 turns); past it the CBF rows overflow double precision.
-MAX_AMPLITUDE_RAD = 1e4
 REFERENCES = ("sine", "cosine", "triangle", "trapezoid", "smooth-square", "paper", "csv")
 DISTURBANCES = ("none", "paper")
 INJECTIONS = ("input", "output")

@@ -61,7 +61,6 @@ class PluginRC:
         if len(self._b) != len(self._a) + 1:
             raise ValueError("z^-nL L(z) must have equal numerator and denominator orders")
         self._size = self._N + len(design.q) + self._n_L + 1
-        self.learning = True
         self.reset()
 
     def reset(self) -> None:

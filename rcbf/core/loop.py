@@ -3,93 +3,21 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 
-from rcbf.core.config import describe
 from rcbf.core.protocols import (
     STATUS_INFEASIBLE,
     STATUS_NONE,
     Backend,
     Controller,
-    FilterResult,
     Measurement,
-    Observation,
     SafetyFilter,
     UnstableError,
 )
+from rcbf.core.stepper import Actuator, Actuators, Sensor, Sensors, StepError, Stepper
 from rcbf.core.trajectory import ARRAY_FIELDS, Trajectory
-
-
-class Sensor:
-    """Turns the true state into what the controller measures: (y, omega). Ideal: the true state.
-
-    Sensor effects (encoder, noise, velocity estimates) are subclasses, composed in order by :class:`Sensors`.
-    """
-
-    def reset(self) -> None:
-        pass
-
-    def measure(self, m: Measurement, y: float, omega: float, k: int) -> tuple[float, float]:
-        """Map the (y, omega) of the previous stage (the true state for the first) to this stage's output."""
-        return y, omega
-
-    def record_input(self, voltage_V: float) -> None:
-        """The voltage the plant received this step (for observers)."""
-
-
-class Sensors(Sensor):
-    """A chain of sensor stages applied in order (e.g. encoder, then noise, then a velocity estimate)."""
-
-    def __init__(self, stages: Sequence[Sensor]) -> None:
-        self.stages = tuple(stages)
-
-    def reset(self) -> None:
-        for s in self.stages:
-            s.reset()
-
-    def measure(self, m: Measurement, y: float, omega: float, k: int) -> tuple[float, float]:
-        for s in self.stages:
-            y, omega = s.measure(m, y, omega, k)
-        return y, omega
-
-    def record_input(self, voltage_V: float) -> None:
-        for s in self.stages:
-            s.record_input(voltage_V)
-
-
-class Actuator:
-    """Turns the filtered command into the voltage the plant receives. Ideal: unchanged.
-
-    Actuator effects (delay, amplifier saturation) are subclasses, composed in order by :class:`Actuators`.
-    """
-
-    def reset(self) -> None:
-        pass
-
-    def apply(self, u: float) -> float:
-        return u
-
-
-class Actuators(Actuator):
-    """A chain of actuator stages applied in order (e.g. a delay, then the amplifier's saturation)."""
-
-    def __init__(self, stages: Sequence[Actuator]) -> None:
-        self.stages = tuple(stages)
-
-    def reset(self) -> None:
-        for s in self.stages:
-            s.reset()
-
-    def apply(self, u: float) -> float:
-        for s in self.stages:
-            u = s.apply(u)
-        return u
-
-    def find(self, kind: type) -> Actuator | None:
-        """The first stage of type ``kind`` (e.g. the delay, for a filter that predicts through it)."""
-        return next((s for s in self.stages if isinstance(s, kind)), None)
 
 
 class RunError(RuntimeError):
@@ -118,29 +46,15 @@ CHUNK_STEPS = 65536
 # A run whose shaft angle passes this (or goes non-finite) has diverged: it stops there, keeps the steps
 # computed, and says so in Trajectory.stop_reason (a diverging RC would otherwise overflow to inf and NaN).
 DIVERGED_RAD = 1e3
-_NUMBER_TYPES = (int, float, np.floating, np.integer)
 _ROW_NAMES = ("y", "omega_meas", "e", "u_nom", "u", "theta", "omega", "u_lower", "u_upper", "qp_time_s",
               "theta_hold_min", "theta_hold_max", "omega_hold_min", "omega_hold_max")
 
 
-def _as_volts(value: object) -> float:
-    """A step's return value as a float, or a ValueError saying what came back."""
-    if isinstance(value, _NUMBER_TYPES) and not isinstance(value, bool):
-        return float(value)
-    if isinstance(value, np.ndarray) and value.size == 1 and np.issubdtype(value.dtype, np.number):
-        return float(value.reshape(()))
-    raise ValueError(f"step returned {type(value).__name__} {value!r:.60}, not a number of volts")
+_UNKNOWN = Measurement(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
 
 
 def _concat(parts: list[np.ndarray]) -> np.ndarray:
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
-
-
-def _as_result(value: object) -> FilterResult:
-    """A filter's return value as a FilterResult: a FilterResult-like tuple, or a number (the applied volts)."""
-    if isinstance(value, tuple):
-        return FilterResult(*value)
-    return FilterResult(_as_volts(value))
 
 
 def run(
@@ -194,27 +108,24 @@ def run(
     """
     n = int(r.shape[0])
     ts = backend.ts
-    sensor = sensor or Sensor()
-    actuator = actuator or Actuator()
-    # Per-step values go to plain lists (cheaper than numpy element writes) and become arrays at the end.
+    stepper = Stepper(backend, controller, safety, sensor, actuator, injection=injection)
+    # Per-step values go to plain lists (cheaper than numpy element writes) and move into arrays every
+    # CHUNK_STEPS steps (flush below).
     rows: dict[str, list] = {name: [] for name in _ROW_NAMES}
-    y_l, ym_l, e_l, un_l, u_l = rows["y"], rows["omega_meas"], rows["e"], rows["u_nom"], rows["u"]
-    th_l, om_l = rows["theta"], rows["omega"]
-    lo_l, hi_l, qt_l = rows["u_lower"], rows["u_upper"], rows["qp_time_s"]
-    tmin_l, tmax_l = rows["theta_hold_min"], rows["theta_hold_max"]
-    wmin_l, wmax_l = rows["omega_hold_min"], rows["omega_hold_max"]
     au_l: list[bool] = []
     al_l: list[bool] = []
     st_l: list[int] = []
-    signal_names = tuple(getattr(controller, "signals", ()))
+    stop_reason = ""
+    failure: StepError | None = None
+    try:
+        meas = stepper.reset()
+    except StepError as ex:
+        failure = ex
+    signal_names = stepper.signal_names
     sig_l: dict[str, list] = {name: [] for name in signal_names}
-    after_filter = getattr(controller, "after_filter", None)
     r_list, d_list = r.tolist(), d.tolist()
-    out_inject = injection == "output"
     every = max(1, n // 100)
     inf = math.inf
-    stop_reason = ""
-    failure: tuple[str, str, int] | None = None
 
     chunks: list[dict] = []
     flushed = 0
@@ -251,97 +162,74 @@ def run(
             on_chunk({name: chunk[name] for name in ARRAY_FIELDS})
 
     next_flush = CHUNK_STEPS
-    meas = backend.reset()
-    for part in (controller, safety):
-        reset = getattr(part, "reset", None)
-        if reset is not None:
-            reset()
-    sensor.reset()
-    actuator.reset()
-    # The ideal sensor and actuator change nothing: skip their calls (three per step) when they are the ones.
-    measure = None if type(sensor) is Sensor else sensor.measure
-    record_input = None if type(sensor) is Sensor else sensor.record_input
-    apply = None if type(actuator) is Actuator else actuator.apply
-    step_controller, step_backend = controller.step, backend.step
-    filter_ = safety.filter if safety is not None else None
+    observe, step = stepper.observe, stepper.step
     # Bound appends: about 20 a step, each an attribute lookup saved.
-    y_a, ym_a, e_a, un_a, u_a = y_l.append, ym_l.append, e_l.append, un_l.append, u_l.append
-    th_a, om_a, lo_a, hi_a, qt_a = th_l.append, om_l.append, lo_l.append, hi_l.append, qt_l.append
+    y_a, ym_a, e_a, un_a, u_a = (rows[k].append for k in ("y", "omega_meas", "e", "u_nom", "u"))
+    th_a, om_a, lo_a, hi_a, qt_a = (rows[k].append for k in ("theta", "omega", "u_lower", "u_upper", "qp_time_s"))
+    tmin_a, tmax_a, wmin_a, wmax_a = (rows[k].append for k in ("theta_hold_min", "theta_hold_max",
+                                                                "omega_hold_min", "omega_hold_max"))
     au_a, al_a, st_a = au_l.append, al_l.append, st_l.append
-    tmin_a, tmax_a, wmin_a, wmax_a = tmin_l.append, tmax_l.append, wmin_l.append, wmax_l.append
-    sig_a = [(sig_l[name].append, name) for name in signal_names]
-    theta_k, omega_k = meas.theta_rad, meas.omega_rad_s
+    sig_a = [sig_l[name].append for name in signal_names]
     done = 0
-    k = 0
     try:
-        for k in range(n):
-            if measure is None:
-                y, omega_meas = theta_k, omega_k
-            else:
-                y, omega_meas = measure(meas, theta_k, omega_k, k)
+        for k in range(0 if failure is not None else n):
             dk = d_list[k]
-            if out_inject:
-                y += dk
-            rk = r_list[k]
-            e = rk - y
-            obs = Observation(k, k * ts, rk, y, omega_meas, e)
-            part = "controller"
+            obs = observe(k, r_list[k], dk)
+            theta_k, omega_k = meas.theta_rad, meas.omega_rad_s
             try:
-                u_nom = step_controller(obs)
-                if type(u_nom) is not float:
-                    u_nom = _as_volts(u_nom)
-                if filter_ is not None:
-                    part = "filter"
-                    res = filter_(u_nom, obs)
-                    if type(res) is not FilterResult:
-                        res = _as_result(res)
-                    u_cmd = res.u
-                    lo_a(res.u_lower)
-                    hi_a(res.u_upper)
-                    au_a(res.active_upper)
-                    al_a(res.active_lower)
-                    st_a(res.status)
-                    qt_a(res.qp_time_s)
-                else:
-                    u_cmd = u_nom
-                    res = None
-                    lo_a(-inf)
-                    hi_a(inf)
-                    au_a(False)
-                    al_a(False)
-                    st_a(STATUS_NONE)
-                    qt_a(0.0)
-                if after_filter is not None:
-                    part = "controller"
-                    after_filter(res if res is not None else FilterResult(u_nom, status=STATUS_NONE))
-            except Exception as ex:
-                failure = (part, describe(ex), k)
+                u_nom, res, u, sigs, meas = step(obs, dk)
+            except StepError as ex:
+                if ex.kind != "non-finite":
+                    failure = ex
+                    break
+                stop_reason = f"non-finite: the {ex.part} {ex} at step {ex.step}"
+                if ex.part != "plant":
+                    break
+                # The plant overflowed over this hold: its row is kept, NaN (counted outside the safe set).
+                u_nom = u = math.nan
+                res, sigs, meas = None, (math.nan,) * len(signal_names), _UNKNOWN
+            except UnstableError as ex:
+                stop_reason = f"unstable: {ex}"
                 break
-            u = u_cmd if apply is None else apply(u_cmd)
-            if record_input is not None:
-                record_input(u)
-            y_a(y)
-            ym_a(omega_meas)
-            e_a(e)
+            if res is None:
+                lo_a(-inf)
+                hi_a(inf)
+                au_a(False)
+                al_a(False)
+                st_a(STATUS_NONE)
+                qt_a(0.0)
+            else:
+                lo_a(res.u_lower)
+                hi_a(res.u_upper)
+                au_a(res.active_upper)
+                al_a(res.active_lower)
+                st_a(res.status)
+                qt_a(res.qp_time_s)
+            y_a(obs.y)
+            ym_a(obs.omega)
+            e_a(obs.e)
             un_a(u_nom)
             u_a(u)
             th_a(theta_k)
             om_a(omega_k)
-            for append, name in sig_a:
-                append(getattr(controller, name))
-            try:
-                meas = step_backend(u + (0.0 if out_inject else dk))
-            except UnstableError as ex:
-                stop_reason = f"unstable: {ex}"
-                break
-            theta_k, omega_k, t_lo, t_hi, w_lo, w_hi = meas
+            for append, value in zip(sig_a, sigs, strict=True):
+                append(value)
+            theta_n, _, t_lo, t_hi, w_lo, w_hi = meas
             tmin_a(t_lo)
             tmax_a(t_hi)
             wmin_a(w_lo)
             wmax_a(w_hi)
             done = k + 1
-            if not abs(theta_k) < DIVERGED_RAD:
-                stop_reason = "diverged"
+            if stop_reason:
+                break
+            if not abs(theta_n) < DIVERGED_RAD:
+                if math.isfinite(theta_n):
+                    stop_reason = "diverged"
+                else:
+                    stop_reason = f"non-finite: the plant's state became {theta_n} rad over step {k}"
+                break
+            if not (-inf < t_lo <= t_hi < inf and -inf < w_lo <= w_hi < inf):
+                stop_reason = f"non-finite: the plant's state became non-finite over step {k}"
                 break
             if done == next_flush:
                 flush(done)
@@ -371,6 +259,10 @@ def run(
         meta=dict(meta or {}),
     )
     if failure is not None:
-        part, message, step = failure
-        raise RunError(f"at step {step} (t = {step * ts:g} s): {message}", traj, step, part)
+        where = "before the first step" if traj.n_steps == 0 and str(failure).startswith(("reset()", "its signals")) \
+            else f"at step {failure.step} (t = {failure.step * ts:g} s)"
+        raise RunError(f"{where}: {failure}", traj, failure.step, failure.part)
     return traj
+
+
+__all__ = ["CHUNK_STEPS", "DIVERGED_RAD", "Actuator", "Actuators", "RunError", "Sensor", "Sensors", "run"]

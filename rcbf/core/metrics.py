@@ -42,13 +42,19 @@ METRIC_KEYS = ("max_error_deg", "max_error_signed_deg", "rms_ess_deg", "rms_ess_
                "qp_infeasible", "qp_fallback", "qp_solves", "peak_u_V", "peak_u_nom_V")
 
 
+def _unknown_is_outside(excess: np.ndarray) -> np.ndarray:
+    """A non-finite angle is never inside: NaN excess becomes +inf (counted outside by every safety figure)."""
+    return np.where(np.isnan(excess), np.inf, excess)
+
+
 def hold_excess(traj: Trajectory) -> np.ndarray:
     """How far the true angle left the safe set anywhere in each hold, max(|theta(t)|) - theta_max (rad, (n,)).
 
-    Uses the hold extremes (between samples included) and the sample itself; negative inside the safe set.
+    Uses the hold extremes (between samples included) and the sample itself; negative inside the safe set,
+    +inf where the state is not finite (NaN or inf: nothing says it stayed inside).
     """
     peak = np.maximum(np.abs(traj.theta_hold_min), np.abs(traj.theta_hold_max))
-    return np.maximum(peak, np.abs(traj.theta)) - traj.theta_max_rad
+    return _unknown_is_outside(np.maximum(peak, np.abs(traj.theta)) - traj.theta_max_rad)
 
 
 def compute_metrics(traj: Trajectory) -> dict[str, float | int | bool | str | None]:
@@ -73,10 +79,17 @@ def compute_metrics(traj: Trajectory) -> dict[str, float | int | bool | str | No
     if k_ss is None:
         rms_note = "the error never settled within 5 % of the reference peak"
     elif traj.period_s and window_s < traj.period_s - 0.5 * traj.ts:
-        rms_note = (f"settled only {window_s:.3g} s before the end, less than one reference period "
-                    f"({traj.period_s:g} s): too short a window for a steady-state figure")
+        band = f"5 % of the reference peak ({math.degrees(SETTLE_FRACTION * r_peak):.3g} deg)"
+        if n * traj.ts >= 2 * traj.period_s:
+            # The run had time to settle: the error itself leaves the band within the last period.
+            rms_note = (f"|e| is still above {band} at t = {(k_ss - 1) * traj.ts:.4g} s, within the last reference "
+                        f"period ({traj.period_s:g} s): the error does not settle into the band, so there is no "
+                        "steady-state window")
+        else:
+            rms_note = (f"the run ({n * traj.ts:.3g} s) is too short: the error settled within {band} only "
+                        f"{window_s:.3g} s before the end, less than one reference period ({traj.period_s:g} s)")
         rms = math.nan
-    sampled = np.abs(traj.theta) - theta_max
+    sampled = _unknown_is_outside(np.abs(traj.theta) - theta_max)
     excess = hold_excess(traj)
     has_qp = traj.qp_status != STATUS_NONE
     out: dict[str, float | int | bool | str | None] = {
@@ -105,10 +118,11 @@ def compute_metrics(traj: Trajectory) -> dict[str, float | int | bool | str | No
     }
     if math.isfinite(traj.omega_max_rad_s):
         w_peak = np.maximum(np.abs(traj.omega_hold_min), np.abs(traj.omega_hold_max))
+        w_excess = _unknown_is_outside(np.maximum(w_peak, np.abs(traj.omega)) - traj.omega_max_rad_s)
+        w_sampled = _unknown_is_outside(np.abs(traj.omega) - traj.omega_max_rad_s)
         out["omega_max_rad_s"] = traj.omega_max_rad_s
-        out["max_omega_violation_rad_s"] = max(0.0, float(np.max(w_peak)) - traj.omega_max_rad_s)
-        out["max_omega_violation_sampled_rad_s"] = max(
-            0.0, float(np.max(np.abs(traj.omega))) - traj.omega_max_rad_s)
+        out["max_omega_violation_rad_s"] = max(0.0, float(np.max(w_excess)))
+        out["max_omega_violation_sampled_rad_s"] = max(0.0, float(np.max(w_sampled)))
     out.update({
         "n_steps": n,
         "steps_run": n,

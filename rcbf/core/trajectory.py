@@ -120,7 +120,7 @@ class Trajectory:
 
     @property
     def diverged(self) -> bool:
-        return self.stop_reason == "diverged" or self.stop_reason.startswith("unstable")
+        return self.stop_reason == "diverged" or self.stop_reason.startswith(("unstable", "non-finite"))
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-step arrays by column name (ARRAY_FIELDS order)."""

@@ -11,7 +11,7 @@ import numpy as np
 import scipy.optimize
 
 from rcbf.core.config import PAPER_K, PAPER_TAU
-from rcbf.core.protocols import Backend, Measurement
+from rcbf.core.protocols import Backend, Measurement, Observation
 
 METHODS = ("frequency", "step")
 # Stepped-sine design: a 2 s window (N = 400 samples at 5 ms) holds a whole number m of cycles of each sine,
@@ -253,19 +253,23 @@ def plot_bode(result: IdentifyResult, path: str | Path) -> Path:
     return path
 
 
-class _WithActuator:
-    """A backend seen through the loop's actuator effects (delay, saturation): what the controller drives."""
+class _Driven:
+    """The run's plant as its controller drives it: the loop's stepper given each u_nom (actuator effects on,
+    no filter, the true state read)."""
 
-    def __init__(self, backend: Backend, actuator) -> None:
-        self._b, self._a = backend, actuator
-        self.name, self.ts = backend.name, backend.ts
+    _OBS = Observation(0, 0.0, 0.0, 0.0, 0.0, 0.0)  # no filter reads it
+
+    def __init__(self, run) -> None:
+        from rcbf.core.stepper import Stepper
+
+        self._stepper = Stepper(run.backend, None, None, None, run.actuator)
+        self.name, self.ts = run.backend.name, run.backend.ts
 
     def reset(self) -> Measurement:
-        self._a.reset()
-        return self._b.reset()
+        return self._stepper.reset()
 
     def step(self, voltage_V: float) -> Measurement:
-        return self._b.step(self._a.apply(voltage_V))
+        return self._stepper.step(self._OBS, 0.0, u_nom=voltage_V).meas
 
 
 def identify_backend(spec, methods: Sequence[str] = METHODS) -> dict[str, IdentifyResult]:
@@ -276,8 +280,4 @@ def identify_backend(spec, methods: Sequence[str] = METHODS) -> dict[str, Identi
     """
     from rcbf.build import build
 
-    def make() -> Backend:
-        run = build(spec)
-        return _WithActuator(run.backend, run.actuator) if run.actuator is not None else run.backend
-
-    return {m: identify(make(), method=m) for m in methods}
+    return {m: identify(_Driven(build(spec)), method=m) for m in methods}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -14,6 +15,7 @@ from rcbf.backends.mujoco.srv02 import (
     ENCODER_CPR,
     KT_NM_PER_A,
     LM_H,
+    MOTOR_PEAK_INPUT_V,
     RM_OHM,
     load_inertia,
     torque_per_volt,
@@ -41,6 +43,31 @@ VELOCITY_FILTER_S = 0.01  # time constant of the `filtered` velocity estimate, s
 OBSERVER_POLES = (0.6, 0.65)  # discrete observer poles for the `observer` velocity estimate (a stated choice)
 
 VELOCITY_MODES = ("true", "diff", "filtered", "observer")
+
+# --- the largest value of each effect that still describes a servo that moves (beyond: refused) ---
+# Friction the motor cannot overcome at its peak rating freezes the shaft: the stall torque at 15 V, at the load
+# shaft Am V_peak (Coulomb) and at the motor shaft kt V_peak / Rm (cogging).
+MAX_COULOMB_NM = AM_NM_PER_V * MOTOR_PEAK_INPUT_V
+MAX_COGGING_NM = KT_NM_PER_A * MOTOR_PEAK_INPUT_V / RM_OHM
+MAX_ANGLE_EFFECT_RAD = math.pi  # backlash or angle noise of half a turn is no gear's or sensor's
+MAX_ENCODER_CPR = 2**32  # no encoder counts finer (and 2 pi / cpr stays far from underflow)
+MAX_SCALE = 1e3  # K_scale, tau_scale: a factor of 1000 is another machine, not a tolerance
+MAX_INDUCTANCE_H = 1.0  # L/Rm = 0.38 s, 14 times the mechanical time constant: no servo motor's
+# Bounds per effect: (lowest, lowest allowed itself?, highest (inclusive), why the highest).
+EFFECT_BOUNDS: dict[str, tuple[float, bool, float, str]] = {
+    "inductance_H": (0.0, True, MAX_INDUCTANCE_H, "L/Rm would be 14x the mechanical time constant"),
+    "coulomb_Nm": (0.0, True, MAX_COULOMB_NM, f"the motor's stall torque at its {MOTOR_PEAK_INPUT_V:g} V peak "
+                   "rating, at the load shaft: beyond it the shaft never moves"),
+    "cogging_Nm": (0.0, True, MAX_COGGING_NM, f"the motor's stall torque at its {MOTOR_PEAK_INPUT_V:g} V peak "
+                   "rating: beyond it the shaft never moves"),
+    "backlash_rad": (0.0, True, MAX_ANGLE_EFFECT_RAD, "half a turn of play"),
+    "noise_rad": (0.0, True, MAX_ANGLE_EFFECT_RAD, "noise of half a turn"),
+    "gear_stiffness_Nm_per_rad": (0.0, False, math.inf, ""),
+    "voltage_limit_V": (0.0, False, math.inf, ""),
+    "K_scale": (1 / MAX_SCALE, True, MAX_SCALE, "another machine, not a tolerance"),
+    "tau_scale": (1 / MAX_SCALE, True, MAX_SCALE, "another machine, not a tolerance"),
+    "encoder_cpr": (0, True, MAX_ENCODER_CPR, "finer than any encoder"),
+}
 
 
 @dataclass(frozen=True)
@@ -108,18 +135,17 @@ def parse_effect(text: str) -> tuple[str, object]:
     if spec.kind is int:
         if not math.isfinite(value) or value != int(value) or value < 0:
             raise ConfigError(f"--effect {name} must be a whole number >= 0 (got {raw!r})")
-        return name, int(value)
-    if name in ("K_scale", "tau_scale"):
-        if not (math.isfinite(value) and value > 0):
-            raise ConfigError(f"--effect {name} must be a finite number > 0 (got {raw!r})")
-    elif name == "gear_stiffness_Nm_per_rad":
-        if not value > 0:
-            raise ConfigError(f"--effect {name} must be > 0 N m/rad (inf = rigid; got {raw!r})")
-    elif name == "voltage_limit_V":
-        if not value > 0:
-            raise ConfigError(f"--effect {name} must be > 0 V (inf = none; got {raw!r})")
-    elif not (math.isfinite(value) and value >= 0):
-        raise ConfigError(f"--effect {name} must be a finite number >= 0 {spec.unit} (got {raw!r})")
+        value = int(value)
+    low, low_ok, high, why = EFFECT_BOUNDS.get(name, (0.0, True, math.inf, ""))
+    inside = (value >= low if low_ok else value > low) and (value <= high if math.isinf(high) else
+                                                             math.isfinite(value) and value <= high)
+    if not inside:
+        lower = f">= {low:g}" if low_ok else f"> {low:g}"
+        unit = "" if spec.unit == "-" else f" {spec.unit}"
+        upper = f" and <={f' {high:.4g}'}{unit} ({why})" if math.isfinite(high) else \
+            (f"{unit} (inf: {'rigid' if name.startswith('gear') else 'none'})" if name in (
+                "gear_stiffness_Nm_per_rad", "voltage_limit_V") else f"{unit}, finite")
+        raise ConfigError(f"--effect {name} must be {lower}{upper} (got {raw!r})")
     return name, value
 
 
@@ -208,11 +234,11 @@ class Delay(Actuator):
         self.reset()
 
     def reset(self) -> None:
-        self.queue = [0.0] * self.delay_samples
+        self.queue = collections.deque([0.0] * self.delay_samples)
 
     def apply(self, u: float) -> float:
         self.queue.append(u)
-        return self.queue.pop(0)
+        return self.queue.popleft()
 
 
 class Saturation(Actuator):

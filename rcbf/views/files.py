@@ -20,11 +20,14 @@ def _default_mode() -> int:
 def atomic_path(path: str | os.PathLike, suffix: str = ".part") -> Iterator[str]:
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``, on failure removed.
 
-    The target therefore never holds a partial file, even when the writer is interrupted. A target that exists
+    The target therefore never holds a partial file, even when the writer is interrupted. A symbolic link is
+    followed: its target is replaced and the link kept. A target that exists
     and is not a regular file (a character device such as ``/dev/null``, or a pipe) is yielded itself: it is
     written directly and never replaced by a file.
     """
     path = os.fspath(path)
+    if os.path.islink(path):  # write where the link points, as open() would, and keep the link
+        path = os.path.realpath(path)
     if os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode):
         yield path
         return

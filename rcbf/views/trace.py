@@ -60,8 +60,12 @@ class TraceWriter:
             self.rows += table.shape[0]
 
     def close(self) -> None:
-        """Finish the file and rename it onto the target."""
-        self._file.close()
+        """Finish the file and rename it onto the target (on an error, e.g. a full disk, remove it and raise)."""
+        try:
+            self._file.close()
+        except BaseException as ex:
+            self._stack.__exit__(type(ex), ex, ex.__traceback__)
+            raise
         self._stack.close()
 
     def abort(self) -> None:

@@ -50,7 +50,8 @@ class MujocoConfig:
     Parameters
     ----------
     model_path : Path
-        The MJCF file; default the repository's ``models/srv02.xml``.
+        The MJCF file; default the SRV02 shipped inside the package (``rcbf/backends/mujoco/srv02.xml``, a link to
+        the repository's ``models/srv02.xml``).
     physics_dt_s : float
         Physics timestep in s; overrides the XML's. The control period must be a whole number of them.
     ts : float

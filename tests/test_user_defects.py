@@ -1,0 +1,66 @@
+"""Defects a new user met (issue: one stepper and the API/README defects), each pinned by a test that failed before."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rcbf
+import rcbf.gym  # noqa: F401
+from rcbf.cli.main import main
+from rcbf.core.metrics import SETTLE_FRACTION, compute_metrics
+
+
+def test_rms_ess_note_blames_the_error_not_the_window_when_the_run_was_long_enough():
+    # A PD whose error leaves the 5 % band at the start of every period (a 3 V kick for 0.1 s): it never
+    # settles, and the run (4 periods) was long enough to tell. Before, the note blamed the window ("settled
+    # only ... s before the end").
+    class KickedPD:
+        def step(self, obs):
+            kick = 3.0 if (obs.t % 2.0) < 0.1 else 0.0
+            return 39.125 * obs.e + kick
+
+    traj = rcbf.simulate(controller=KickedPD(), duration_s=8.0)
+    band = SETTLE_FRACTION * float(np.max(np.abs(traj.r)))
+    last_out = int(np.nonzero(np.abs(traj.e) > band)[0][-1])
+    n_period = round(traj.period_s / traj.ts)
+    # Independent check: the error leaves the band within the last period, and is inside at the end.
+    assert traj.n_steps - n_period <= last_out < traj.n_steps - 1
+    m = compute_metrics(traj)
+    assert m["rms_ess_deg"] is None
+    assert "does not settle into the band" in m["rms_ess_note"]
+    assert f"{last_out * traj.ts:.4g} s" in m["rms_ess_note"]
+
+
+def test_rms_ess_note_of_a_short_run_says_the_run_is_short():
+    m = compute_metrics(rcbf.simulate(controller="rc", duration_s=1.0))
+    assert m["rms_ess_deg"] is None and "is too short" in m["rms_ess_note"]
+
+
+def test_paper_warns_of_voltages_beyond_the_amplifier(capsys):
+    # Before: `rcbf paper` printed RC peaks of 148-458 V with no warning (`rcbf run` gave one).
+    assert main(["paper", "--duration", "2", "--markdown", ""]) == 0
+    err = capsys.readouterr().err
+    assert "beyond the SRV02's +-10 V command range" in err
+
+
+def test_the_env_refuses_rc_freeze_which_would_do_nothing():
+    with pytest.raises(ValueError, match="rc-freeze"):
+        gym.make("rcbf/SRV02-v0", remedy="rc-freeze")
+
+
+def test_the_env_reads_a_csv_reference_once(tmp_path, monkeypatch):
+    ref = tmp_path / "ref.csv"
+    ref.write_text("r\n" + "\n".join(f"{0.5 * math.sin(2 * math.pi * k / 400):.17g}" for k in range(400)) + "\n")
+    env = gym.make("rcbf/SRV02-v0", reference="csv", amplitude_rad=0.5, duration_s=0.5,
+                   run_spec=rcbf.RunSpec(controller=None).replace(csv_path=str(ref), reference="csv"))
+    env.reset(seed=1)
+    ref.unlink()  # a reset must not read it again
+    obs, _ = env.reset(seed=2)
+    assert obs[2] == np.float32(0.0)  # r(0) of the sine
+    for _ in range(3):
+        obs, *_ = env.step(np.array([0.0], dtype=np.float32))
+    assert obs[2] == pytest.approx(0.5 * math.sin(2 * math.pi * 3 / 400), abs=1e-6)
