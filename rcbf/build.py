@@ -21,7 +21,8 @@ from types import MappingProxyType
 import numpy as np
 
 from rcbf.backends import BACKENDS, BackendRequest, make_backend
-from rcbf.backends.mujoco.srv02 import INTEGRATOR, PHYSICS_DT_S
+from rcbf.backends.mujoco.srv02 import INTEGRATOR
+from rcbf.backends.mujoco.timestep import AUTO
 from rcbf.core.barriers import AffineBarrier
 from rcbf.core.config import CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
 from rcbf.core.context import Context
@@ -74,7 +75,8 @@ class RunSpec:
         ``none`` or remedies joined by ``+`` (``predictive``, ``rc-freeze``, ``margin``, ``delay-rc``).
     seed : int
         Seed of random effects (noise).
-    physics_dt_s, integrator, model_path : MuJoCo physics timestep (s), integrator and MJCF (None: shipped).
+    physics_dt_s, integrator, model_path : MuJoCo physics timestep (s; ``auto``, the default: the largest that
+        divides Ts and resolves the model, see rcbf.backends.mujoco.timestep), integrator and MJCF (None: shipped).
     plant : PlantParams
         The design model of the controllers and filters; the linear backend simulates it (scaled by the
         ``K_scale``/``tau_scale`` effects).
@@ -93,7 +95,7 @@ class RunSpec:
     effects: Mapping[str, object] = field(default_factory=dict)
     remedy: str = "none"
     seed: int = 0
-    physics_dt_s: float = PHYSICS_DT_S
+    physics_dt_s: float | str = AUTO
     integrator: str = INTEGRATOR
     model_path: str | None = None
     plant: PlantParams = field(default_factory=PlantParams)
@@ -171,11 +173,21 @@ class RunSpec:
             "gains": {**asdict(self.gains), "q": list(self.gains.q)},
             "cbf": asdict(self.cbf),
             "barriers": [asdict(b) for b in self.barriers],
-            "physics_dt_s": self.physics_dt_s if self.backend == "mujoco" else None,
+            "physics_dt_s": self.physics_dt_used() if self.backend == "mujoco" else None,
+            "physics_dt_rule": str(self.physics_dt_s) if self.backend == "mujoco" else None,
             "integrator": self.integrator if self.backend == "mujoco" else None,
             "model_path": self.model_path,
             "rcbf_version": __version__,
         }
+
+    def physics_dt_used(self) -> float:
+        """The MuJoCo physics step in s this run takes (``auto`` resolved for its effects)."""
+        from rcbf.backends.mujoco.timestep import resolve_physics_dt
+
+        if not isinstance(self.physics_dt_s, str):
+            return float(self.physics_dt_s)
+        fx = build_effects(self.effects, "mujoco", seed=self.seed, plant=self.plant, ts=self.scenario.ts)
+        return resolve_physics_dt(self.physics_dt_s, fx.mujoco, self.scenario.ts, self.integrator)
 
     def replace(self, **changes) -> RunSpec:
         """A copy with ``changes`` (``scenario``, ``cbf``, ``gains``, ... or their fields by name)."""

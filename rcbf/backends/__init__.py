@@ -25,7 +25,7 @@ class BackendRequest:
 
     plant: PlantParams = field(default_factory=PlantParams)
     ts: float = PAPER_TS
-    physics_dt_s: float = PHYSICS_DT_S
+    physics_dt_s: float | str = PHYSICS_DT_S
     integrator: str = INTEGRATOR
     model_path: str | None = None
     effects: Mapping[str, object] = field(default_factory=dict)

@@ -7,7 +7,8 @@ import math
 
 from rcbf.backends import BACKENDS
 from rcbf.backends.mujoco.config import INTEGRATORS
-from rcbf.backends.mujoco.srv02 import INTEGRATOR, PHYSICS_DT_S
+from rcbf.backends.mujoco.srv02 import INTEGRATOR
+from rcbf.backends.mujoco.timestep import AUTO
 from rcbf.build import RunSpec
 from rcbf.cli.common import finite_float, whole_number
 from rcbf.core.config import (
@@ -83,10 +84,25 @@ def add_safety(p: argparse.ArgumentParser) -> None:
 
 def add_physics(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("MuJoCo")
-    g.add_argument("--physics-dt", type=finite_float("--physics-dt"), default=PHYSICS_DT_S,
-                   help="MuJoCo physics timestep, s (the control period must be a whole number of them)")
+    g.add_argument("--physics-dt", type=_physics_dt, default=AUTO,
+                   help="MuJoCo physics timestep, s (the control period must be a whole number of them); auto "
+                        "(default): the largest that divides the control period and resolves the model")
+    g.add_argument("--no-dt-check", dest="dt_check", action="store_false",
+                   help="skip the check of the physics step (the same run at half the step, compared)")
     g.add_argument("--integrator", default=INTEGRATOR, choices=INTEGRATORS, help="MuJoCo integrator")
     g.add_argument("--model", default=None, help="MJCF file for the MuJoCo backend (default: the shipped SRV02)")
+
+
+def _physics_dt(text: str) -> float | str:
+    if text == AUTO:
+        return AUTO
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"--physics-dt must be auto or a finite number > 0 s (got {text!r})")
+    return value
 
 
 def add_run_choice(p: argparse.ArgumentParser, controller_default: str | None = "rc-cbf") -> None:

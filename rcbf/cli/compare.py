@@ -54,7 +54,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 0
     what = f"MuJoCo with {', '.join(f'{k}={v}' for k, v in effects.items())}" if effects else "MuJoCo"
     print(f"max |theta_mujoco - theta_linear| over {args.duration:g} s, {what} against the ideal linear model, "
-          f"physics dt {args.physics_dt:g} s (rad)")
+          f"physics dt {args.physics_dt} s (rad)")
     print(f"{'controller':<10}{'no disturbance':>16}{'disturbance':>14}")
     for c in ORDER:
         print(f"{c:<10}{diffs['no_disturbance'][c]:>16.3e}{diffs['disturbance'][c]:>14.3e}")

@@ -169,6 +169,14 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
     metrics["interrupted"] = traj.stop_reason == "interrupted"
     if metrics["interrupted"]:
         metrics["interrupted_by"] = interrupted_by()
+    spread = None
+    if spec.backend == "mujoco" and getattr(args, "dt_check", True) and failure is None \
+            and not metrics["interrupted"]:
+        from rcbf.robustness.spread import numerical_spread
+
+        with stdout_to_stderr():
+            spread = numerical_spread(spec, traj)
+        metrics["numerical_spread"] = spread
     if args.json:
         out = {**metrics, "settings": spec.settings(), "timing": timing_metrics(traj)}
         if failure is not None:
@@ -177,6 +185,10 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
     else:
         _print_metrics(metrics)
     _warnings(spec, traj, metrics)
+    if spread is not None and not spread["within_tolerance"]:
+        from rcbf.robustness.spread import describe_spread
+
+        warn(describe_spread(spread))
     status = 0
     if trace_failed is not None:
         print(f"rcbf: error: --trace {args.trace}: could not be written ({trace_failed.strerror or trace_failed}); "
@@ -237,7 +249,10 @@ def _print_metrics(metrics: dict) -> None:
     for key, value in metrics.items():
         if key == "rms_ess_note" and not value:
             continue
-        if isinstance(value, float):
+        if isinstance(value, dict):  # numerical_spread: its largest difference and tolerance
+            print(f"{key:>26}: {value['max_rad']:.3g} rad (tolerance {value['tolerance_rad']:.3g}; physics dt "
+                  f"{value['physics_dt_s']:.3g} s against {value['check_dt_s']:.3g} s)")
+        elif isinstance(value, float):
             print(f"{key:>26}: {value:.6g}")
         else:
             print(f"{key:>26}: {value}")

@@ -113,15 +113,18 @@ class MujocoBackend:
         self._K_scale = float(self.config.effect("K_scale"))
         self._warnings = [self.data.warning[i] for i in range(len(self.data.warning))]
         self._history = self._history_views(sensors)
+        self._times = self._history_views(sensors, times=True)
+        self._refine = self.config.refine_extremes
+        self._start = (0.0, 0.0)
         self._sum = np.empty((2, max(self.n_substeps - 1, 0)))
         self._lo, self._hi = np.empty(2), np.empty(2)
 
-    def _history_views(self, sensors: list[str]) -> np.ndarray | None:
+    def _history_views(self, sensors: list[str], times: bool = False) -> np.ndarray | None:
         """Zero-copy view of the hold sensors' histories, shape (len(sensors), n_substeps - 1).
 
         Each sensor's block in ``data.history`` is [user, cursor, times(n), values(n)]; the blocks of sensors
         added one after another are adjacent, so one reshape views all of their values. The ring order does
-        not matter for extremes.
+        not matter for extremes; ``times`` gives the sample times instead (to order the ring).
         """
         if not sensors:
             return None
@@ -130,13 +133,15 @@ class MujocoBackend:
         adr = [int(self.model.sensor_historyadr[self.model.sensor(name).id]) for name in sensors]
         if adr != [adr[0] + i * block for i in range(len(adr))]:
             raise RuntimeError("MuJoCo sensor histories are not laid out as expected")
-        return self.data.history[adr[0]: adr[0] + len(adr) * block].reshape(len(adr), block)[:, 2 + n:]
+        cols = slice(2, 2 + n) if times else slice(2 + n, None)
+        return self.data.history[adr[0]: adr[0] + len(adr) * block].reshape(len(adr), block)[:, cols]
 
     def reset(self) -> Measurement:
         """Put the servo at rest at theta = 0 and return the measurement at t = 0."""
         mujoco.mj_resetData(self.model, self.data)
         mujoco.mj_forward(self.model, self.data)
         theta, omega = self._state()
+        self._start = (theta, omega)
         return at_rest(theta, omega)
 
     def step(self, voltage_V: float) -> Measurement:
@@ -157,15 +162,51 @@ class MujocoBackend:
         theta, omega = self._state()
         hist = self._history
         if hist is None:
-            return Measurement(theta, omega, theta, theta, omega, omega)
+            t_lo, t_hi = self._refined(None, theta, omega, theta, theta) if self._refine else (theta, theta)
+            self._start = (theta, omega)
+            return Measurement(theta, omega, t_lo, t_hi, omega, omega)
         if self._mesh is not None:  # the load = shaft + mesh, sample by sample
             np.add(hist[:2], hist[2:], out=self._sum)
             hist = self._sum
         lo, hi = self._lo, self._hi
         hist.min(1, out=lo)
         hist.max(1, out=hi)
-        return Measurement(theta, omega, min(float(lo[0]), theta), max(float(hi[0]), theta),
-                           min(float(lo[1]), omega), max(float(hi[1]), omega))
+        t_lo, t_hi = min(float(lo[0]), theta), max(float(hi[0]), theta)
+        if self._refine:
+            t_lo, t_hi = self._refined(hist, theta, omega, t_lo, t_hi)
+        self._start = (theta, omega)
+        return Measurement(theta, omega, t_lo, t_hi, min(float(lo[1]), omega), max(float(hi[1]), omega))
+
+    def _refined(self, hist: np.ndarray, theta: float, omega: float, t_lo: float, t_hi: float) -> tuple[float, float]:
+        """The hold's angle extremes over [t_k, t_k + Ts], with the peaks between physics steps: a cubic Hermite
+        through (theta, omega)
+        at both ends of each physics step that omega changes sign over (its error is O(dt^4), as RK4's; the
+        physics samples alone miss a peak by up to |theta''| dt^2 / 8)."""
+        if hist is None:
+            th, om = np.array([self._start[0], theta]), np.array([self._start[1], omega])
+        else:
+            order = np.argsort(self._times[0])
+            th = np.concatenate(([self._start[0]], hist[0, order], [theta]))
+            om = np.concatenate(([self._start[1]], hist[1, order], [omega]))
+        # The hold is closed, [t_k, t_k + Ts]: its start (the state the last hold ended at) is one of its points.
+        t_lo, t_hi = min(t_lo, self._start[0]), max(t_hi, self._start[0])
+        w0, w1 = om[:-1], om[1:]
+        turn = np.flatnonzero(w0 * w1 < 0)
+        if turn.size == 0:
+            return t_lo, t_hi
+        h = self.config.physics_dt_s
+        a, b, w1 = th[turn], h * w0[turn], h * w1[turn]
+        c = 3 * (th[turn + 1] - a) - 2 * b - w1
+        d = 2 * (a - th[turn + 1]) + b + w1
+        # theta'(s) h = b + 2 c s + 3 d s^2 changes sign on (0, 1): its one root there.
+        disc = np.sqrt(np.maximum(c * c - 3 * d * b, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s1, s2 = (-c + disc) / (3 * d), (-c - disc) / (3 * d)
+            s_lin = -b / (2 * c)
+        s = np.where((s1 >= 0) & (s1 <= 1), s1, s2)
+        s = np.clip(np.where(np.abs(3 * d) <= 1e-12 * np.abs(c), s_lin, s), 0.0, 1.0)
+        peak = a + s * (b + s * (c + s * d))
+        return min(t_lo, float(peak.min())), max(t_hi, float(peak.max()))
 
     def _warning_text(self) -> str:
         names = [mujoco.mjtWarning(i).name for i, w in enumerate(self._warnings) if w.number]

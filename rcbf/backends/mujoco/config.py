@@ -52,8 +52,11 @@ class MujocoConfig:
     model_path : Path
         The MJCF file; default the SRV02 shipped inside the package (``rcbf/backends/mujoco/srv02.xml``, a link to
         the repository's ``models/srv02.xml``).
-    physics_dt_s : float
+    physics_dt_s : float or str
         Physics timestep in s; overrides the XML's. The control period must be a whole number of them.
+        ``auto`` (``auto/N``: that divided by N): the largest step that divides ``ts`` and resolves the model's
+        fastest dynamics (:mod:`rcbf.backends.mujoco.timestep`); it is resolved to a number here, and the hold
+        extremes are then refined between physics steps (``refine_extremes``).
     ts : float
         Control period in s (the ZOH hold time of one `step`).
     integrator : str
@@ -79,10 +82,13 @@ class MujocoConfig:
     ts: float = PAPER_TS
     integrator: str = INTEGRATOR
     effects: Mapping[str, object] = field(default_factory=dict)
+    refine_extremes: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model_path", Path(self.model_path))
         object.__setattr__(self, "effects", MappingProxyType(dict(self.effects)))
+        if isinstance(self.physics_dt_s, str):
+            self._resolve_auto()
         if not (math.isfinite(self.physics_dt_s) and self.physics_dt_s > 0):
             raise ConfigError(f"--physics-dt must be a finite number > 0 s (got {self.physics_dt_s!r})")
         if not (math.isfinite(self.ts) and self.ts > 0):
@@ -132,6 +138,21 @@ class MujocoConfig:
         compliant = self.effect("backlash_rad") > 0 or math.isfinite(self.effect("gear_stiffness_Nm_per_rad"))
         if compliant and self.effect("load") == "none":
             raise ConfigError("--effect backlash_rad / gear_stiffness_Nm_per_rad need a load (not load=none)")
+
+    def _resolve_auto(self) -> None:
+        """Replace ``auto`` (or ``auto/N``) by the step it stands for; bad effect values are reported below."""
+        from rcbf.backends.mujoco.timestep import parse_physics_dt, resolve_physics_dt
+
+        try:
+            parse_physics_dt(self.physics_dt_s)
+        except ValueError as ex:
+            raise ConfigError(str(ex)) from None
+        try:
+            dt = resolve_physics_dt(self.physics_dt_s, self.effects, self.ts, self.integrator)
+        except (TypeError, ValueError, ZeroDivisionError):  # a bad effect value or ts: the checks below name it
+            dt = PHYSICS_DT_S
+        object.__setattr__(self, "physics_dt_s", dt)
+        object.__setattr__(self, "refine_extremes", True)
 
     def effect(self, name: str) -> object:
         """The value of effect `name`, its neutral value when not given."""

@@ -1,0 +1,145 @@
+"""The physics step ``auto``: the largest step dividing Ts that resolves the model's fastest dynamics.
+
+Each bound is a closed form of the SRV02 derivation (:mod:`rcbf.backends.mujoco.srv02`) and the effects:
+
+* **accuracy** of a mode the load angle follows (the mechanical time constant tau, the compliant mesh's mode):
+  RK4's one-step error on x' = lambda x is e^z - R(z) ~ z^5/120 (z = lambda dt), so over the 1/|lambda| a mode
+  takes to move by one radian of phase (or one time constant) the relative error is about
+  (1/(|lambda| dt)) z^5/120 = z^4/120. Requiring it <= RK4_RELATIVE_ERROR gives |lambda| dt <= Z_ACCURACY =
+  (120 RK4_RELATIVE_ERROR)^(1/4) (0.105: a mode's period 2 pi/|lambda| is then >= 60 steps);
+* **stability** of a stiff mode the angle sees only through its integral (the armature current, L/Rm):
+  dt <= EXPLICIT_STABILITY[integrator] L/Rm / 2, half RK4's real-axis limit (there R(-1.39) = 0.285 a step
+  against the true e^-1.39 = 0.249: the current settles as fast as the true one, with the same sign);
+* **MuJoCo's constraint rule** for the tooth contact (and the friction constraint): a solref time constant
+  must be at least 2 dt, else MuJoCo silently stiffens it to 2 dt (another gear): dt <= timeconst / 2;
+* **cogging ripple**: its torque c sin(p theta_m) forces the load at p Kg omega; the ripple it puts on theta,
+  Kg c / (Jeq (p Kg omega)^2), times RK4's relative error (p Kg omega dt)^4/120 must stay below
+  NUMERICAL_TOLERANCE_RAD at the fastest speed omega_max = K x AMPLIFIER_RANGE_V.
+
+The step chosen is Ts / ceil(Ts / min(bounds)) and never above Ts. A step given as a number is used as it is.
+Whether the step was fine enough is then checked by running again at half of it (:mod:`rcbf.robustness.spread`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from rcbf.backends.mujoco import srv02 as P
+
+AUTO = "auto"
+# Largest difference of theta (and of the safety metrics in rad) between the step used and half of it that a
+# run may show and still be called converged: about 1/1500 of an encoder count (1.53e-3 rad), far below
+# anything the controller can see.
+NUMERICAL_TOLERANCE_RAD = 1e-6
+# RK4's relative error over one time constant (or one radian of an oscillation) of a mode the angle follows.
+# The paper's angles are about 1 rad, so this is about NUMERICAL_TOLERANCE_RAD in rad.
+RK4_RELATIVE_ERROR = NUMERICAL_TOLERANCE_RAD
+Z_ACCURACY = (120 * RK4_RELATIVE_ERROR) ** 0.25
+# MuJoCo's default solref time constant of a joint's friction loss (solreffriction = "0.02 1").
+MUJOCO_FRICTION_TIMECONST_S = 0.02
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One bound on the physics step: what it resolves, its value in s and its formula."""
+
+    name: str
+    dt_s: float
+    formula: str
+
+
+def _load_inertia(effects: Mapping[str, object]) -> float:
+    load = str(effects.get("load", "nominal"))
+    return P.load_inertia("disc" if load == "nominal" else load)
+
+
+def mechanical_tau(effects: Mapping[str, object]) -> float:
+    """The rigid servo's time constant tau = Jeq / Bv in s, with the load and tau_scale effects."""
+    params = P.derive_params()
+    bv = params.Am / params.K
+    return (_rigid_inertia(effects) - P.load_inertia("disc") + _load_inertia(effects)) / bv
+
+
+def _rigid_inertia(effects: Mapping[str, object]) -> float:
+    """Jeq with tau_scale (the rotor takes (tau_scale - 1) Jeq, rcbf.backends.mujoco.edits), disc load."""
+    return float(effects.get("tau_scale", 1.0)) * P.derive_params().Jeq
+
+
+def mesh_omega(effects: Mapping[str, object]) -> float:
+    """Undamped angular frequency (rad/s) of the load on the compliant mesh: sqrt(k (1/J_load + 1/J_rest)).
+
+    J_rest is what the mesh spring sees on the gear side: Jeq without the load (reflected rotor, gears).
+    """
+    k = float(effects.get("gear_stiffness_Nm_per_rad", math.inf))
+    if not math.isfinite(k):
+        return 0.0
+    j_load = _load_inertia(effects)
+    j_rest = _rigid_inertia(effects) - P.load_inertia("disc")
+    return math.sqrt(k * (1 / j_load + 1 / j_rest))
+
+
+def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4") -> list[Bound]:
+    """Every bound on the physics step for a model with ``effects`` (MuJoCo effects by name)."""
+    from rcbf.backends.mujoco.config import EXPLICIT_STABILITY, MESH_CONTACT_TIMECONST_S
+
+    bounds = []
+    tau = mechanical_tau(effects)
+    bounds.append(Bound("mechanical time constant", Z_ACCURACY * tau,
+                        f"Z_ACCURACY tau = {Z_ACCURACY:.3g} x {tau:.4g} s"))
+    w = mesh_omega(effects)
+    if w > 0:
+        bounds.append(Bound("gear mesh mode", Z_ACCURACY / w,
+                            f"Z_ACCURACY / sqrt(k (1/J_load + 1/J_rest)) = {Z_ACCURACY:.3g} / {w:.4g} rad/s "
+                            f"({w / 2 / math.pi:.3g} Hz; {2 * math.pi / Z_ACCURACY:.0f} steps a period)"))
+    inductance = float(effects.get("inductance_H", 0.0))
+    limit = EXPLICIT_STABILITY.get(integrator)
+    if inductance > 0 and limit is not None:
+        te = inductance / P.RM_OHM
+        bounds.append(Bound("electrical time constant", limit * te / 2,
+                            f"EXPLICIT_STABILITY[{integrator}] (L/Rm) / 2 = {limit} x {te:.3g} s / 2"))
+    if float(effects.get("backlash_rad", 0.0)) > 0:
+        bounds.append(Bound("tooth contact", MESH_CONTACT_TIMECONST_S / 2,
+                            f"MESH_CONTACT_TIMECONST_S / 2 = {MESH_CONTACT_TIMECONST_S:g} s / 2"))
+    if float(effects.get("coulomb_Nm", 0.0)) > 0:
+        bounds.append(Bound("friction constraint", MUJOCO_FRICTION_TIMECONST_S / 2,
+                            f"solreffriction time constant / 2 = {MUJOCO_FRICTION_TIMECONST_S:g} s / 2"))
+    cogging = float(effects.get("cogging_Nm", 0.0))
+    if cogging > 0:
+        params = P.derive_params()
+        poles = float(effects.get("cogging_poles", 4))
+        omega_max = params.K * P.AMPLIFIER_RANGE_V
+        forcing = poles * P.KG * omega_max
+        dt = (120 * NUMERICAL_TOLERANCE_RAD * params.Jeq / (P.KG * cogging * forcing**2)) ** 0.25
+        bounds.append(Bound("cogging ripple", dt,
+                            f"(120 tol Jeq / (Kg c (p Kg omega_max)^2))^(1/4), p Kg omega_max = {forcing:.4g} rad/s"))
+    return bounds
+
+
+def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str = "RK4") -> float:
+    """The largest step that divides ``ts`` into whole steps and meets every bound of :func:`dt_bounds`."""
+    bound = min(b.dt_s for b in dt_bounds(effects, integrator))
+    return ts / max(1, math.ceil(ts / bound * (1 - 1e-12)))
+
+
+def parse_physics_dt(value: object) -> tuple[str | float, int]:
+    """``auto``, ``auto/N`` (the auto step divided by N, for the half-step check) or a number: (base, divisor)."""
+    if isinstance(value, str):
+        head, _, tail = value.partition("/")
+        if head == AUTO and (not tail or tail.isdigit() and int(tail) >= 1):
+            return AUTO, int(tail or 1)
+        raise ValueError(f"--physics-dt must be auto or a finite number > 0 s (got {value!r})")
+    return float(value), 1
+
+
+def resolve_physics_dt(value: object, effects: Mapping[str, object], ts: float, integrator: str = "RK4") -> float:
+    """The step in s that ``value`` (``auto``, ``auto/N`` or a number) stands for, for this model."""
+    base, divisor = parse_physics_dt(value)
+    if base == AUTO:
+        return choose_physics_dt(effects, ts, integrator) / divisor
+    return float(base)
+
+
+__all__ = ["AUTO", "NUMERICAL_TOLERANCE_RAD", "Bound", "choose_physics_dt", "dt_bounds", "mechanical_tau",
+           "mesh_omega", "parse_physics_dt", "resolve_physics_dt"]
