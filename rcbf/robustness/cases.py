@@ -74,7 +74,8 @@ def case_spec(case: Mapping) -> RunSpec:
     ----------
     case : dict with ``controller`` (a registered name or user code ``FILE.py:NAME``), and optionally
         ``filter``, ``effects`` (name -> value), ``params`` (see PARAMETERS), ``backend`` (default mujoco),
-        ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``physics_dt_s``, ``remedy``.
+        ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``physics_dt_s`` (a number or ``auto``),
+        ``remedy``, ``dt_check`` (default true: the half-step check and, where it fails, the ensemble).
     """
     scen = Scenario(reference=case.get("reference", "paper"), disturbance=case.get("disturbance", "paper"),
                     duration_s=float(case.get("duration_s", 20.0)))
@@ -83,7 +84,8 @@ def case_spec(case: Mapping) -> RunSpec:
                    effects=dict(case.get("effects", {})), remedy=case.get("remedy", "none"),
                    seed=int(case.get("seed", 0)))
     if "physics_dt_s" in case:
-        spec = spec.replace(physics_dt_s=float(case["physics_dt_s"]))
+        dt = case["physics_dt_s"]
+        spec = spec.replace(physics_dt_s=dt if isinstance(dt, str) else float(dt))
     params = {PARAMETERS[k][0]: v for k, v in dict(case.get("params", {})).items()}
     return spec.replace(**params) if params else spec
 
@@ -117,6 +119,9 @@ def run_case(case: Mapping) -> dict:
     row["steps_run"] = traj.n_steps
     row["n_planned"] = traj.n_planned
     row["stop_reason"] = traj.stop_reason
+    from rcbf.robustness.ensemble import numerics_columns  # the step, its check and, if needed, the ensemble
+
+    row.update(numerics_columns(spec, traj, bool(case.get("dt_check", True))))
     return row
 
 

@@ -8,7 +8,8 @@ Scenario format (TOML, read with :mod:`tomllib`; the README's "Scenario files" h
     reference = "paper"              # any rcbf reference kind except csv (default paper)
     disturbance = "paper"            # none or paper (default paper)
     duration_s = 20.0                # simulated time of each case, s (default 20)
-    physics_dt_s = 1e-4              # optional MuJoCo timestep, s (default 1e-4)
+    physics_dt_s = "auto"            # optional MuJoCo timestep, s, or auto (default: per case, see --physics-dt)
+    dt_check = true                  # optional: each MuJoCo case checked at half its step (default true)
     controllers = ["pd", "pd-cbf", "rc", "rc-cbf"]   # default: all four; user code as "file.py:Name"
     filters = ["cbf"]                # optional: none, cbf, sampled-cbf or "file.py:Name"; default: as named
     remedies = ["none"]              # optional; every case is run with every remedy ("a+b" combines)
@@ -64,7 +65,7 @@ from rcbf.robustness.cases import PARAMETERS
 from rcbf.robustness.effects import EFFECTS, parse_effect
 from rcbf.robustness.remedies import parse_remedy
 
-SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "controllers",
+SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "dt_check", "controllers",
               "filters", "remedies", "seeds", "params")
 BLOCK_OVERRIDES = ("controllers", "filters", "remedies", "seeds")
 GRID_KEYS = ("effects", "params", *BLOCK_OVERRIDES)
@@ -294,11 +295,18 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
         if settings[key] not in allowed:
             raise _fail(path, f"[sweep].{key}",
                         f"must be one of {', '.join(allowed)} (got {settings[key]!r})")
+    if sw.get("physics_dt_s") == "auto":
+        settings["physics_dt_s"] = "auto"
+    if "dt_check" in sw:
+        if not isinstance(sw["dt_check"], bool):
+            raise _fail(path, "[sweep].dt_check", f"must be true or false (got {sw['dt_check']!r})")
+        settings["dt_check"] = sw["dt_check"]
     for key in ("duration_s", "physics_dt_s"):
-        if key in sw:
+        if key in sw and settings.get(key) != "auto":
             v = sw[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise _fail(path, f"[sweep].{key}", f"must be a finite number > 0 s (got {v!r})")
+                allowed = "auto or a finite number > 0 s" if key == "physics_dt_s" else "a finite number > 0 s"
+                raise _fail(path, f"[sweep].{key}", f"must be {allowed} (got {v!r})")
             settings[key] = float(v)
     fixed = {}
     if "params" in sw:
@@ -384,8 +392,8 @@ def expand(path: str | os.PathLike) -> list[dict]:
 def expand_settings(path: str | os.PathLike) -> tuple[dict, list[dict]]:
     """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`), each validated."""
     settings, blocks = load_scenario(path)
-    common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s")
-              if k in settings}
+    common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s",
+                                       "dt_check") if k in settings}
     cases: dict[str, dict] = {}
     for effects, params, ctrls, filters, rems, seeds in blocks:
         for controller, flt, remedy, seed in itertools.product(ctrls, filters, rems, seeds):

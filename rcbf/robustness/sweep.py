@@ -31,6 +31,7 @@ from pathlib import Path
 from rcbf.core.config import ConfigError, describe, one_line
 from rcbf.robustness.cases import PARAMETERS, ROW_METRICS, case_row_head
 from rcbf.robustness.effects import EFFECTS
+from rcbf.robustness.ensemble import NUMERICS_COLUMNS
 
 DASK_CONNECT_TIMEOUT = "10s"  # how long to wait for a Dask scheduler before a one-line error
 PARENT_POLL_S = 0.5  # how often a local worker checks that the sweep's process is still there
@@ -40,8 +41,8 @@ DASK_RESUBMITS = 2  # times a case is submitted again after the cluster gave up 
 def result_columns() -> list[str]:
     """The CSV header of a results file: identification, every effect and parameter, the metrics, outcome."""
     return ["case_id", "controller", "filter", "backend", "remedy", "seed", *EFFECTS, *PARAMETERS, *ROW_METRICS,
-            "rc_growth", "rc_diverged", "diverged", "steps_run", "n_planned", "stop_reason", "error",
-            "fingerprint"]
+            "rc_growth", "rc_diverged", "diverged", "steps_run", "n_planned", "stop_reason", *NUMERICS_COLUMNS,
+            "error", "fingerprint"]
 
 
 # --------------------------------------------------------------------------------------------- results file
