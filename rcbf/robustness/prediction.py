@@ -3,8 +3,10 @@
 The paper's RC stability condition (eq. 12) uses the stabilized plant Ps = C P / (1 + C P). With an unmodeled
 effect the real Ps~ differs from the design's, and L = 1/Ps no longer cancels it. We measure Ps~ the way a
 test engineer would on the bench: close the PD loop (no RC, no CBF) around the backend with the effect on and
-excite the reference with stepped sines; at each frequency Ps~(e^{jw Ts}) = Y(w)/R(w) from a DFT over whole
-cycles in steady state. The norm is then evaluated on that frequency grid. Norm >= 1 predicts divergence.
+excite the reference; Ps~(e^{jw Ts}) = Y(w)/R(w) from a DFT over whole periods in steady state. By default
+the excitation is a Schroeder multisine on 398 lines, 0.5 Hz to Nyquist (:mod:`rcbf.robustness.multisine`);
+``method="stepped"`` keeps the 18 stepped sines (which step over the compliant gear's resonance). The norm is
+evaluated on that frequency grid, with the frequency of its peak. Norm >= 1 predicts divergence.
 """
 
 from __future__ import annotations
@@ -71,11 +73,18 @@ def measure_stabilized_plant(
     return np.asarray(freqs), np.asarray(resp)
 
 
-def rc_margin(effects: dict, backend: str = "mujoco") -> MarginResult:
-    """||(1 - L Ps~) Q||inf on the measured grid, for the paper's L and Q."""
+def rc_margin(effects: dict, backend: str = "mujoco", method: str = "multisine") -> MarginResult:
+    """||(1 - L Ps~) Q||inf on the measured grid (``multisine``: dense; ``stepped``: 18 sines), paper's L and Q."""
+    from rcbf.robustness.multisine import measure_stabilized_plant_dense
+
     ctrl = ControllerParams()
     design = design_rc(PlantParams(), ctrl, PAPER_TS, PAPER_PERIOD)
-    f, Ps = measure_stabilized_plant(effects, backend, ctrl)
+    if method == "stepped":
+        f, Ps = measure_stabilized_plant(effects, backend, ctrl)
+    elif method == "multisine":
+        f, Ps = measure_stabilized_plant_dense(effects, backend, ctrl)
+    else:
+        raise ValueError(f"method must be multisine or stepped (got {method!r})")
     w_ts = 2 * math.pi * f * PAPER_TS
     z = np.exp(1j * w_ts)
     with np.errstate(invalid="ignore"):
