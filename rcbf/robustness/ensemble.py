@@ -43,6 +43,8 @@ def is_non_smooth(effects: Mapping[str, object]) -> bool:
 
 
 def _step(physics_dt_s: object, divisor: int) -> object:
+    if divisor == 1:
+        return physics_dt_s
     base, div = parse_physics_dt(physics_dt_s)
     return f"{AUTO}/{div * divisor}" if base == AUTO else float(base) / divisor
 

@@ -1,0 +1,86 @@
+"""The physics step chosen per case against a fixed 0.1 ms: the smooth cases of bench/robustness.toml, side by side.
+
+Run: .venv/bin/python bench/physics_dt_speed.py [--workers 2] [--out bench/results/physics_dt_speed.md]
+Smooth cases: no non-smooth effect (rcbf.robustness.ensemble.NON_SMOOTH_EFFECTS) and no quantising encoder
+(encoder_cpr: a count boundary makes two runs part by a count). The same cases run three ways on the same
+workers, one after another in one process: fixed 0.1 ms (no check: today's sweep), auto with the half-step
+check (the proven figure), auto without it. Each auto row's numerical_spread is the largest difference (rad) of
+theta, of the hold extremes and of the violations between its step and half of it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+from rcbf.robustness.ensemble import is_non_smooth
+from rcbf.robustness.scenarios import expand
+from rcbf.robustness.sweep import run_local
+
+ROOT = Path(__file__).resolve().parents[1]
+TOLERANCE_RAD = 1e-6  # the issue's target for each smooth case
+
+
+def smooth(case: dict) -> bool:
+    fx = case.get("effects", {})
+    return not is_non_smooth(fx) and "encoder_cpr" not in fx
+
+
+def timed(cases: list[dict], workers: int) -> tuple[float, dict[str, dict]]:
+    t0 = time.perf_counter()
+    rows = {r["case_id"]: r for r in run_local(cases, workers)}
+    return time.perf_counter() - t0, rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default=str(ROOT / "bench/results/physics_dt_speed.md"))
+    p.add_argument("--limit", type=int, default=0, help="only the first N smooth cases (a quick look)")
+    a = p.parse_args()
+    cases = [c for c in expand(ROOT / "bench/robustness.toml") if smooth(c)]
+    if a.limit:
+        cases = cases[: a.limit]
+    fixed = [{**c, "physics_dt_s": 1e-4, "dt_check": False} for c in cases]
+    auto_checked = [{**c, "physics_dt_s": "auto", "dt_check": True} for c in cases]
+    auto_bare = [{**c, "physics_dt_s": "auto", "dt_check": False} for c in cases]
+    t_fixed, r_fixed = timed(fixed, a.workers)
+    t_auto, r_auto = timed(auto_checked, a.workers)
+    t_bare, _ = timed(auto_bare, a.workers)
+    errors = [r for r in (*r_fixed.values(), *r_auto.values()) if r.get("error")]
+    lines = [f"# Physics step auto against a fixed 0.1 ms: {len(cases)} smooth cases of bench/robustness.toml, "
+             f"{a.workers} workers", "",
+             "| run | wall s | speed-up against 0.1 ms |", "|---|---|---|",
+             f"| fixed 0.1 ms, no check | {t_fixed:.1f} | 1 |",
+             f"| auto, with the half-step check | {t_auto:.1f} | {t_fixed / t_auto:.2f}x |",
+             f"| auto, --no-dt-check | {t_bare:.1f} | {t_fixed / t_bare:.2f}x |", ""]
+    within, diverged, over = 0, 0, []
+    for cid, r in r_auto.items():
+        s = r.get("numerical_spread")
+        s = math.inf if s in (None, "") else float(s)
+        if r.get("diverged"):
+            diverged += 1
+        elif s <= TOLERANCE_RAD:
+            within += 1
+        else:
+            over.append((cid, r, s))
+    lines += [f"Spread <= {TOLERANCE_RAD:g} rad: {within} of {len(cases)}; diverged (judged by the divergence): "
+              f"{diverged}; over: {len(over)}; errors: {len(errors)}.", ""]
+    if over:
+        lines += ["| case | controller | effects | physics dt (s) | spread (rad) | converged (relative tol.) |",
+                  "|---|---|---|---|---|---|"]
+        for cid, r, s in sorted(over, key=lambda x: -x[2]):
+            fx = next(c for c in cases if c["case_id"] == cid).get("effects", {})
+            lines.append(f"| {cid} | {r['controller']} | {fx} | {float(r['physics_dt_s']):.3g} | {s:.2g} | "
+                         f"{r.get('converged')} |")
+    dts = sorted({(str(next(c for c in cases if c['case_id'] == cid).get('effects', {})), float(r['physics_dt_s']))
+                  for cid, r in r_auto.items()})
+    lines += ["", "Auto step per effect set:", ""] + [f"- {fx}: {dt * 1e3:.4g} ms" for fx, dt in dts]
+    Path(a.out).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
