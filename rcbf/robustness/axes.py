@@ -10,10 +10,15 @@ from rcbf.robustness.cases import PARAMETERS
 from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.results import active_effects
 
-# How an effect's value maps to its size: most grow with the value; these grow as the value falls (finer
-# encoders, stiffer gears and higher voltage limits are closer to the ideal plant); the scales are two-sided.
-SMALLER_IS_LARGER = frozenset({"encoder_cpr", "gear_stiffness_Nm_per_rad", "voltage_limit_V"})
-TWO_SIDED = frozenset({"K_scale", "tau_scale"})
+
+def smaller_is_larger(name: str) -> bool:
+    """Whether the effect grows as its value falls (finer encoders, stiffer gears: its record's ``grows``)."""
+    return name in EFFECTS and EFFECTS[name].grows == "down"
+
+
+def two_sided(name: str) -> bool:
+    """Whether the effect is a scale factor around 1 (its record's ``grows``)."""
+    return name in EFFECTS and EFFECTS[name].grows == "both"
 
 
 @dataclass(frozen=True)
@@ -107,15 +112,15 @@ def effect_size(name: str, value: object) -> float | None:
     if EFFECTS[name].kind is str:
         return None
     v = float(value)
-    if name in TWO_SIDED:
+    if two_sided(name):
         return abs(math.log(v))
-    if name in SMALLER_IS_LARGER:
+    if smaller_is_larger(name):
         return 0.0 if v == EFFECTS[name].neutral else 1.0 / v
     return v
 
 
 def _side(name: str, value: object) -> str:
-    if name in TWO_SIDED and float(value) != EFFECTS[name].neutral:
+    if two_sided(name) and float(value) != EFFECTS[name].neutral:
         return "below 1" if float(value) < 1.0 else "above 1"
     return ""
 

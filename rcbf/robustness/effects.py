@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,64 +53,169 @@ MAX_ANGLE_EFFECT_RAD = math.pi  # backlash or angle noise of half a turn is no g
 MAX_ENCODER_CPR = 2**32  # no encoder counts finer (and 2 pi / cpr stays far from underflow)
 MAX_SCALE = 1e3  # K_scale, tau_scale: a factor of 1000 is another machine, not a tolerance
 MAX_INDUCTANCE_H = 1.0  # L/Rm = 0.38 s, 14 times the mechanical time constant: no servo motor's
-# Bounds per effect: (lowest, lowest allowed itself?, highest (inclusive), why the highest).
-EFFECT_BOUNDS: dict[str, tuple[float, bool, float, str]] = {
-    "inductance_H": (0.0, True, MAX_INDUCTANCE_H, "L/Rm would be 14x the mechanical time constant"),
-    "coulomb_Nm": (0.0, True, MAX_COULOMB_NM, f"the motor's stall torque at its {MOTOR_PEAK_INPUT_V:g} V peak "
-                   "rating, at the load shaft: beyond it the shaft never moves"),
-    "cogging_Nm": (0.0, True, MAX_COGGING_NM, f"the motor's stall torque at its {MOTOR_PEAK_INPUT_V:g} V peak "
-                   "rating: beyond it the shaft never moves"),
-    "backlash_rad": (0.0, True, MAX_ANGLE_EFFECT_RAD, "half a turn of play"),
-    "noise_rad": (0.0, True, MAX_ANGLE_EFFECT_RAD, "noise of half a turn"),
-    "gear_stiffness_Nm_per_rad": (0.0, False, math.inf, ""),
-    "voltage_limit_V": (0.0, False, math.inf, ""),
-    "K_scale": (1 / MAX_SCALE, True, MAX_SCALE, "another machine, not a tolerance"),
-    "tau_scale": (1 / MAX_SCALE, True, MAX_SCALE, "another machine, not a tolerance"),
-    "encoder_cpr": (0, True, MAX_ENCODER_CPR, "finer than any encoder"),
-}
+
+
+@dataclass(frozen=True)
+class StageInputs:
+    """What a sensor or actuator stage is built from: the design plant, the control period, the run's seed."""
+
+    plant: PlantParams
+    ts: float
+    seed: int
+
+
+StageFactory = Callable[[object, StageInputs], "Sensor | Actuator"]
 
 
 @dataclass(frozen=True)
 class EffectSpec:
-    """One effect: its unit, the value that leaves a run unchanged, a realistic default and where it acts."""
+    """One effect, whole: what it is, the values it takes, how it acts, how reports show it.
+
+    Parameters
+    ----------
+    name, unit : its ``--effect`` name and unit (``-`` for none).
+    neutral : the value that leaves a run unchanged (bit for bit).
+    default : a realistic value, with ``source`` saying where it comes from.
+    where : ``"sensor"`` or ``"actuator"`` (a loop stage built by ``stage``), ``"plant"`` (the simulated plant's K
+        or tau) or ``"mujoco"`` (an edit of the multibody model, :mod:`rcbf.backends.mujoco.edits`).
+    kind : ``float``, ``int`` or ``str``.
+    low, low_inclusive, high, high_reason : the values taken, [low, high] (``high`` inf: no upper bound, an
+        infinite value taken only where it is the neutral one); ``high_reason`` says why not beyond.
+    choices : the values of a ``str`` effect.
+    label : its short name in plot labels.
+    grows : how its size grows with its value: ``"up"``, ``"down"`` (finer encoders, stiffer gears, higher limits
+        are closer to the ideal plant) or ``"both"`` (a scale factor around 1).
+    stage : for sensor and actuator effects, ``stage(value, StageInputs) -> Sensor | Actuator``.
+    stage_order : where its stage sits in the chain (sensors: encoder, noise, then the velocity estimate;
+        actuators: delay, then the amplifier's saturation); effects registered later default to the end.
+    """
 
     name: str
     unit: str
     neutral: object
     default: object
-    where: str  # "sensor", "actuator", "plant" (mismatch) or "mujoco" (multibody model)
+    where: str
     source: str
     kind: type = float
+    low: float = 0.0
+    low_inclusive: bool = True
+    high: float = math.inf
+    high_reason: str = ""
+    choices: tuple[str, ...] = ()
+    label: str = ""
+    grows: str = "up"
+    stage: StageFactory | None = None
+    stage_order: int = 100
+
+    def check(self, raw: object) -> object:
+        """``raw`` (text or a number) as this effect's typed value, or a one-line ConfigError naming what is allowed."""
+        name, text = self.name, str(raw)
+        if self.kind is str:
+            if text not in self.choices:
+                raise ConfigError(f"--effect {name} must be one of {', '.join(self.choices)} (got {text!r})")
+            return text
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"--effect {name} must be a number in {self.unit} (got {text!r})") from None
+        if math.isnan(value):
+            raise ConfigError(f"--effect {name} must be a number in {self.unit} (got {text!r})")
+        if self.kind is int:
+            if not math.isfinite(value) or value != int(value) or value < 0:
+                raise ConfigError(f"--effect {name} must be a whole number >= 0 (got {text!r})")
+            value = int(value)
+        above = value >= self.low if self.low_inclusive else value > self.low
+        below = value <= self.high if math.isfinite(self.high) else (math.isfinite(value) or value == self.neutral)
+        if not (above and below):
+            unit = "" if self.unit == "-" else f" {self.unit}"
+            lower = f">= {self.low:g}" if self.low_inclusive else f"> {self.low:g}"
+            if math.isfinite(self.high):
+                upper = f" and <= {self.high:.4g}{unit} ({self.high_reason})"
+            elif math.isinf(self.neutral if isinstance(self.neutral, float) else 0.0):
+                upper = f"{unit} (inf: {self.high_reason or 'none'})"
+            else:
+                upper = f"{unit}, finite"
+            raise ConfigError(f"--effect {name} must be {lower}{upper} (got {text!r})")
+        return value
 
 
-# The effect registry: every effect's name, unit, neutral and default value, and where it acts. Sensor and
-# actuator effects are built into stages below (build_effects); MuJoCo ones edit the model
-# (rcbf.backends.mujoco.edits); K_scale and tau_scale change the simulated plant.
+def _encoder(cpr, s: StageInputs) -> Sensor:
+    return Encoder(int(cpr))
+
+
+def _noise(sigma, s: StageInputs) -> Sensor:
+    return GaussianNoise(float(sigma), s.seed)
+
+
+def _velocity(mode, s: StageInputs) -> Sensor:
+    return VelocityEstimate(str(mode), s.plant, s.ts)
+
+
+def _delay(samples, s: StageInputs) -> Actuator:
+    return Delay(int(samples))
+
+
+def _saturation(limit, s: StageInputs) -> Actuator:
+    return Saturation(float(limit))
+
+
+_ANGLE_REASON = "half a turn"
+# The effect registry: every effect, whole (see EffectSpec). Sensor and actuator effects build their stages
+# (build_effects); MuJoCo ones edit the model (rcbf.backends.mujoco.edits); K_scale and tau_scale change the
+# simulated plant. An effect of your own is one EffectSpec and one register_effect call ("Extending rcbf").
 EFFECTS: Registry[EffectSpec] = Registry("effect", "--effect")
 for _spec in (
-        EffectSpec("inductance_H", "H", 0.0, LM_H, "mujoco", "SRV02 manual Table 3.1: Lm = 0.18 mH"),
+        EffectSpec("inductance_H", "H", 0.0, LM_H, "mujoco", "SRV02 manual Table 3.1: Lm = 0.18 mH",
+                   high=MAX_INDUCTANCE_H, high_reason="L/Rm would be 14x the mechanical time constant", label="L"),
         EffectSpec("coulomb_Nm", "N m", 0.0, DEADZONE_V * AM_NM_PER_V, "mujoco",
-                   "estimate: 0.15 V dead zone (public SRV02 measurements 0.07-0.28 V) x Am"),
+                   "estimate: 0.15 V dead zone (public SRV02 measurements 0.07-0.28 V) x Am",
+                   high=MAX_COULOMB_NM, high_reason=f"the motor's stall torque at its {MOTOR_PEAK_INPUT_V:g} V peak "
+                   "rating, at the load shaft: beyond it the shaft never moves", label="coulomb"),
         EffectSpec("backlash_rad", "rad", 0.0, math.radians(0.25), "mujoco",
-                   "estimate: not in the manual; a fraction of a degree of total play is typical of spur gearing"),
+                   "estimate: not in the manual; a fraction of a degree of total play is typical of spur gearing",
+                   high=MAX_ANGLE_EFFECT_RAD, high_reason=f"{_ANGLE_REASON} of play", label="backlash"),
         EffectSpec("gear_stiffness_Nm_per_rad", "N m/rad", math.inf, STIFFNESS_NM_PER_RAD, "mujoco",
-                   "estimate: puts the load-on-gear resonance at 100 Hz with the disc"),
-        EffectSpec("cogging_Nm", "N m", 0.0, COGGING_NM, "mujoco", "estimate: 1 % of the motor's 6 V stall torque"),
+                   "estimate: puts the load-on-gear resonance at 100 Hz with the disc", low_inclusive=False,
+                   high_reason="rigid", label="k_gear", grows="down"),
+        EffectSpec("cogging_Nm", "N m", 0.0, COGGING_NM, "mujoco", "estimate: 1 % of the motor's 6 V stall torque",
+                   high=MAX_COGGING_NM, high_reason=f"the motor's stall torque at its {MOTOR_PEAK_INPUT_V:g} V peak "
+                   "rating: beyond it the shaft never moves", label="cogging"),
         EffectSpec("encoder_cpr", "counts/rev", 0, ENCODER_CPR_SRV02, "sensor",
-                   "SRV02 manual Table 3.3: 4096 counts/rev", int),
+                   "SRV02 manual Table 3.3: 4096 counts/rev", int, high=MAX_ENCODER_CPR,
+                   high_reason="finer than any encoder", label="enc", grows="down", stage=_encoder, stage_order=0),
         EffectSpec("voltage_limit_V", "V", math.inf, DAQ_LIMIT_V, "actuator",
-                   "the DAQ's +-10 V command through the gain-1 amplifier (manual Section 5)"),
+                   "the DAQ's +-10 V command through the gain-1 amplifier (manual Section 5)", low_inclusive=False,
+                   high_reason="none", label="Vlim", grows="down", stage=_saturation, stage_order=1),
         EffectSpec("delay_samples", "control steps", 0, 1, "actuator",
-                   "estimate: one sample of computation/actuation delay", int),
+                   "estimate: one sample of computation/actuation delay", int,
+                   label="delay", stage=_delay, stage_order=0),
         EffectSpec("velocity", "-", "true", "diff", "sensor",
-                   "what a real loop has without a tachometer: the encoder's backward difference", str),
+                   "what a real loop has without a tachometer: the encoder's backward difference", str,
+                   choices=VELOCITY_MODES, label="vel", stage=_velocity, stage_order=2),
         EffectSpec("noise_rad", "rad", 0.0, 2 * math.pi / ENCODER_CPR_SRV02 / math.sqrt(12), "sensor",
-                   "estimate: the RMS of one encoder count's quantisation error"),
-        EffectSpec("K_scale", "-", 1.0, 1.12, "plant", "SRV02 manual: kt, km, Rm vary +/-12 %"),
-        EffectSpec("tau_scale", "-", 1.0, 1.10, "plant", "SRV02 manual: Jm varies +/-10 %"),
-        EffectSpec("load", "-", "nominal", "bar", "mujoco", "SRV02 manual: disc or bar inertial load", str),
+                   "estimate: the RMS of one encoder count's quantisation error", high=MAX_ANGLE_EFFECT_RAD,
+                   high_reason=f"noise of {_ANGLE_REASON}", label="noise", stage=_noise, stage_order=1),
+        EffectSpec("K_scale", "-", 1.0, 1.12, "plant", "SRV02 manual: kt, km, Rm vary +/-12 %", low=1 / MAX_SCALE,
+                   high=MAX_SCALE, high_reason="another machine, not a tolerance", label="K", grows="both"),
+        EffectSpec("tau_scale", "-", 1.0, 1.10, "plant", "SRV02 manual: Jm varies +/-10 %", low=1 / MAX_SCALE,
+                   high=MAX_SCALE, high_reason="another machine, not a tolerance", label="tau", grows="both"),
+        EffectSpec("load", "-", "nominal", "bar", "mujoco", "SRV02 manual: disc or bar inertial load", str,
+                   choices=LOAD_CHOICES, label="load"),
 ):
     EFFECTS.register(_spec.name, _spec, _spec.source)
+
+
+def register_effect(spec: EffectSpec) -> EffectSpec:
+    """Add an effect of your own (one :class:`EffectSpec`); ``--effect``, scenario files and reports then know it.
+
+    A sensor or actuator effect needs ``stage``; a ``mujoco`` effect needs an edit in the MuJoCo backend.
+    """
+    if spec.where in ("sensor", "actuator") and spec.stage is None:
+        raise ValueError(f"effect {spec.name!r} acts at the {spec.where}: give it a stage factory")
+    if spec.where not in ("sensor", "actuator"):
+        raise ValueError(f"effect {spec.name!r}: only sensor and actuator effects can be registered from outside "
+                         "(plant and MuJoCo effects are edits of the backends)")
+    return EFFECTS.register(spec.name, spec, spec.source)
 
 
 def parse_effect(text: str) -> tuple[str, object]:
@@ -121,32 +226,7 @@ def parse_effect(text: str) -> tuple[str, object]:
     spec = EFFECTS.get(name)
     if spec is None:
         raise ConfigError(f"--effect: unknown name {name!r}; allowed: {', '.join(EFFECTS)}")
-    if spec.kind is str:
-        allowed = VELOCITY_MODES if name == "velocity" else LOAD_CHOICES
-        if raw not in allowed:
-            raise ConfigError(f"--effect {name} must be one of {', '.join(allowed)} (got {raw!r})")
-        return name, raw
-    try:
-        value = float(raw)
-    except ValueError:
-        raise ConfigError(f"--effect {name} must be a number in {spec.unit} (got {raw!r})") from None
-    if math.isnan(value):
-        raise ConfigError(f"--effect {name} must be a number in {spec.unit} (got {raw!r})")
-    if spec.kind is int:
-        if not math.isfinite(value) or value != int(value) or value < 0:
-            raise ConfigError(f"--effect {name} must be a whole number >= 0 (got {raw!r})")
-        value = int(value)
-    low, low_ok, high, why = EFFECT_BOUNDS.get(name, (0.0, True, math.inf, ""))
-    inside = (value >= low if low_ok else value > low) and (value <= high if math.isinf(high) else
-                                                             math.isfinite(value) and value <= high)
-    if not inside:
-        lower = f">= {low:g}" if low_ok else f"> {low:g}"
-        unit = "" if spec.unit == "-" else f" {spec.unit}"
-        upper = f" and <={f' {high:.4g}'}{unit} ({why})" if math.isfinite(high) else \
-            (f"{unit} (inf: {'rigid' if name.startswith('gear') else 'none'})" if name in (
-                "gear_stiffness_Nm_per_rad", "voltage_limit_V") else f"{unit}, finite")
-        raise ConfigError(f"--effect {name} must be {lower}{upper} (got {raw!r})")
-    return name, value
+    return name, spec.check(raw)
 
 
 # --------------------------------------------------------------------------------------------- sensor stages
@@ -314,18 +394,12 @@ def build_effects(
     if backend == "mujoco" and (get("K_scale") != 1.0 or get("tau_scale") != 1.0):
         mujoco["K_scale"] = get("K_scale")
         mujoco["tau_scale"] = get("tau_scale")
-    sensors: list[Sensor] = []
-    if get("encoder_cpr"):
-        sensors.append(Encoder(get("encoder_cpr")))
-    if get("noise_rad"):
-        sensors.append(GaussianNoise(get("noise_rad"), seed))
-    if get("velocity") != "true":
-        sensors.append(VelocityEstimate(get("velocity"), plant, ts))
-    actuators: list[Actuator] = []
-    if get("delay_samples"):
-        actuators.append(Delay(get("delay_samples")))
-    if math.isfinite(get("voltage_limit_V")):
-        actuators.append(Saturation(get("voltage_limit_V")))
+    inputs = StageInputs(plant=plant, ts=ts, seed=seed)
+    stages: dict[str, list] = {"sensor": [], "actuator": []}
+    for spec in sorted((EFFECTS[n] for n in values), key=lambda e: e.stage_order):
+        if spec.stage is not None and values[spec.name] != spec.neutral:
+            stages[spec.where].append(spec.stage(values[spec.name], inputs))
+    sensors, actuators = stages["sensor"], stages["actuator"]
     return EffectSet(
         values=values,
         plant=sim_plant,

@@ -22,8 +22,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 from rcbf.robustness.axes import (
-    SMALLER_IS_LARGER,
-    TWO_SIDED,
     Axis,
     axis_value,
     by_effect,
@@ -49,7 +47,6 @@ from rcbf.robustness.findings import (
 from rcbf.robustness.report_plots import (
     KEY,
     MARKERS,
-    SHORT,
     SYMLOG_LINTHRESH,
     axis_figure,
     combined_cases,
@@ -93,14 +90,14 @@ __all__ = [
     "CONTINUOUS", "SAMPLED", "REQUIRED", "OPTIONAL", "BASE_ORDER", "FILTER_ORDER", "split_controller",
     "controller_label", "load_results", "read_results", "active_effects", "labels_of",
     # axes (rcbf.robustness.axes)
-    "SMALLER_IS_LARGER", "TWO_SIDED", "Axis", "effect_axis", "parameter_default", "parameter_axes",
+    "Axis", "effect_axis", "parameter_default", "parameter_axes",
     "fixed_parameters", "off_baseline", "effect_size", "split_rows", "by_effect", "axis_value",
     # findings (rcbf.robustness.findings)
     "STRICT_RAD", "PRACTICAL_RAD", "THRESHOLDS", "judged_violation", "judged_metric", "Finding", "first_violations",
     # tables (rcbf.robustness.tables)
     "PREDICTED", "format_value", "run_flags", "violation_pair", "violation_cell", "rms_cell", "axis_table",
     # plots (rcbf.robustness.report_plots)
-    "SHORT", "MARKERS", "KEY", "SYMLOG_LINTHRESH", "short_effects", "save_figure", "axis_figure", "combined_cases",
+    "MARKERS", "KEY", "SYMLOG_LINTHRESH", "short_effects", "save_figure", "axis_figure", "combined_cases",
     "combined_figure",
     # this module
     "make_report",

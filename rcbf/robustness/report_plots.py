@@ -7,17 +7,12 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from rcbf.robustness.axes import SMALLER_IS_LARGER, Axis, _axis_values, axis_value, off_baseline
+from rcbf.robustness.axes import Axis, _axis_values, axis_value, off_baseline, smaller_is_larger
 from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.findings import PRACTICAL_RAD, _max
 from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
 from rcbf.robustness.tables import _parameter_nominal, format_value
 
-# Short effect names for plot labels.
-SHORT = {"inductance_H": "L", "coulomb_Nm": "coulomb", "backlash_rad": "backlash",
-         "gear_stiffness_Nm_per_rad": "k_gear", "cogging_Nm": "cogging", "encoder_cpr": "enc",
-         "voltage_limit_V": "Vlim", "delay_samples": "delay",
-         "velocity": "vel", "noise_rad": "noise", "K_scale": "K", "tau_scale": "tau", "load": "load"}
 MARKERS = "osD^v<>ph*"
 KEY = "filled = continuous time, hollow = at the control instants, x = the run diverged"
 SYMLOG_LINTHRESH = 1e-5  # rad: shows 0 (safe) beside violations of 1e-5 to 1e3 rad
@@ -39,7 +34,8 @@ def short_effects(row: dict, params: Iterable[Axis] = ()) -> str:
             text = f"{math.degrees(v):.2g}deg"
         else:
             text = str(v) if isinstance(v, int) else f"{v:.3g}"
-        parts.append(f"{SHORT.get(name, name)} {text}")
+        label = EFFECTS[name].label if name in EFFECTS and EFFECTS[name].label else name
+        parts.append(f"{label} {text}")
     return ", ".join(parts)
 
 
@@ -105,7 +101,7 @@ def _plot_x(axis: Axis, values: list[object]) -> tuple[list[object], list[float]
         values = [axis.baseline] + values
         return values, list(range(len(values))), False
     nominal_x = axis.default if axis.kind == "parameter" else axis.baseline
-    place = nominal_x is not None and math.isfinite(float(nominal_x)) and axis.name not in SMALLER_IS_LARGER
+    place = nominal_x is not None and math.isfinite(float(nominal_x)) and not smaller_is_larger(axis.name)
     values = ([axis.baseline] if place else []) + values
     xs = [float(nominal_x) if v == axis.baseline and place else float(v) for v in values]
     order = sorted(range(len(xs)), key=xs.__getitem__)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-from rcbf.robustness.axes import SMALLER_IS_LARGER, Axis, _axis_values, axis_value, off_baseline
+from rcbf.robustness.axes import Axis, _axis_values, axis_value, off_baseline, smaller_is_larger
 from rcbf.robustness.cases import PARAMETERS
 from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.findings import Finding, _max
@@ -156,11 +156,11 @@ def _finding_text(f: Finding) -> str:
     elif EFFECTS[f.effect].kind is str:
         text = f.value
     elif f.value is None:
-        bound = "down to" if f.effect in SMALLER_IS_LARGER else "up to"
+        bound = "down to" if smaller_is_larger(f.effect) else "up to"
         text = f"none {bound} {format_value(f.effect, f.largest)} (largest size tried)"
     else:
         text = format_value(f.effect, f.value)
-        if f.effect in SMALLER_IS_LARGER:
+        if smaller_is_larger(f.effect):
             text = f"{text} and below"
         text = text if f.monotone else f"{text} (not at every larger size)"
     notes = []
