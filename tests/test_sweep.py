@@ -136,7 +136,7 @@ def test_user_code_that_exits_becomes_an_error_row(tmp_path):
     (tmp_path / "quits.py").write_text("import sys\n\nclass Quits:\n    def step(self, obs):\n        sys.exit(3)\n")
     case = {"case_id": "q", "controller": f"{tmp_path / 'quits.py'}:Quits", "backend": "linear", "duration_s": 0.1}
     row = _safe_run(case)
-    assert row["case_id"] == "q" and row["error"].startswith("SystemExit")
+    assert row["case_id"] == "q" and "SystemExit: 3" in row["error"] and "at step 0" in row["error"]
 
 
 def test_in_process_sweep_then_resume_is_a_no_op(tmp_path, capsys):
