@@ -61,3 +61,10 @@ def test_every_anchor_into_a_page_names_one_of_its_headings(page):
 def test_heading_anchors_follow_github():
     assert heading_anchors("## `sampled-cbf`: safe at every instant\n## RC-CBF over 120 s") == {
         "sampled-cbf-safe-at-every-instant", "rc-cbf-over-120-s"}
+
+
+@pytest.mark.parametrize("page", PAGES[1:], ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_repository_path_a_docs_page_names_exists(page):
+    # As the README's (tests/test_user_view.py): paths in code quotes, from the repository's root.
+    paths = re.findall(r"`((?:rcbf|bench|tests|recordings|models)/[\w/.\-]+\.\w+)", page.read_text())
+    assert not [p for p in paths if not (ROOT / p).exists()]
