@@ -104,6 +104,10 @@ class ResultOfNone:
     def filter(self, u, obs):
         return FilterResult(None)
 
+class BadStatus:
+    def filter(self, u, obs):
+        return FilterResult(u, status="solved") if obs.k == 3 else FilterResult(u)
+
 class NaNFilter:
     def filter(self, u, obs):
         return float("nan") if obs.k == 7 else u
@@ -211,12 +215,12 @@ def test_a_broken_controller_is_one_line(user, capsys, name, message):
     assert code in (1, 2) and len(lines) == 1 and message in lines[0] and "Traceback" not in err, err
 
 
-@pytest.mark.parametrize("name", ["TupleOfStr", "ResultOfStr", "ResultOfNone"])
+@pytest.mark.parametrize("name", ["TupleOfStr", "ResultOfStr", "ResultOfNone", "BadStatus"])
 def test_a_filter_returning_no_voltage_is_one_line(user, capsys, name):
     code = main(["run", "--duration", "0.5", "--controller", "pd", "--filter", f"{user}:{name}"])
     err = capsys.readouterr().err
     assert code in (1, 2) and "--filter" in err and "Traceback" not in err, err
-    assert "not a number of volts" in err
+    assert "not a number of volts" in err or "not an integer" in err
 
 
 def test_prints_in_user_code_stay_off_json(user, tmp_path):

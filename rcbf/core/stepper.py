@@ -231,6 +231,8 @@ class Stepper:
         self._apply = None if type(self.actuator) is Actuator else self.actuator.apply
         self._control = controller.step if controller is not None else None
         self._filter = safety.filter if safety is not None else None
+        # rcbf's own filters return checked FilterResults; anyone else's result is checked field by field.
+        self._trusted_filter = type(safety).__module__.startswith("rcbf.core.")
         self._after_filter = getattr(controller, "after_filter", None)
         self._step_backend = backend.step
 
@@ -284,7 +286,7 @@ class Stepper:
             if self._filter is not None:
                 part = "filter"
                 res = self._filter(u_nom, obs)
-                if type(res) is not FilterResult or type(res.u) is not float:
+                if not self._trusted_filter or type(res) is not FilterResult:
                     res = as_result(res)
                 u_cmd = res.u
                 if not -_INF < u_cmd < _INF:
