@@ -90,7 +90,8 @@ def test_a_run_that_diverges_says_so_in_json_and_on_stderr(capsys):
 
 def test_unstable_mujoco_is_flagged_and_leaves_no_log_in_the_working_folder(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    code = main(["run", "--backend", "mujoco", "--effect", "gear_stiffness_Nm_per_rad=1e9", "--duration", "0.5", "--json"])
+    code = main(["run", "--backend", "mujoco", "--effect", "gear_stiffness_Nm_per_rad=1e9", "--duration", "0.5",
+                 "--json"])
     out, err = capsys.readouterr()
     result = json.loads(out)
     assert code == 1 and result["diverged"] is True and result["stop_reason"].startswith("unstable: MuJoCo warned")
