@@ -7,7 +7,7 @@ The public surface (everything else may move):
 - bring your own: the :class:`Controller` and :class:`SafetyFilter` protocols (see :class:`Observation`,
   :class:`FilterResult`), :class:`Backend`, and ``register_*`` to name yours;
 - the built-ins: :class:`PDController`, :class:`RCController`, :class:`CBFFilter`, :class:`SampledCBFFilter`,
-  :class:`AffineBarrier`, :class:`LinearBackend`, :class:`MujocoBackend`;
+  :class:`ViableCBFFilter`, :class:`AffineBarrier`, :class:`LinearBackend`, :class:`MujocoBackend`;
 - results and views: :class:`Trajectory`, :func:`compute_metrics`, :func:`save_recording`,
   :func:`write_trace_csv`.
 
@@ -44,6 +44,7 @@ _EXPORTS = {
     "register_controller": "rcbf.core.controllers",
     "CBFFilter": "rcbf.core.cbf",
     "SampledCBFFilter": "rcbf.core.sampled_cbf",
+    "ViableCBFFilter": "rcbf.core.viable_cbf",
     "register_filter": "rcbf.core.filters",
     "AffineBarrier": "rcbf.core.barriers",
     "LinearBackend": "rcbf.backends.linear",

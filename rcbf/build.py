@@ -257,7 +257,8 @@ def build_parts(spec: RunSpec) -> Parts:
     fx = build_effects(spec.effects, spec.backend, seed=spec.seed, plant=spec.plant, ts=scen.ts)
     remedies = parse_remedy(spec.remedy)
     ctx = Context(ts=scen.ts, period_s=scen.period_s, plant=spec.plant, gains=spec.gains, cbf=spec.cbf,
-                  barriers=spec.barriers, delay_samples=fx.delay_samples)
+                  barriers=spec.barriers, delay_samples=fx.delay_samples,
+                  effects=tuple(fx.values.items()))
     for rem in remedies:
         ctx = replace(ctx, cbf=rem.cbf(ctx.cbf, ctx, fx))
     for rem in remedies:

@@ -31,6 +31,7 @@ class Context:
     barriers : extra affine barriers beyond |theta| <= theta_max (and |omega| <= omega_max).
     delay_samples : the loop's computation/actuation delay in control steps (known to its designer).
     design_delay_samples : the delay the RC design accounts for (the ``delay-rc`` remedy sets it).
+    effects : the run's effects as (name, value) pairs (what a filter may know of its sensor and amplifier).
     """
 
     ts: float = PAPER_TS
@@ -41,6 +42,7 @@ class Context:
     barriers: tuple[AffineBarrier, ...] = ()
     delay_samples: int = 0
     design_delay_samples: int = 0
+    effects: tuple[tuple[str, object], ...] = ()
 
     @property
     def model(self) -> StateSpace:

@@ -1,7 +1,8 @@
-"""The safety-filter registry: ``none``, the paper's ``cbf`` and the between-samples ``sampled-cbf``."""
+"""The safety-filter registry: ``none``, the paper's ``cbf``, the between-samples ``sampled-cbf`` and ``viable-cbf``."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from rcbf.core.context import Context
@@ -25,12 +26,25 @@ def _sampled_cbf(ctx: Context) -> SafetyFilter:
     return SampledCBFFilter(ctx.plant, ctx.ts, ctx.cbf, extra=ctx.barriers)
 
 
+def _viable_cbf(ctx: Context) -> SafetyFilter:
+    from rcbf.core.viable_cbf import ViableCBFFilter, measurement_from_effects
+
+    effects = dict(ctx.effects)
+    limit = effects.get("voltage_limit_V", math.inf)
+    return ViableCBFFilter(ctx.plant, ctx.ts, ctx.cbf, extra=ctx.barriers,
+                           measurement=measurement_from_effects(effects, ctx.delay_samples),
+                           u_limit_V=float(limit) if limit is not None else math.inf)
+
+
 # name -> factory called with the run's Context (None: no filter).
 FILTERS: Registry[Callable[[Context], SafetyFilter | None]] = Registry("filter", "--filter")
 FILTERS.register("none", _none, "no filter: the nominal voltage is applied")
 FILTERS.register("cbf", _cbf, "the paper's exponential-CBF QP (eq. 48) at the sample, over every barrier")
 FILTERS.register("sampled-cbf", _sampled_cbf,
                  "the CBF QP plus the exact zero-order-hold prediction: |theta(t)| <= theta_max between samples too")
+FILTERS.register("viable-cbf", _viable_cbf,
+                 "sampled-cbf made feasible by construction under input bounds (viability rows), robust to the "
+                 "declared disturbance bound, encoder, velocity estimate and delay")
 
 
 def register_filter(name: str, factory: Callable[[Context], SafetyFilter | None], help: str = "") -> None:
