@@ -19,6 +19,8 @@ Braking an upward motion with the effective input -a (a > 0 V: the amplifier's b
   gives the braking holds' travel S(omega) - S(w_n) without cancellation).
 - B is continuous (at a branch change tau phi(X) w_bar = S(w_bar)), strictly increasing, with slope
   B'(omega) = tau (1 - e^{-nX} (1 - phi(X))) in [tau phi(X), tau), and S <= B <= S + max (tau phi(X) w - S(w)).
+  The slope is constant on each branch and grows with n, so B is convex and piecewise linear; F(end(v)) below is
+  then convex in v, and Newton from above never passes the root.
 
 The upper viability function is F(theta, omega) = theta + B(omega): the policy keeps theta(t) <= F for ever (the
 braking holds follow S, below B; the last hold rises monotonically to F) and leaves the load at rest there. Under
@@ -152,7 +154,9 @@ def viability_upper_bound(end: EndState, braking: Braking, limit: float, lo: flo
         v = 0.5 * (a + b)
     for _ in range(_ROOT_MAX_ITER):
         f, df = value_slope(v)
-        if f <= 0.0:
+        if f == 0.0:
+            return v, True
+        if f < 0.0:
             a = v
         else:
             b = v
@@ -162,6 +166,8 @@ def viability_upper_bound(end: EndState, braking: Braking, limit: float, lo: flo
         new = v - f / df if df > 0.0 else math.nan
         if f > 0.0:
             new -= 0.5 * tol  # aim just inside, so that a converged step lands on the feasible side
+            if new <= a:  # F is convex: a tangent from the infeasible side never passes the root, which is >= a
+                break
         if not a < new < b:
             new = 0.5 * (a + b)
         v = new

@@ -56,6 +56,8 @@ VERIFY_TOL_RAD = 1e-10
 # bound would), small enough for the rows' arithmetic (F is resolved to ~1e-16 rad over +-1e4 V).
 UNBOUNDED_INPUT_V = 1e4
 VELOCITY_SOURCES = ("measured", "model")
+# An interval of admissible inputs narrower than this (relative to max(1, |u|) V) is one input: no QP is solved.
+POINT_TOL_V = 1e-12
 
 
 @dataclass(frozen=True)
@@ -318,9 +320,14 @@ class ViableCBFFilter:
         for v in sent[1:]:  # the holds already committed in the delay line
             at_decision = self._propagate(at_decision, v)
         h_lo, h_hi, lo, hi, ok = self.bounds(at_decision)
-        rows = self._rows
-        rows[0], rows[1] = -hi, lo
-        u, status, dt = self._qp.solve(u_nom, rows, lo, hi)
+        if 0.0 <= hi - lo <= POINT_TOL_V * max(1.0, abs(lo)):
+            # One admissible input (a state braked along the boundary of C, or soft rows relaxed to a point): the
+            # QP's answer is known, and proxsuite was seen to stall on such equal bounds.
+            u, status, dt = min(max(lo, self.u_min), self.u_max), STATUS_SOLVED, 0.0
+        else:
+            rows = self._rows
+            rows[0], rows[1] = -hi, lo
+            u, status, dt = self._qp.solve(u_nom, rows, lo, hi)
         if not ok:
             self.n_best_effort += 1
             status = STATUS_INFEASIBLE
