@@ -228,9 +228,9 @@ ISSUE_CASES = [
 
 @pytest.mark.parametrize("case", ISSUE_CASES, ids=["trapezoid-960", "adversary-300", "adversary-900"])
 def test_the_issues_failing_commands(case):
-    from rcbf.core.metrics import compute_metrics
-
     from viable_helpers import RandomSign
+
+    from rcbf.core.metrics import compute_metrics
 
     kw = dict(case)
     if kw["controller"] == "adv":
@@ -256,7 +256,7 @@ REALISTIC = {"encoder_cpr": 4096, "velocity": "diff", "delay_samples": 1, "volta
 
 
 def test_effects_reach_the_filter():
-    from rcbf.build import build, RunSpec
+    from rcbf.build import RunSpec, build
 
     run = build(RunSpec(filter="viable-cbf", effects=REALISTIC, cbf=CBFParams(disturbance_bound_V=0.44)))
     f = run.filter

@@ -197,10 +197,10 @@ class ViableCBFFilter:
             return
         K, tau, ts = self.hold.K, self.hold.tau, self.hold.ts
         up, lo = self.brake_upper, self.brake_lower
-        w_strong_up = K * (-self.u_min + D) * math.expm1(ts / tau)
-        w_strong_lo = K * (self.u_max + D) * math.expm1(ts / tau)
+        # 2 L_v >= R_up + R_lo + tau phi(X) (w_bar of the strongest input - w_bar of the braking one), with
+        # R = spread_theta + B(spread_omega) on each side and w_bar(A) - w_bar(a) = 2 D K (e^X - 1).
         need = (2.0 * spread_t + up.travel(spread_w) + lo.travel(spread_w)
-                + max(up.travel(w_strong_up), lo.travel(w_strong_lo)))
+                + up._c1 * 2.0 * D * K * math.expm1(ts / tau))
         self.width_needed_rad = need
         if need > 2.0 * self._L_v:
             raise ConfigError(
@@ -292,20 +292,39 @@ class ViableCBFFilter:
                 hi = min(hi, -v)
         return lo, hi
 
+    def _viable_at(self, tu: float, wu: float, tl: float, wl: float, u_hi: float, u_lo: float) -> bool:
+        """Whether u_hi keeps the upper corner's end state in C and u_lo the lower corner's (one evaluation each)."""
+        D, c_tw, c_tu, c_wu, e = self._D, self._c_tw, self._c_tu, self._c_wu, self._e
+        v = u_hi + D
+        if tu + c_tw * wu + c_tu * v + self.brake_upper.travel(e * wu + c_wu * v) > self._L_v:
+            return False
+        v = u_lo - D
+        return -(tl + c_tw * wl + c_tu * v) + self.brake_lower.travel(-(e * wl + c_wu * v)) <= self._L_v
+
     def bounds(self, box: tuple[float, float, float, float]) -> tuple[float, float, float, float, bool]:
-        """For a state box at the decision time: (hard lo, hard hi, final lo, final hi, hard rows met)."""
+        """For a state box at the decision time: (hard lo, hard hi, final lo, final hi, hard rows met).
+
+        When the soft rows lie inside the box and hold rows and both viability rows admit the soft interval's
+        ends (one evaluation of F each), the viability rows cannot change the answer: the soft interval is final
+        and is returned as the (certified part of the) hard interval, without root-finding.
+        """
         tl, tu, wl, wu = box
+        s_lo, s_hi = self._soft(0.5 * (tl + tu), 0.5 * (wl + wu))
+        if self.soft_margin_rad == 0.0 and self.u_min <= s_lo <= s_hi <= self.u_max:
+            D, L, hold = self._D, self.limit_rad, self.hold
+            if (s_hi <= hold.upper_input_bound(tu, wu, L) - D and s_lo >= hold.lower_input_bound(tl, wl, L) + D
+                    and self._viable_at(tu, wu, tl, wl, s_hi, s_lo)):
+                return s_lo, s_hi, s_lo, s_hi, True
         h_lo, h_hi, ok = self._hard(tu, wu, tl, wl)
         if h_lo > h_hi:
             return h_lo, h_hi, h_lo, h_hi, False
         lo, hi, relaxed = h_lo, h_hi, False
         if self.soft_margin_rad > 0.0:
             D = self._D
-            s_hi, _ = viability_upper_bound(self._end(tu, wu), self.brake_upper, self._L_soft, h_lo + D, h_hi + D)
-            s_lo, _ = viability_lower_bound(self._end(tl, wl), self.brake_lower, self._L_soft, h_lo - D, h_hi - D)
-            lo, hi, r = _relax(lo, hi, s_lo + D, s_hi - D)
+            v_hi, _ = viability_upper_bound(self._end(tu, wu), self.brake_upper, self._L_soft, h_lo + D, h_hi + D)
+            v_lo, _ = viability_lower_bound(self._end(tl, wl), self.brake_lower, self._L_soft, h_lo - D, h_hi - D)
+            lo, hi, r = _relax(lo, hi, v_lo + D, v_hi - D)
             relaxed |= r
-        s_lo, s_hi = self._soft(0.5 * (tl + tu), 0.5 * (wl + wu))
         lo, hi, r = _relax(lo, hi, s_lo, s_hi)
         relaxed |= r
         if relaxed:
