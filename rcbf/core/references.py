@@ -95,18 +95,29 @@ def load_samples_csv(path: str) -> np.ndarray:
         return _read_samples(path)
 
 
+def _is_number(text: str) -> bool:
+    """Whether a CSV field reads as a number (``1.000000000000000000e+00`` included: exponents are not a header)."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _read_samples(path: str) -> np.ndarray:
     try:
         with open(path) as fh:
             first = fh.readline()
-        has_header = any(c.isalpha() for c in first)
+        has_header = not all(_is_number(f) for f in first.replace(",", " ").split())
         if has_header:
             data = np.genfromtxt(path, delimiter=",", names=True)
             names = data.dtype.names or ()
             if "r" not in names:
                 raise ConfigError(f"--reference-file {path}: header has no 'r' column (got {', '.join(names)})")
             return np.atleast_1d(np.asarray(data["r"], dtype=float))
-        return np.atleast_1d(np.loadtxt(path, delimiter=",", ndmin=1, usecols=0))
+        # headerless: numbers separated by commas, or by blanks as numpy's default savetxt writes them
+        delimiter = "," if "," in first else None
+        return np.atleast_1d(np.loadtxt(path, delimiter=delimiter, ndmin=1, usecols=0))
     except OSError as ex:
         raise ConfigError(f"--reference-file {path}: cannot read ({ex.strerror})") from None
     except ValueError as ex:
