@@ -288,3 +288,66 @@ def test_model_velocity_is_exact_on_the_design_model():
         assert box[0] == box[1] == theta and math.isclose(box[2], omega, abs_tol=1e-12) and box[2] == box[3]
         f._sent = [u]  # the input applied over the next hold
         theta, omega = hold.end_state(theta, omega, u)
+
+
+# ---------------------------------------------------------------------------------------------- MuJoCo, API, env
+
+MUJOCO_TOL_RAD = 1e-6  # the MJCF follows the linear model to ~1e-11 rad at 0.1 ms (README "The MuJoCo servo")
+
+
+@pytest.mark.slow
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kind=st.sampled_from(ADVERSARIES), bound=st.floats(2.0, 24.0), dfrac=st.floats(0.0, 0.5),
+       lam=st.floats(0.0, 4.0).map(lambda e: 10.0**e))
+@example(kind="random", bound=10.0, dfrac=0.0, lam=900.0)
+def test_adversaries_on_mujoco_at_the_physics_step(kind, bound, dfrac, lam):
+    from rcbf.core.metrics import compute_metrics
+
+    D = dfrac * bound
+    t = np.arange(400) * 0.005
+    from rcbf.robustness.remedies import paper_disturbance_peak_V
+
+    gain = D / paper_disturbance_peak_V()  # the paper's d(t) scaled to peak D; the filter is told D
+    m = compute_metrics(simulate(controller=adversary(kind, 1.14), filter="viable-cbf", backend="mujoco",
+                                 duration_s=float(t[-1] + 0.005), disturbance="paper", disturbance_gain=gain,
+                                 lambda_=lam, u_min_V=-bound, u_max_V=bound, disturbance_bound_V=D))
+    assert m["qp_infeasible"] == 0 and m["qp_fallback"] == 0
+    assert m["max_violation_rad"] <= MUJOCO_TOL_RAD
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["rc", "pd"])
+def test_realistic_loop_on_mujoco_stays_inside(controller):
+    # 4096 counts, backward-difference velocity, one sample of delay, +-10 V, the paper's disturbance: RC-CBF leaves
+    # by 2.1 mrad here (README "Robustness"); viable-cbf, told D = 0.44 V, not at all.
+    from rcbf.core.metrics import compute_metrics
+
+    m = compute_metrics(simulate(controller=controller, filter="viable-cbf", backend="mujoco", effects=REALISTIC,
+                                 disturbance="paper", disturbance_bound_V=0.44, duration_s=20.0))
+    assert m["max_violation_rad"] == 0.0 and m["qp_infeasible"] == 0
+    paper = compute_metrics(simulate(controller="rc-cbf", backend="mujoco", effects=REALISTIC, disturbance="paper",
+                                     duration_s=20.0))
+    assert controller == "pd" or paper["max_violation_rad"] > 1e-3  # the case is one the paper's filter fails
+
+
+def test_reachable_from_the_api_the_env_and_a_scenario_file(tmp_path):
+    import gymnasium
+
+    import rcbf
+    import rcbf.gym  # noqa: F401  (registers the env)
+    from rcbf.robustness.cases import run_case
+    from rcbf.robustness.scenarios import expand
+
+    assert rcbf.ViableCBFFilter is ViableCBFFilter and "ViableCBFFilter" in rcbf.__all__
+    env = gymnasium.make(rcbf.gym.ENV_ID, safety_filter="viable-cbf", duration_s=0.05).unwrapped
+    env.reset(seed=0)
+    assert isinstance(env.run.filter, ViableCBFFilter)
+    _, _, _, _, info = env.step(np.array([10.0], dtype=np.float32))
+    assert info["u_cmd"] <= 10.0
+    path = tmp_path / "s.toml"
+    path.write_text('[sweep]\nname = "v"\nbackend = "linear"\nduration_s = 0.5\ncontrollers = ["rc"]\n'
+                    'filters = ["viable-cbf"]\nparams = { u_min = -10.0, u_max = 10.0 }\n')
+    cases = expand(path)
+    assert len(cases) == 1 and cases[0]["filter"] == "viable-cbf"
+    row = run_case(cases[0])
+    assert row["qp_infeasible"] == 0 and row["max_violation_rad"] == 0.0
