@@ -11,12 +11,19 @@ from rcbf.cli.main import main
 from rcbf.core.references import load_samples_csv
 
 
-@pytest.mark.parametrize("text", ["-1e9", "-1E+3", "-2.5e-1", "-inf", "-10", "-.5"])
+@pytest.mark.parametrize("text", ["-1e5", "-1E+3", "-2.5e-1", "-inf", "-10", "-.5"])
 def test_negative_numbers_in_any_form_are_values(text, capsys):
     assert main(["run", "--duration", "0.05", "--u-min", text, "--json"]) == 0
     settings = json.loads(capsys.readouterr().out)["settings"]
     expected = float(text)
     assert settings["cbf"]["u_min_V"] == (None if expected == -np.inf else expected)  # JSON has no -inf: null
+
+
+def test_a_negative_exponent_beyond_the_range_is_a_number_refused_by_range(capsys):
+    # -1e9 was "expected one argument" (taken as a flag); it is a number, outside the allowed +-1e6 V.
+    assert main(["run", "--duration", "0.05", "--u-min", "-1e9"]) == 2
+    err = capsys.readouterr().err
+    assert "--u-min must be a number in [-1e+06, 1e+06] V" in err and "expected one argument" not in err
 
 
 def test_a_flag_is_still_a_flag(capsys):
