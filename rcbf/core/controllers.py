@@ -160,9 +160,12 @@ class RCController:
 CONTROLLERS: Registry[Callable[[Context], Controller]] = Registry("controller", "--controller")
 CONTROLLERS.register("pd", PDController.from_context, "the paper's PD, C(z) = Kp + Kd (1 - z^-1)/Ts")
 CONTROLLERS.register("rc", RCController.from_context, "the paper's plug-in repetitive controller ahead of the PD")
-CONTROLLER_ALIASES: dict[str, tuple[str, str]] = {"pd-cbf": ("pd", "cbf"), "rc-cbf": ("rc", "cbf")}
+CONTROLLER_ALIASES: dict[str, tuple[str, str]] = {"pd-cbf": ("pd", "cbf"), "rc-cbf": ("rc", "cbf"),
+                                                "rc-flex-cbf": ("rc-flex", "flex-cbf")}
 
 
 def register_controller(name: str, factory: Callable[[Context], Controller], help: str = "") -> None:
     """Make ``factory`` (called with the run's :class:`~rcbf.core.context.Context`) available by ``name``."""
     CONTROLLERS.register(name, factory, help)
+CONTROLLERS.register("rc-flex", lambda ctx: __import__("rcbf.core.flex_rc", fromlist=["x"]).FlexRCController(ctx),
+                     "PD + deflection feedback + RC designed on the two-mass servo (5 N m/rad), on an observer")

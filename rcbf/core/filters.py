@@ -36,3 +36,6 @@ FILTERS.register("sampled-cbf", _sampled_cbf,
 def register_filter(name: str, factory: Callable[[Context], SafetyFilter | None], help: str = "") -> None:
     """Make a filter factory (called with the run's Context) available by ``name``."""
     FILTERS.register(name, factory, help)
+FILTERS.register("flex-cbf",
+                 lambda ctx: __import__("rcbf.core.flex_cbf", fromlist=["x"]).FlexCBFFilter.from_context(ctx),
+                 "load-angle CBF on the two-mass servo (5 N m/rad) at an observer's estimate, with its error bound")

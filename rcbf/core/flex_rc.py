@@ -1,0 +1,186 @@
+"""``rc-flex``: the PD with deflection feedback and a plug-in RC designed on the two-mass servo, on an observer.
+
+u = C(z)[e + u_rc] + k_phi phi_hat + k_dphi phi_hat'; phi_hat from :class:`~rcbf.core.observer.TwoMassObserver`
+(the load encoder and the applied voltage). The RC is eq. 14 with L = 1/Ps of that loop (:mod:`.flex_design`):
+a two-sided FIR whose look-ahead comes out of the N-sample memory, so
+
+    w[k] = sum_j q_j w[k - N - j] + sum_s g_s e_l[k - N - s],   g = Q * L (lags -(m + nq) .. m + nq),
+
+causal while N > m + nq. e_l is the error once learning has started (``learn_start_s``), zero before: the
+start-up transient is not periodic and would only be relearned. Q is the smallest power of the paper's Q whose
+norm ||Q (1 - L Ps~)|| is below 1 over the declared mismatch (stiffness factors, damping factors).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rcbf.core.config import ConfigError
+from rcbf.core.context import Context
+from rcbf.core.flex_design import (
+    LoopGains,
+    closed_loop,
+    frequency_response,
+    inverse_fir,
+    norm_grid,
+    q_power,
+    rc_norm,
+    spectral_radius,
+)
+from rcbf.core.observer import TwoMassObserver
+from rcbf.core.protocols import FilterResult, Observation
+from rcbf.core.two_mass import TwoMassParams, srv02_two_mass
+
+DESIGN_STIFFNESS_NM_PER_RAD = 5.0  # the issue's design point (disc resonance near 51 Hz)
+# Observer robustness: noise of phi' per step (rad/s) standing for the stiffness error. Measured (bench/flex_design
+# .py): with it, a design at 5 N m/rad keeps the loop stable from 3 to 1e4 N m/rad; without it only 3.9 to 5.6.
+MESH_NOISE_RAD_S = 0.1
+# The declared mismatch the Q is chosen for: stiffness x 0.8 .. 1.2 (the issue's +-20 %), mesh damping x 0.5 .. 1.
+STIFFNESS_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.2)
+DAMPING_FACTORS = (0.5, 1.0)
+MAX_Q_POWER = 8
+# Learning starts after the start-up transient. The loop's slowest mode (largest pole 0.96 with the observer)
+# decays by 1e-3 in log(1e-3)/log(0.96)/200 = 0.85 s; one reference period (2 s) is the default, measured on
+# MuJoCo at 5 N m/rad to give a lower RMS-ESS than starting at 0 (bench/flex_design.py).
+LEARN_START_S = 2.0
+
+
+@dataclass(frozen=True)
+class FlexDesign:
+    """The two-mass RC design: model, observer, gains, L taps, Q, and the norms it was chosen by."""
+
+    params: TwoMassParams
+    observer: TwoMassObserver
+    gains: LoopGains
+    l_taps: np.ndarray
+    m: int
+    q_taps: np.ndarray
+    q_power: int
+    norm_nominal: float
+    norm_worst: float
+    largest_pole: float
+
+
+def design_flex(ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, load: str = "disc",
+                gains: LoopGains | None = None, mesh_noise_rad_s: float = MESH_NOISE_RAD_S,
+                stiffness_factors: tuple[float, ...] = STIFFNESS_FACTORS,
+                damping_factors: tuple[float, ...] = DAMPING_FACTORS) -> FlexDesign:
+    """Observer, inner loop, L = 1/Ps (FIR) and Q for the two-mass servo at ``stiffness`` (module docstring)."""
+    gains = gains or LoopGains(kp=ctx.gains.kp, kd=ctx.gains.kd)
+    p = srv02_two_mass(stiffness, load, K=ctx.plant.K, tau=ctx.plant.tau)
+    obs = TwoMassObserver(p, ctx.ts, mesh_noise_rad_s=mesh_noise_rad_s)
+    A, B, C = closed_loop(p, obs, gains, ctx.ts)
+    pole = spectral_radius(A)
+    if pole >= 1:
+        raise ConfigError(f"rc-flex: the inner loop is unstable at {stiffness:g} N m/rad (pole {pole:.4g})")
+    l_taps, m = inverse_fir(A, B, C)
+    w = norm_grid()
+    plants = [p.with_stiffness(stiffness * fk, p.damping_ratio * fc)
+              for fk in stiffness_factors for fc in damping_factors]
+    responses = [frequency_response(*closed_loop(pt, obs, gains, ctx.ts), w) for pt in plants]
+    nominal = frequency_response(A, B, C, w)
+    for n in range(1, MAX_Q_POWER + 1):
+        q = q_power(n)
+        worst = max(rc_norm(l_taps, m, q, r, w) for r in responses)
+        if worst < 1:
+            break
+    else:
+        raise ConfigError(f"rc-flex: no Q^n (n <= {MAX_Q_POWER}) gives ||Q(1 - L Ps~)|| < 1 over the mismatch")
+    n_period = round(ctx.period_s / ctx.ts)
+    nq = (len(q) - 1) // 2
+    if n_period <= m + nq:
+        raise ConfigError(f"rc-flex: N = {n_period} must exceed the FIR look-ahead plus Q order ({m} + {nq})")
+    return FlexDesign(p, obs, gains, l_taps, m, q, n, rc_norm(l_taps, m, q, nominal, w), worst, pole)
+
+
+class FlexRC:
+    """The RC memory of the module docstring (two delay lines, each stored twice for contiguous windows)."""
+
+    def __init__(self, design: FlexDesign, n_period: int, learn_start: int) -> None:
+        self.N, self.learn_start = n_period, learn_start
+        self.q = design.q_taps
+        self.nq = (len(self.q) - 1) // 2
+        self.g = np.convolve(self.q, design.l_taps)  # lags -(m + nq) .. m + nq
+        self.ng = (len(self.g) - 1) // 2
+        self.size = n_period + self.ng + 2
+        self.reset()
+
+    def reset(self) -> None:
+        self.k = 0
+        self._e = np.zeros(2 * self.size)
+        self._w = np.zeros(2 * self.size)
+
+    def _window(self, buf: np.ndarray, newest: int, oldest: int) -> np.ndarray:
+        """buf[newest], buf[newest - 1], ..., buf[oldest] (indices >= 0 < k)."""
+        size = self.size
+        lo = oldest % size
+        return buf[lo: lo + newest - oldest + 1][::-1]
+
+    def step(self, e: float) -> float:
+        k, N, size = self.k, self.N, self.size
+        e_l = e if k >= self.learn_start else 0.0
+        self._e[k % size] = self._e[k % size + size] = e_l
+        w = 0.0
+        # sum_s g_s e[k - N - s], s = -ng..ng: indices k - N + ng (newest) down to k - N - ng.
+        newest, oldest = k - N + self.ng, k - N - self.ng
+        if newest >= 0:
+            s0 = max(oldest, 0)
+            w += float(self._window(self._e, newest, s0) @ self.g[: newest - s0 + 1])
+        newest, oldest = k - N + self.nq, k - N - self.nq
+        if newest >= 0:
+            s0 = max(oldest, 0)
+            w += float(self._window(self._w, newest, s0) @ self.q[: newest - s0 + 1])
+        self._w[k % size] = self._w[k % size + size] = w
+        self.k = k + 1
+        return w
+
+
+class FlexRCController:
+    """PD + deflection feedback (observer) + the two-mass RC; records u_rc, phi_hat, dphi_hat."""
+
+    signals: tuple[str, ...] = ("u_rc", "phi_hat", "dphi_hat")
+
+    def __init__(self, ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, load: str = "disc",
+                 learn_start_s: float = LEARN_START_S, rc: bool = True) -> None:
+        if not (math.isfinite(learn_start_s) and learn_start_s >= 0):
+            raise ConfigError(f"rc-flex learn start must be a finite number >= 0 s (got {learn_start_s!r})")
+        self.design = design_flex(ctx, stiffness, load)
+        self.ts = ctx.ts
+        self._a = self.design.gains.kp + self.design.gains.kd / ctx.ts
+        self._b = self.design.gains.kd / ctx.ts
+        self.observer = TwoMassObserver(self.design.params, ctx.ts, mesh_noise_rad_s=MESH_NOISE_RAD_S)
+        self.rc = FlexRC(self.design, round(ctx.period_s / ctx.ts), round(learn_start_s / ctx.ts)) if rc else None
+        self.reset()
+
+    @classmethod
+    def from_context(cls, ctx: Context) -> FlexRCController:
+        return cls(ctx)
+
+    def reset(self) -> None:
+        self.observer.reset()
+        if self.rc is not None:
+            self.rc.reset()
+        self._x_prev = 0.0
+        self._u_prev: float | None = None
+        self.u_rc = self.phi_hat = self.dphi_hat = 0.0
+
+    def step(self, obs: Observation) -> float:
+        z = self.observer.update(obs.y, self._u_prev)
+        self.phi_hat, self.dphi_hat = float(z[2]), float(z[3])
+        self.u_rc = self.rc.step(obs.e) if self.rc is not None else 0.0
+        x = obs.e + self.u_rc
+        g = self.design.gains
+        u = self._a * x - self._b * self._x_prev + g.k_phi * self.phi_hat + g.k_dphi * self.dphi_hat
+        self._x_prev = x
+        self._u_prev = u
+        return u
+
+    def after_filter(self, result: FilterResult) -> None:
+        """The observer is driven by the voltage applied, not the nominal one."""
+        self._u_prev = result.u
+
+
+__all__ = ["FlexDesign", "FlexRC", "FlexRCController", "design_flex"]
