@@ -42,10 +42,11 @@ MESH_NOISE_RAD_S = 0.1
 STIFFNESS_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.2)
 DAMPING_FACTORS = (0.5, 1.0)
 MAX_Q_POWER = 8
-# Learning starts after the start-up transient. The loop's slowest mode (largest pole 0.96 with the observer)
-# decays by 1e-3 in log(1e-3)/log(0.96)/200 = 0.85 s; one reference period (2 s) is the default, measured on
-# MuJoCo at 5 N m/rad to give a lower RMS-ESS than starting at 0 (bench/flex_design.py).
-LEARN_START_S = 2.0
+# Learning starts after the start-up transient (its first 0.2 s: the reference starts at -A with the servo at 0).
+# Measured on MuJoCo, 5 N m/rad, rc-flex + flex-cbf, paper reference and disturbance, 20 s, start at 0 / 0.2 / 0.5 /
+# 1 / 2 s: per-period max |e| in the last period 0.51 (and growing) / 0.081 / 0.081 / 0.081 / 0.081 deg; RMS-ESS
+# 0.107 / 0.600 / 0.646 / 0.729 / 0.84 deg. From 0 the transient is learned and the error grows period on period.
+LEARN_START_S = 0.2
 
 
 @dataclass(frozen=True)
