@@ -76,5 +76,6 @@ def test_rc_norm_nominal_zero_and_declared_mismatch_below_one() -> None:
 def test_rc_flex_cbf_safe_on_mujoco(k: float) -> None:
     tr = rcbf.simulate(controller="rc-flex", filter="flex-cbf", backend="mujoco", disturbance="paper",
                        duration_s=10.0, effects={"gear_stiffness_Nm_per_rad": k, "encoder_cpr": 4096})
-    assert tr.metrics["max_violation_rad"] == 0.0
-    assert not tr.metrics["diverged"]
+    metrics = rcbf.compute_metrics(tr)
+    assert metrics["max_violation_rad"] == 0.0
+    assert not metrics["diverged"]
