@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import resource
 import time
 from pathlib import Path
 
@@ -28,10 +29,16 @@ def smooth(case: dict) -> bool:
     return not is_non_smooth(fx) and "encoder_cpr" not in fx
 
 
-def timed(cases: list[dict], workers: int) -> tuple[float, dict[str, dict]]:
-    t0 = time.perf_counter()
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def timed(cases: list[dict], workers: int) -> tuple[float, float, dict[str, dict]]:
+    """Wall time, the workers' CPU time (reaped when the pool stops: robust to other jobs' load), rows."""
+    t0, c0 = time.perf_counter(), _children_cpu_s()
     rows = {r["case_id"]: r for r in run_local(cases, workers)}
-    return time.perf_counter() - t0, rows
+    return time.perf_counter() - t0, _children_cpu_s() - c0, rows
 
 
 def main() -> None:
@@ -46,16 +53,18 @@ def main() -> None:
     fixed = [{**c, "physics_dt_s": 1e-4, "dt_check": False} for c in cases]
     auto_checked = [{**c, "physics_dt_s": "auto", "dt_check": True} for c in cases]
     auto_bare = [{**c, "physics_dt_s": "auto", "dt_check": False} for c in cases]
-    t_fixed, r_fixed = timed(fixed, a.workers)
-    t_auto, r_auto = timed(auto_checked, a.workers)
-    t_bare, _ = timed(auto_bare, a.workers)
+    t_fixed, c_fixed, r_fixed = timed(fixed, a.workers)
+    t_auto, c_auto, r_auto = timed(auto_checked, a.workers)
+    t_bare, c_bare, _ = timed(auto_bare, a.workers)
     errors = [r for r in (*r_fixed.values(), *r_auto.values()) if r.get("error")]
     lines = [f"# Physics step auto against a fixed 0.1 ms: {len(cases)} smooth cases of bench/robustness.toml, "
              f"{a.workers} workers", "",
-             "| run | wall s | speed-up against 0.1 ms |", "|---|---|---|",
-             f"| fixed 0.1 ms, no check | {t_fixed:.1f} | 1 |",
-             f"| auto, with the half-step check | {t_auto:.1f} | {t_fixed / t_auto:.2f}x |",
-             f"| auto, --no-dt-check | {t_bare:.1f} | {t_fixed / t_bare:.2f}x |", ""]
+             "| run | wall s | speed-up (wall) | workers' CPU s | speed-up (CPU) |", "|---|---|---|---|---|",
+             f"| fixed 0.1 ms, no check | {t_fixed:.1f} | 1 | {c_fixed:.1f} | 1 |",
+             f"| auto, with the half-step check | {t_auto:.1f} | {t_fixed / t_auto:.2f}x | {c_auto:.1f} | "
+             f"{c_fixed / c_auto:.2f}x |",
+             f"| auto, --no-dt-check | {t_bare:.1f} | {t_fixed / t_bare:.2f}x | {c_bare:.1f} | "
+             f"{c_fixed / c_bare:.2f}x |", ""]
     within, diverged, over = 0, 0, []
     for cid, r in r_auto.items():
         s = r.get("numerical_spread")

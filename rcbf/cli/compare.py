@@ -23,6 +23,10 @@ def add_parser(sub) -> None:
     cli_args.add_plant_and_gains(compare)
     cli_args.add_safety(compare)
     cli_args.add_physics(compare)
+    # Against the exact model the reference step (0.1 ms: RK4 within 1e-11 rad) unless told otherwise.
+    from rcbf.backends.mujoco.srv02 import PHYSICS_DT_S
+
+    compare.set_defaults(physics_dt=PHYSICS_DT_S)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

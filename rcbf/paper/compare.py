@@ -6,6 +6,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from rcbf.backends.mujoco.srv02 import PHYSICS_DT_S
 from rcbf.build import RunSpec, simulate
 from rcbf.core.trajectory import Trajectory
 from rcbf.paper.tables import ORDER
@@ -33,6 +34,8 @@ def compare_backends(
     trajs: dict = {}
     total, done = len(CASES) * len(ORDER), 0
     dt = base.physics_dt_s if physics_dt_s is None else physics_dt_s
+    if isinstance(dt, str):  # auto: the backends are compared at the reference step, where RK4 is exact to 1e-11
+        dt = PHYSICS_DT_S
     for case, dist in CASES:
         for c in ORDER:
             spec = base.replace(controller=c, filter=None, disturbance=dist, effects={})
