@@ -94,7 +94,9 @@ def new_cases() -> dict:
                                          effects={"delay_samples": 2}, remedy=rem)
     for name, fx, be in EFFECT_CASES:
         cases[f"fx/{name}"] = RunSpec(controller="rc-cbf", backend=be, scenario=sc, effects=fx, seed=3)
-    return cases
+    # MuJoCo at the old default step, given explicitly: the new default (auto) changes MuJoCo trajectories, as
+    # intended; an explicit 1e-4 must stay bit for bit.
+    return {k: (v.replace(physics_dt_s=1e-4) if v.backend == "mujoco" else v) for k, v in cases.items()}
 
 
 def main() -> int:

@@ -109,14 +109,15 @@ def test_mesh_mode_against_the_compiled_model():
 def test_electrical_bound_against_the_linearised_model():
     # The fastest mode with an inductance is the armature's: Rm/L alone, a little slower once the back-emf
     # couples it to the shaft (a 2x2 motor model gives 2565 against 2600 1/s at 1 mH; more so as L grows and the
-    # two modes approach). The bound takes Rm/L: the safe side, and never by more than a factor 2 here.
+    # two modes approach). The bounds take Rm/L: the safe side, and never by more than a factor 2 here.
     for L in (1e-3, 5e-3):
         lam = continuous_modes({"inductance_H": L})
         fastest = np.max(np.abs(lam))
         assert 0.5 * P.RM_OHM / L < fastest <= P.RM_OHM / L
-        bound = next(b for b in dt_bounds({"inductance_H": L}) if b.name == "electrical time constant")
-        assert bound.dt_s == pytest.approx(EXPLICIT_STABILITY["RK4"] * L / P.RM_OHM / 2, rel=1e-12)
-        assert bound.dt_s * fastest < EXPLICIT_STABILITY["RK4"] / 2
+        bounds = {b.name: b.dt_s for b in dt_bounds({"inductance_H": L})}
+        assert bounds["electrical time constant"] == pytest.approx(Z_ACCURACY * L / P.RM_OHM, rel=1e-12)
+        assert bounds["explicit stability"] == pytest.approx(EXPLICIT_STABILITY["RK4"] * L / P.RM_OHM, rel=1e-12)
+        assert bounds["electrical time constant"] * fastest <= Z_ACCURACY  # the real mode within the accuracy
 
 
 def test_contact_bound_and_the_choice():
@@ -137,7 +138,7 @@ def test_contact_bound_and_the_choice():
 
 
 def test_refined_hold_extremes_against_a_fine_step():
-    # Open-loop voltages through a few reversals: the refined extremes at auto (2.5 ms) against 10 us steps (whose
+    # Open-loop voltages through a few reversals: the refined extremes at auto (1.25 ms) against 10 us steps (whose
     # sampled extremes miss a peak by at most |theta''| dt^2 / 8 ~ 1e-8 rad at 650 rad/s^2).
     u = 8 * np.sin(np.arange(40) * 0.3)
 

@@ -2,19 +2,26 @@
 
 Each bound is a closed form of the SRV02 derivation (:mod:`rcbf.backends.mujoco.srv02`) and the effects:
 
-* **accuracy** of a mode the load angle follows (the mechanical time constant tau, the compliant mesh's mode):
-  RK4's one-step error on x' = lambda x is e^z - R(z) ~ z^5/120 (z = lambda dt), so over the 1/|lambda| a mode
-  takes to move by one radian of phase (or one time constant) the relative error is about
-  (1/(|lambda| dt)) z^5/120 = z^4/120. Requiring it <= RK4_RELATIVE_ERROR gives |lambda| dt <= Z_ACCURACY =
-  (120 RK4_RELATIVE_ERROR)^(1/4) (0.105: a mode's period 2 pi/|lambda| is then >= 60 steps);
-* **stability** of a stiff mode the angle sees only through its integral (the armature current, L/Rm):
-  dt <= EXPLICIT_STABILITY[integrator] L/Rm / 2, half RK4's real-axis limit (there R(-1.39) = 0.285 a step
-  against the true e^-1.39 = 0.249: the current settles as fast as the true one, with the same sign);
+* **accuracy** of every mode the load angle follows (the mechanical time constant tau, the compliant mesh's
+  mode, the armature current's L/Rm, the cogging torque's forcing): RK4's one-step error on x' = lambda x is
+  e^z - R(z) ~ z^5/120 (z = lambda dt), so over the 1/|lambda| a mode takes to move by one radian of phase (or
+  one time constant) the relative error is about (1/(|lambda| dt)) z^5/120 = z^4/120. Requiring it
+  <= RK4_RELATIVE_ERROR gives |lambda| dt <= Z_ACCURACY = (120 RK4_RELATIVE_ERROR)^(1/4) (0.059: a mode's
+  period is then >= 107 steps);
+* **stability**: with an explicit integrator dt <= EXPLICIT_STABILITY[integrator] L/Rm (implied by the accuracy
+  bound for RK4, kept for Euler);
 * **MuJoCo's constraint rule** for the tooth contact (and the friction constraint): a solref time constant
   must be at least 2 dt, else MuJoCo silently stiffens it to 2 dt (another gear): dt <= timeconst / 2;
-* **cogging ripple**: its torque c sin(p theta_m) forces the load at p Kg omega; the ripple it puts on theta,
-  Kg c / (Jeq (p Kg omega)^2), times RK4's relative error (p Kg omega dt)^4/120 must stay below
-  NUMERICAL_TOLERANCE_RAD at the fastest speed omega_max = K x AMPLIFIER_RANGE_V.
+* **cogging**: its torque c sin(p theta_m) forces the load at p Kg omega, fastest at omega_max =
+  K x AMPLIFIER_RANGE_V: dt <= Z_ACCURACY / (p Kg omega_max).
+
+Measured against these (bench/results/physics_dt_speed.md): with RK4_RELATIVE_ERROR = NUMERICAL_TOLERANCE_RAD the
+closed loops drifted 1.2e-6 (PD) to 2.9e-6 rad (unfiltered RC) between the step and half of it on the rigid
+servo, because a closed loop (the RC above all, which learns its own error period after period) accumulates the
+error of many time constants; RK4_RELATIVE_ERROR is therefore a tenth of the tolerance (the error scales as
+dt^4: a tenth is 1.8x finer). An armature current resolved only to the stability bound (L/Rm x 1.39) left the
+angle 0.3-2.7 mrad apart at 0.18 mH, and the cogging ripple's amplitude argument 0.1-37 mrad: both now take
+the accuracy bound.
 
 The step chosen is Ts / ceil(Ts / min(bounds)) and never above Ts. A step given as a number is used as it is.
 Whether the step was fine enough is then checked by running again at half of it (:mod:`rcbf.robustness.spread`).
@@ -33,9 +40,9 @@ AUTO = "auto"
 # run may show and still be called converged: about 1/1500 of an encoder count (1.53e-3 rad), far below
 # anything the controller can see.
 NUMERICAL_TOLERANCE_RAD = 1e-6
-# RK4's relative error over one time constant (or one radian of an oscillation) of a mode the angle follows.
-# The paper's angles are about 1 rad, so this is about NUMERICAL_TOLERANCE_RAD in rad.
-RK4_RELATIVE_ERROR = NUMERICAL_TOLERANCE_RAD
+# RK4's relative error over one time constant (or one radian of an oscillation) of a mode the angle follows: a
+# tenth of the tolerance, as the closed loop accumulates it over many time constants (module docstring).
+RK4_RELATIVE_ERROR = NUMERICAL_TOLERANCE_RAD / 10
 Z_ACCURACY = (120 * RK4_RELATIVE_ERROR) ** 0.25
 # MuJoCo's default solref time constant of a joint's friction loss (solreffriction = "0.02 1").
 MUJOCO_FRICTION_TIMECONST_S = 0.02
@@ -95,10 +102,13 @@ def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4") -> list[Bo
                             f"({w / 2 / math.pi:.3g} Hz; {2 * math.pi / Z_ACCURACY:.0f} steps a period)"))
     inductance = float(effects.get("inductance_H", 0.0))
     limit = EXPLICIT_STABILITY.get(integrator)
-    if inductance > 0 and limit is not None:
+    if inductance > 0:
         te = inductance / P.RM_OHM
-        bounds.append(Bound("electrical time constant", limit * te / 2,
-                            f"EXPLICIT_STABILITY[{integrator}] (L/Rm) / 2 = {limit} x {te:.3g} s / 2"))
+        bounds.append(Bound("electrical time constant", Z_ACCURACY * te,
+                            f"Z_ACCURACY L/Rm = {Z_ACCURACY:.3g} x {te:.3g} s"))
+        if limit is not None:
+            bounds.append(Bound("explicit stability", limit * te,
+                                f"EXPLICIT_STABILITY[{integrator}] L/Rm = {limit} x {te:.3g} s"))
     if float(effects.get("backlash_rad", 0.0)) > 0:
         bounds.append(Bound("tooth contact", MESH_CONTACT_TIMECONST_S / 2,
                             f"MESH_CONTACT_TIMECONST_S / 2 = {MESH_CONTACT_TIMECONST_S:g} s / 2"))
@@ -111,9 +121,8 @@ def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4") -> list[Bo
         poles = float(effects.get("cogging_poles", 4))
         omega_max = params.K * P.AMPLIFIER_RANGE_V
         forcing = poles * P.KG * omega_max
-        dt = (120 * NUMERICAL_TOLERANCE_RAD * params.Jeq / (P.KG * cogging * forcing**2)) ** 0.25
-        bounds.append(Bound("cogging ripple", dt,
-                            f"(120 tol Jeq / (Kg c (p Kg omega_max)^2))^(1/4), p Kg omega_max = {forcing:.4g} rad/s"))
+        bounds.append(Bound("cogging forcing", Z_ACCURACY / forcing,
+                            f"Z_ACCURACY / (p Kg K V_max) = {Z_ACCURACY:.3g} / {forcing:.4g} rad/s"))
     return bounds
 
 
