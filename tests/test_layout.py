@@ -103,5 +103,5 @@ def test_a_registered_controller_filter_and_backend_run_by_name(capsys):
     finally:
         CONTROLLERS._entries.pop("pd-again")
         BACKENDS._entries.pop("linear-again")
-    assert set(FILTERS) == {"none", "cbf", "sampled-cbf", "viable-cbf"}
+    assert set(FILTERS) == {"none", "cbf", "sampled-cbf", "viable-cbf", "flex-cbf"}
     assert isinstance(BackendRequest(), BackendRequest)

@@ -22,9 +22,9 @@ from rcbf.core.config import PAPER_KD, PAPER_KP, PAPER_TS
 from rcbf.core.observer import TwoMassObserver
 from rcbf.core.two_mass import TwoMassParams, two_mass_zoh
 
-# Deflection feedback u += K_PHI phi + K_DPHI phi' (V/rad, V s/rad): chosen by a grid search minimising the largest
-# closed-loop pole over stiffness 1 .. 1e4 N m/rad with the observer at 5 N m/rad (bench/flex_design.py); the
-# tests check the property (stable over that range), not these numbers.
+# Deflection feedback u += K_PHI phi + K_DPHI phi' (V/rad, V s/rad): a stated choice (the gains of a prototype
+# found by hand, not searched here); the tests check the property they are for (the PD + deflection loop stable
+# from the design stiffness to rigid, with the observer at 5 N m/rad), not these numbers.
 K_PHI = 200.0
 K_DPHI = 1.2
 # Grid of the stability norm: 2^14 points on [0, pi] (spacing 1.9e-4 rad/sample) resolve the mesh resonance, whose

@@ -35,8 +35,9 @@ from rcbf.core.protocols import FilterResult, Observation
 from rcbf.core.two_mass import TwoMassParams, srv02_two_mass
 
 DESIGN_STIFFNESS_NM_PER_RAD = 5.0  # the issue's design point (disc resonance near 51 Hz)
-# Observer robustness: noise of phi' per step (rad/s) standing for the stiffness error. Measured (bench/flex_design
-# .py): with it, a design at 5 N m/rad keeps the loop stable from 3 to 1e4 N m/rad; without it only 3.9 to 5.6.
+# Observer robustness: noise of phi' per step (rad/s) standing for the stiffness error (a stated choice). Measured
+# on the 10-state loop (plant at k, observer at 5 N m/rad): with it, stable from 3 to 1e4 N m/rad (unstable at 1
+# and 2); without it the loop was unstable at 6 and 7 N m/rad.
 MESH_NOISE_RAD_S = 0.1
 # The declared mismatch the Q is chosen for: stiffness x 0.8 .. 1.2 (the issue's +-20 %), mesh damping x 0.5 .. 1.
 STIFFNESS_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.2)
