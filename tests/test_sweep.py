@@ -446,3 +446,46 @@ def test_a_missing_user_controller_is_refused_up_front(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing.py" in err[0] and "not found" in err[0], err
     assert not out.exists()
+
+
+def _row(cols, case_id, error="", fp="f" * 12):
+    values = {c: "1" for c in cols} | {"case_id": case_id, "error": error, "fingerprint": fp}
+    return ",".join(values[c] for c in cols)
+
+
+def test_resume_drops_crash_rows_to_run_them_again_unless_told_to_keep_them(tmp_path):
+    cols = result_columns()
+    out = tmp_path / "out.csv"
+    lines = [",".join(cols), _row(cols, "ok1"), _row(cols, "dead", "crashed: the process running this case was "
+             "killed by SIGKILL"), _row(cols, "raised", "ValueError: crashed: no"), _row(cols, "ok2")]
+    out.write_text("\r\n".join(lines) + "\r\n")
+    before = out.read_bytes()
+    kept = ResultsFile(out, cols, "f" * 12, resume=True, retry_crashed=False)
+    kept.close()
+    assert kept.done == {"ok1", "dead", "raised", "ok2"} and not kept.retried and out.read_bytes() == before
+    results = ResultsFile(out, cols, "f" * 12, resume=True)
+    # a case's own exception is done (whatever its message says); only the crash row is dropped, to run again
+    assert results.done == {"ok1", "raised", "ok2"} and results.retried == {"dead"}
+    results.write({"case_id": "dead", "error": ""})
+    results.close()
+    text = out.read_text().splitlines()
+    assert len(text) == 5 and text[:4] == [lines[0], lines[1], lines[3], lines[4]]  # the others kept as written
+    assert [r["case_id"] for r in read_rows(out)] == ["ok1", "raised", "ok2", "dead"]
+    assert not [p for p in tmp_path.iterdir() if p.name != "out.csv"]  # no .part left
+
+
+def test_a_signal_between_a_row_and_its_count_changes_neither(tmp_path, capsys, monkeypatch):
+    # Issue 17: SIGTERM arriving right after a row was made durable, before it was counted, ended the sweep
+    # with "0 of 6 cases run" beside a CSV of 1 row. The signal is sent here at exactly that point.
+    scen, out = write(tmp_path, '[sweep]\nbackend = "linear"\nduration_s = 0.2\ncontrollers = ["pd", "rc"]\n'), \
+        tmp_path / "out.csv"
+    real_write = ResultsFile.write
+
+    def write_then_signal(self, row):
+        real_write(self, row)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(ResultsFile, "write", write_then_signal)
+    assert main(["sweep", str(scen), "--workers", "1", "--out", str(out)]) == 143
+    summary = capsys.readouterr().out
+    assert len(read_rows(out)) == 1 and "1 of 2 cases" in summary and "terminated" in summary, summary

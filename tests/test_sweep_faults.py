@@ -7,6 +7,7 @@ shared cores); no test asserts on speed.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -289,3 +290,93 @@ def test_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path, all
     rows = read_rows(out)
     assert rc == 0 and [r["error"] for r in rows] == [""] * len(rows), [r["error"] for r in rows]
     assert sorted(r["case_id"] for r in rows) == expected  # every case exactly once
+
+
+# ------------------------------------------------------------------------------------ a case whose process dies
+
+# A controller that dies at its tenth step in the case theta_max = 1.05 (HOW: a signal, an exit, ...) while a
+# marker file exists, and is a plain P controller otherwise (so the healthy rows are not all alike).
+DYING = """
+import math
+import os
+import signal
+
+MARKER = {marker!r}
+
+
+class MaybeDies:
+    def __init__(self, ctx):
+        self.dies = abs(ctx.cbf.theta_max_rad - 1.05) < 1e-9 and os.path.exists(MARKER)
+        self.k = 0
+
+    def step(self, obs):
+        self.k += 1
+        if self.dies and self.k == 10:
+            {how}
+        return 5.0 * obs.e
+"""
+HOW = {"SIGKILL": "os.kill(os.getpid(), signal.SIGKILL)", "os._exit": "os._exit(5)"}
+DIES_SAYS = {"SIGKILL": "was killed by SIGKILL", "os._exit": "exited with status 5"}
+DYING_SWEEP = """
+[sweep]
+backend = "linear"
+duration_s = 0.5
+controllers = ["ctl.py:MaybeDies"]
+[[grid]]
+params = { theta_max = [1.0, 1.01, 1.02, 1.03, 1.04, 1.05, 1.06, 1.07, 1.08, 1.09, 1.1] }
+"""
+N_DYING = 1 + 11  # the nominal case and the grid
+
+
+def _same_metrics(row: dict, alone: dict) -> bool:
+    """A CSV row's metrics equal those of the same case run alone (the CSV holds repr(float): exact)."""
+    from rcbf.robustness.cases import ROW_METRICS
+
+    def value(v):
+        return None if v in ("", None) else float(v)
+
+    for key in (*ROW_METRICS, "steps_run"):
+        a, b = value(row[key]), value(alone[key])
+        if not (a == b or (a is not None and b is not None and math.isnan(a) and math.isnan(b))):
+            return False
+    return True
+
+
+@pytest.mark.slow  # three sweeps, each spawning its workers (about 15 s on two shared cores)
+@pytest.mark.parametrize("how", sorted(HOW))
+def test_a_case_whose_process_dies_is_its_own_crash_row_and_resume_runs_it_again(tmp_path, capsys, how):
+    # Before: one case dying at step 10 in a sweep of 12 on 2 workers made all 12 rows BrokenProcessPool, and
+    # --resume then ran nothing ("0 to run").
+    from rcbf.robustness.cases import run_case
+
+    marker = tmp_path / "dies"
+    marker.touch()
+    write(tmp_path, DYING.format(marker=str(marker), how=HOW[how]), "ctl.py")
+    scen, out = write(tmp_path, DYING_SWEEP), tmp_path / "out.csv"
+    cases = {c["case_id"]: c for c in expand(scen)}
+    assert len(cases) == N_DYING
+    culprit = next(i for i, c in cases.items() if c.get("params", {}).get("theta_max") == 1.05)
+    assert main(["sweep", str(scen), "--workers", "2", "--out", str(out)]) == 1
+    summary = capsys.readouterr().out
+    assert f"{N_DYING} of {N_DYING} cases" in summary and "1 crashed" in summary, summary
+    rows = {r["case_id"]: r for r in read_rows(out)}
+    assert sorted(rows) == sorted(cases)  # every case exactly once
+    assert rows[culprit]["error"].startswith("crashed:") and DIES_SAYS[how] in rows[culprit]["error"]
+    healthy = [i for i in cases if i != culprit]
+    assert [rows[i]["error"] for i in healthy] == [""] * (N_DYING - 1)
+    # each healthy row is what the same case gives when run alone, here, without any pool
+    assert all(_same_metrics(rows[i], run_case(cases[i])) for i in healthy)
+
+    before = out.read_bytes()
+    assert main(["sweep", str(scen), "--out", str(out), "--resume", "--no-retry-crashed"]) == 0
+    assert out.read_bytes() == before and "0 of 0 cases" in capsys.readouterr().out
+
+    marker.unlink()  # whatever killed it (say the OOM killer) is gone: --resume runs that case again, alone
+    assert main(["sweep", str(scen), "--workers", "2", "--out", str(out), "--resume"]) == 0
+    assert "1 of 1 cases" in capsys.readouterr().out
+    again = read_rows(out)
+    assert sorted(r["case_id"] for r in again) == sorted(cases)  # the crash row replaced, not added to
+    by_id = {r["case_id"]: r for r in again}
+    assert by_id[culprit]["error"] == "" and _same_metrics(by_id[culprit], run_case(cases[culprit]))
+    assert all(by_id[i] == rows[i] for i in healthy)  # the other rows kept as they were
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]

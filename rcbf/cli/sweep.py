@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
 import time
+from collections.abc import Iterator
 
 from rcbf.cli.common import (
     EXIT_INTERRUPTED,
@@ -22,6 +24,8 @@ from rcbf.cli.common import (
 # estimate only: linear rc-cbf about 300x real time, MuJoCo at 0.1 ms about 16x.
 SECONDS_PER_SIM_SECOND = {"linear": 1 / 300, "mujoco": 1 / 16}
 LONG_SWEEP_S = 3600.0  # warn before a sweep estimated to take longer than this
+PREPARE_QUIET_S = 1.0  # a preparation stage (expanding, checking the cases) that runs longer says how far it is
+PREPARE_EVERY_S = 2.0  # ... at most this often
 
 
 def add_parser(sub) -> None:
@@ -33,6 +37,9 @@ def add_parser(sub) -> None:
                        help="local worker processes (capped at the number of cases)")
     sweep.add_argument("--out", required=True, help="results FILE.csv (one row per finished case)")
     sweep.add_argument("--resume", action="store_true", help="run only the cases missing from --out")
+    sweep.add_argument("--retry-crashed", action=argparse.BooleanOptionalAction, default=True,
+                       help="with --resume, run again the cases whose process died (rows with an error "
+                       "'crashed: ...'); --no-retry-crashed keeps those rows")
     sweep.add_argument("--dask", default="", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS instead")
 
 
@@ -40,8 +47,54 @@ class _Terminated(Exception):
     """SIGTERM arrived: stop like Ctrl-C, keep every row written."""
 
 
-def _on_sigterm(signum, frame) -> None:
-    raise _Terminated
+class _Preparing:
+    """A progress(stage, done, total) callback: a line on stderr once a stage has run PREPARE_QUIET_S, then
+    every PREPARE_EVERY_S, and at its end (a small sweep's stages are quiet)."""
+
+    def __init__(self, name: str) -> None:
+        self.name, self.stage, self.start, self.last = name, "", 0.0, 0.0
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        now = time.monotonic()
+        if stage != self.stage:
+            self.stage, self.start, self.last = stage, now, 0.0
+        if now - self.start < PREPARE_QUIET_S or (done < total and now - self.last < PREPARE_EVERY_S):
+            return
+        if done >= total and not self.last:  # the stage ended before any line: nothing to close
+            return
+        self.last = now
+        print(f"rcbf: sweep {self.name}: {stage} cases: {done} of {total} ({now - self.start:.0f} s)",
+              file=sys.stderr, flush=True)
+
+
+class _Stops:
+    """The sweep's SIGINT and SIGTERM handler: Ctrl-C or SIGTERM ends the loop, never inside a :meth:`whole` block.
+
+    A signal that arrives inside the block (a row being written and counted) acts when the block ends, so the
+    rows in the file and the summary's count agree, whichever thread the signal reached (Python runs handlers
+    in the main thread, between bytecodes: a flag checked there is enough).
+    """
+
+    def __init__(self) -> None:
+        self.inside = False
+        self.pending: type[BaseException] | None = None
+
+    def __call__(self, signum, frame) -> None:
+        stop = KeyboardInterrupt if signum == signal.SIGINT else _Terminated
+        if self.inside:
+            self.pending = self.pending or stop
+            return
+        raise stop
+
+    @contextlib.contextmanager
+    def whole(self) -> Iterator[None]:
+        self.inside = True
+        try:
+            yield
+        finally:
+            self.inside = False
+        if self.pending is not None:
+            raise self.pending
 
 
 def _violated(row: dict) -> bool:
@@ -93,9 +146,18 @@ def _duration(seconds: float) -> str:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    """0 when every case ran, 1 when some case raised (its row holds the message), 130 on Ctrl-C, 143 on SIGTERM."""
+    """0 when every case ran, 1 when some case raised or crashed (its row holds the message) or --out could not
+    be written, 130 on Ctrl-C, 143 on SIGTERM."""
     from rcbf.robustness.scenarios import expand_settings, fingerprint
-    from rcbf.robustness.sweep import ResultsFile, connect_dask, result_columns, run_dask, run_local
+    from rcbf.robustness.sweep import (
+        ResultsFile,
+        WriteError,
+        connect_dask,
+        is_crash,
+        result_columns,
+        run_dask,
+        run_local,
+    )
 
     t0 = time.monotonic()
     if not os.path.isfile(args.file):
@@ -106,10 +168,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                          "back by --resume); give a file name")
     if os.path.exists(args.out) and not os.access(args.out, os.W_OK):
         raise UsageError(f"--out {args.out}: not writable")
-    settings, cases = expand_settings(args.file)  # every case checked: a bad one stops here, nothing written
+    # every case checked: a bad one stops here, nothing written
+    settings, cases = expand_settings(args.file, progress=_Preparing(os.path.basename(args.file)))
     client = connect_dask(args.dask) if args.dask else None  # an unreachable scheduler: one line, no file
     try:
-        results = ResultsFile(args.out, result_columns(), fingerprint(cases), args.resume)
+        results = ResultsFile(args.out, result_columns(), fingerprint(cases), args.resume,
+                              retry_crashed=args.retry_crashed)
     except BaseException:
         if client is not None:
             client.close()
@@ -120,14 +184,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     parallel = min(workers, _cores()) if client is None else _dask_threads(client)
     estimate = _estimate_s(todo) / max(1, parallel)
     where = f"Dask at {args.dask}" if args.dask else f"{workers} worker(s)"
-    print(f"rcbf sweep {settings['name']}: {len(cases)} cases, {len(todo)} to run on {where}, "
+    retried = f" ({len(results.retried)} whose process died, run again)" if results.retried else ""
+    print(f"rcbf sweep {settings['name']}: {len(cases)} cases, {len(todo)} to run{retried} on {where}, "
           f"estimated {_duration(estimate)}", file=sys.stderr, flush=True)
     if estimate > LONG_SWEEP_S:
         warn(f"this sweep is estimated at {_duration(estimate)}; Ctrl-C keeps every finished row "
              "(continue with --resume)")
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    n_err = n_viol = n_run = 0
-    stopped = ""
+    stops = _Stops()
+    previous = signal.signal(signal.SIGTERM, stops), signal.signal(signal.SIGINT, stops)
+    n_err = n_crash = n_viol = 0
+    stopped = failed = ""
     bar = None
     rows = iter(())
     try:
@@ -137,30 +203,42 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         elif todo:
             rows = run_local(todo, workers)
         for row in rows:
-            results.write(row)
-            n_run += 1
-            n_err += bool(row.get("error"))
-            n_viol += _violated(row)
-            bar.update(1)
+            with stops.whole():  # written, made durable and counted, or not at all
+                results.write(row)
+                n_err += bool(row.get("error"))
+                n_crash += is_crash(row.get("error") or "")
+                n_viol += _violated(row)
+                bar.update(1)
     except KeyboardInterrupt:
         stopped = "interrupted"
     except _Terminated:
         stopped = "terminated"
+    except WriteError as ex:
+        failed = str(ex)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the clean-up short
-        close = getattr(rows, "close", None)
-        if close is not None:
-            close()
-        if bar is not None:
-            bar.close()
-        results.close()
-        if client is not None:
-            client.close()
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            close = getattr(rows, "close", None)
+            if close is not None:
+                close()
+            if bar is not None:
+                bar.close()
+            results.close()
+            if client is not None:
+                client.close()
+        finally:
+            signal.signal(signal.SIGTERM, previous[0])
+            signal.signal(signal.SIGINT, previous[1])
+    n_run = results.n_written
+    crashed = f" ({n_crash} crashed: their process died; --resume runs them again)" if n_crash else ""
     print(f"rcbf sweep {settings['name']}: {n_run} of {len(todo)} cases run on {where} in "
           f"{time.monotonic() - t0:.1f} s ({len(cases) - len(todo)} already in {args.out}); "
-          f"{n_viol} with a safe-set violation, {n_err} raised"
+          f"{n_viol} with a safe-set violation, {n_err} raised{crashed}"
           + (f"; {stopped}: run again with --resume for the rest" if stopped else ""))
+    if failed:
+        print(f"rcbf: error: {failed}", file=sys.stderr)
+        return 1
     if stopped == "interrupted":
         return EXIT_INTERRUPTED
     if stopped == "terminated":

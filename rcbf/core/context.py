@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import TYPE_CHECKING
 
 from rcbf.core.barriers import AffineBarrier, safe_set_barriers
@@ -55,7 +55,22 @@ class Context:
     @cached_property
     def design(self) -> RCDesign:
         """The paper's Table 1 design on the design model: C(z), Ps(z), L(z), Q (with the design delay if set)."""
-        from rcbf.core.design import design_rc, plant_with_delay
+        return _design(self.plant, self.gains, self.ts, self.period_s, self.design_delay_samples)
 
-        P = plant_with_delay(self.plant, self.ts, self.design_delay_samples) if self.design_delay_samples else None
-        return design_rc(self.plant, self.gains, self.ts, self.period_s, P=P)
+
+# A design takes about 30 ms (python-control's ZOH and minreal) and depends only on these five values: a sweep
+# over the filter's parameters (10^4 cases of lambda x theta_max) checks and runs every case with one design.
+DESIGN_CACHE_SIZE = 256
+
+
+@lru_cache(maxsize=DESIGN_CACHE_SIZE)
+def _design(plant: PlantParams, gains: ControllerParams, ts: float, period_s: float,
+            design_delay_samples: int) -> RCDesign:
+    """The design of :attr:`Context.design`, shared by every context with the same inputs (its arrays read-only)."""
+    from rcbf.core.design import design_rc, plant_with_delay
+
+    P = plant_with_delay(plant, ts, design_delay_samples) if design_delay_samples else None
+    design = design_rc(plant, gains, ts, period_s, P=P)
+    for array in (design.L_num, design.L_den):
+        array.setflags(write=False)
+    return design

@@ -381,14 +381,27 @@ def expand(path: str | os.PathLike) -> list[dict]:
     return expand_settings(path)[1]
 
 
-def expand_settings(path: str | os.PathLike) -> tuple[dict, list[dict]]:
-    """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`), each validated."""
+Progress = Callable[[str, int, int], None]  # (what is being done, how many done, of how many)
+PROGRESS_EVERY = 500  # cases between two calls of a progress callback (each case takes well under 1 ms here)
+
+
+def expand_settings(path: str | os.PathLike, progress: Progress | None = None) -> tuple[dict, list[dict]]:
+    """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`), each validated.
+
+    ``progress("expanding" or "checking", done, total)`` is called every PROGRESS_EVERY cases (and at the end
+    of each stage), for a sweep of many cases.
+    """
     settings, blocks = load_scenario(path)
     common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s")
               if k in settings}
     cases: dict[str, dict] = {}
+    total = sum(len(b[2]) * len(b[3]) * len(b[4]) * len(b[5]) for b in blocks)
+    done = 0
     for effects, params, ctrls, filters, rems, seeds in blocks:
         for controller, flt, remedy, seed in itertools.product(ctrls, filters, rems, seeds):
+            done += 1
+            if progress is not None and done % PROGRESS_EVERY == 0:
+                progress("expanding", done, total)
             case = {"controller": controller, "effects": dict(sorted(effects.items())), "remedy": remedy,
                     "seed": seed, **common}
             if flt is not None:
@@ -398,15 +411,19 @@ def expand_settings(path: str | os.PathLike) -> tuple[dict, list[dict]]:
                 case["params"] = dict(sorted(merged.items()))
             cid = case_id(case)
             cases.setdefault(cid, {"case_id": cid, **case})
-    validate_cases(Path(path), list(cases.values()))
+    if progress is not None:
+        progress("expanding", total, total)
+    validate_cases(Path(path), list(cases.values()), progress)
     return settings, list(cases.values())
 
 
-def validate_cases(path: Path, cases: list[dict]) -> None:
+def validate_cases(path: Path, cases: list[dict], progress: Progress | None = None) -> None:
     """Check every case as its run would, before any runs: a bad case is a one-line ConfigError naming it.
 
     Each case's run description and MuJoCo settings are checked; each distinct controller, filter and
-    parameter combination is built once (user code imported, the filter's constraints derived).
+    parameter combination is built once (user code imported, the filter's constraints derived; the RC design,
+    the slow part, is shared by every case with the same plant, gains and period). ``progress("checking",
+    done, total)`` is called every PROGRESS_EVERY cases and at the end.
     """
     from rcbf.backends.mujoco.config import MujocoConfig
     from rcbf.build import build_parts
@@ -414,7 +431,9 @@ def validate_cases(path: Path, cases: list[dict]) -> None:
     from rcbf.robustness.effects import build_effects
 
     built: set[str] = set()
-    for case in cases:
+    for i, case in enumerate(cases):
+        if progress is not None and i % PROGRESS_EVERY == 0:
+            progress("checking", i, len(cases))
         try:
             spec = case_spec(case)
             if spec.backend == "mujoco":
@@ -427,6 +446,8 @@ def validate_cases(path: Path, cases: list[dict]) -> None:
                 built.add(key)
         except ConfigError as ex:
             raise ConfigError(f"{path}: case {case['case_id']} ({_describe(case)}): {ex}") from None
+    if progress is not None:
+        progress("checking", len(cases), len(cases))
 
 
 def _describe(case: dict) -> str:
@@ -439,8 +460,33 @@ def _describe(case: dict) -> str:
     return ", ".join(parts)
 
 
+def user_files(cases: list[dict]) -> list[str]:
+    """The files of the user code the cases name (controllers and filters), each once, in a stable order.
+
+    ``FILE.py:NAME`` gives the file; ``package.module:NAME`` the module's source as Python finds it (nothing
+    when it has none, e.g. a compiled extension or a namespace package).
+    """
+    import importlib.util
+
+    files: dict[str, None] = {}
+    refs = {ref for c in cases for ref in (c["controller"], c.get("filter")) if is_reference(ref)}
+    for ref in sorted(refs):
+        where = ref.rpartition(":")[0]
+        if where.endswith(".py") or os.sep in where or "/" in where:
+            files[os.path.abspath(where)] = None
+            continue
+        try:
+            origin = getattr(importlib.util.find_spec(where), "origin", None)
+        except (ImportError, ValueError):
+            origin = None
+        if origin and os.path.isfile(origin):
+            files[origin] = None
+    return list(files)
+
+
 def fingerprint(cases: list[dict]) -> str:
-    """What a results file was computed from: the set of case ids, rcbf's version and the shipped MJCF.
+    """What a results file was computed from: the set of case ids, rcbf's version, the shipped MJCF and the
+    contents of the user code the cases name (:func:`user_files`: editing a controller makes it another sweep).
 
     A results file is resumed only by a sweep of the same fingerprint (see :mod:`rcbf.robustness.sweep`).
     """
@@ -455,4 +501,11 @@ def fingerprint(cases: list[dict]) -> str:
         h.update(MODEL_PATH.read_bytes())
     except OSError:
         h.update(b"no model")
+    for path in user_files(cases):
+        h.update(path.encode("utf-8", "surrogateescape"))
+        try:
+            with open(path, "rb") as f:
+                h.update(hashlib.sha1(f.read()).digest())
+        except OSError as ex:
+            raise ConfigError(f"{path}: cannot read the user code a case names ({ex.strerror})") from None
     return h.hexdigest()[:CASE_ID_DIGITS]

@@ -22,9 +22,12 @@ import io
 import multiprocessing
 import os
 import signal
+import stat
+import tempfile
 import threading
 import time
 import uuid
+from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -35,6 +38,7 @@ from rcbf.robustness.effects import EFFECTS
 DASK_CONNECT_TIMEOUT = "10s"  # how long to wait for a Dask scheduler before a one-line error
 PARENT_POLL_S = 0.5  # how often a local worker checks that the sweep's process is still there
 DASK_RESUBMITS = 2  # times a case is submitted again after the cluster gave up on it (KilledWorker)
+CRASHED = "crashed:"  # how the error of a case whose process died begins (never a Python exception's "Type: ...")
 
 
 def result_columns() -> list[str]:
@@ -61,6 +65,14 @@ class ResultsFile:
     columns : its header.
     fingerprint : this sweep's fingerprint; existing rows must carry it.
     resume : whether an existing, non-empty file may be continued.
+    retry_crashed : on resume, whether the rows of cases whose process died (:func:`is_crash`) are removed, so
+        that those cases run again (the file is then rewritten beside the old one and renamed onto it).
+
+    Attributes
+    ----------
+    done : the case ids the file holds rows for (those to skip).
+    n_written : rows written through this object, each counted once it is durable.
+    retried : the case ids whose crash rows were removed to run again.
 
     Raises
     ------
@@ -69,27 +81,29 @@ class ResultsFile:
         fingerprint differ from this sweep's (the file is then left unchanged).
     """
 
-    def __init__(self, path: str | os.PathLike, columns: list[str], fingerprint: str, resume: bool) -> None:
+    def __init__(self, path: str | os.PathLike, columns: list[str], fingerprint: str, resume: bool,
+                 retry_crashed: bool = True) -> None:
         self.path, self.columns, self.fingerprint = Path(path), columns, fingerprint
+        self.n_written = 0
+        self.retried: set[str] = set()
         self._file = open(self.path, "a+b")
         try:
             _lock(self._file, self.path)
-            self.done = self._recover(resume)
+            self.done = self._recover(resume, retry_crashed)
         except BaseException:
             self._file.close()
             raise
         self._text = open(self._file.fileno(), "a", newline="", encoding="utf-8", closefd=False)
         self._csv = csv.DictWriter(self._text, fieldnames=columns, extrasaction="ignore")
         if self._file.tell() == 0:
-            self._csv.writeheader()
-            self._sync()
+            self._guarded(self._csv.writeheader)
 
-    def _recover(self, resume: bool) -> set[str]:
+    def _recover(self, resume: bool, retry_crashed: bool) -> set[str]:
         """Check the existing content, cut a truncated last line, and return the case ids it holds.
 
         Nothing is changed unless the content is this sweep's: a file that is not a results CSV of this layout,
         or holds rows of another sweep, is refused as it is. The only cuts are a truncated last row and a
-        truncated header (a sweep killed while writing them).
+        truncated header (a sweep killed while writing them), and with ``retry_crashed`` the crash rows.
         """
         f = self._file
         f.seek(0)
@@ -119,37 +133,105 @@ class ResultsFile:
         if not rows or rows[0] != self.columns:
             raise ConfigError(f"--out {self.path}: its columns differ from this version's results layout; "
                               "use a new --out file")
-        done, foreign = set(), 0
-        where = self.columns.index("fingerprint")
+        done, crashed, foreign = set(), set(), 0
+        where, error = self.columns.index("fingerprint"), self.columns.index("error")
         for row in rows[1:]:
             if not row:
                 continue
             if len(row) != len(self.columns) or row[where] != self.fingerprint:
                 foreign += 1
                 continue
-            done.add(row[0])
+            (crashed if is_crash(row[error]) else done).add(row[0])
         if foreign:
             raise ConfigError(f"--out {self.path}: {foreign} of its rows come from another sweep (another scenario "
-                              "file, rcbf version or model); resume it with that sweep, or use a new --out file")
+                              "file, rcbf version, model or user code); resume it with that sweep, or use a new "
+                              "--out file")
+        self.retried = crashed - done if retry_crashed else set()
+        if self.retried:
+            self._replace([row for row in rows if not (len(row) == len(self.columns) and row[0] in self.retried)])
+            return done
+        done |= crashed
         if end < len(data):
-            f.truncate(end)
+            self._guarded(lambda: f.truncate(end))
         f.seek(0, os.SEEK_END)
         return done
 
-    def _sync(self) -> None:
-        self._text.flush()
-        os.fsync(self._file.fileno())
+    def _replace(self, rows: list[list[str]]) -> None:
+        """Make the file hold ``rows`` alone, atomically: written beside it, locked, fsync'd, renamed onto it.
+
+        The new file is locked before it takes the name, so no other sweep can open it unlocked in between; a
+        sweep killed here leaves the old file whole (and a hidden ``.part`` beside it).
+        """
+        target = os.path.realpath(self.path)
+        folder = os.path.dirname(target)
+        buf = io.StringIO(newline="")
+        csv.writer(buf).writerows(rows)
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".part", dir=folder)
+        except OSError as ex:
+            raise WriteError(f"--out {self.path}: cannot write beside it to drop its crash rows "
+                             f"({ex.strerror})") from None
+        new = os.fdopen(fd, "a+b")
+        try:
+            _lock(new, self.path)
+            new.write(buf.getvalue().encode("utf-8"))
+            new.flush()
+            os.fsync(new.fileno())
+            os.chmod(tmp, stat.S_IMODE(os.fstat(self._file.fileno()).st_mode))
+            os.replace(tmp, target)
+        except BaseException as ex:
+            new.close()
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            if isinstance(ex, OSError) and not isinstance(ex, WriteError):
+                raise WriteError(f"--out {self.path}: cannot write beside it to drop its crash rows "
+                                 f"({ex.strerror or describe(ex)}); the file is unchanged") from None
+            raise
+        self._file.close()
+        self._file = new
+        with contextlib.suppress(OSError):  # the rename made durable (best effort: not every system allows it)
+            dir_fd = os.open(folder, os.O_RDONLY)
+            try:
+                os.fsync(dir_fd)
+            finally:
+                os.close(dir_fd)
+
+    def _guarded(self, write) -> None:
+        """Run ``write``, flush and fsync; a failure becomes a WriteError naming --out and what is kept."""
+        try:
+            write()
+            if hasattr(self, "_text"):
+                self._text.flush()
+            os.fsync(self._file.fileno())
+        except OSError as ex:
+            raise WriteError(f"--out {self.path}: cannot write ({ex.strerror or describe(ex)}); the rows before "
+                             "this one are kept (continue with --resume once there is room)") from None
+
 
     def write(self, row: dict) -> None:
-        """Write one row (missing columns empty, ``None`` empty) with the fingerprint, and make it durable."""
+        """Write one row (missing columns empty, ``None`` empty) with the fingerprint, make it durable, count it.
+
+        Raises
+        ------
+        WriteError
+            When the row cannot be written (a full disk): it names --out; the rows before are kept.
+        """
         values = {c: ("" if row.get(c) is None else row.get(c)) for c in self.columns}
         values["fingerprint"] = self.fingerprint
-        self._csv.writerow(values)
-        self._sync()
+        self._guarded(lambda: self._csv.writerow(values))
+        self.n_written += 1
 
     def close(self) -> None:
-        self._text.close()
+        with contextlib.suppress(OSError):  # a row that could not be written: the error was raised by write()
+            self._text.close()
         self._file.close()  # releases the lock
+
+
+class WriteError(OSError):
+    """A results row or header that could not be written; the message names --out (no errno prefix)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
 
 
 def _lock(f, path: Path) -> None:
@@ -201,35 +283,119 @@ def _safe_run(case: dict) -> dict:
         return error_row(case, ex)
 
 
-def run_local(cases: list[dict], workers: int) -> Iterator[dict]:
-    """Run cases on a pool of ``workers`` spawned processes; yield rows as they finish.
+def _serve(conn, parent: int) -> None:
+    """A local worker's life: receive a case, send back its row, until told to stop (``None``) or orphaned."""
+    _init_worker(parent)
+    while True:
+        try:
+            case = conn.recv()
+        except (EOFError, OSError):  # the sweep's end of the pipe is gone
+            return
+        if case is None:
+            return
+        conn.send(_safe_run(case))
 
-    Closing the generator (or an exception in the consumer, e.g. Ctrl-C) cancels the cases not started and
-    stops the worker processes.
+
+def how_it_died(exitcode: int | None) -> str:
+    """The end of a worker process in words (its exit code as multiprocessing reports it)."""
+    if exitcode is None:
+        return "stopped answering"
+    if exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = f"signal {-exitcode}"
+        return f"was killed by {name}"
+    return f"exited with status {exitcode}"
+
+
+def crash_row(case: dict, how: str) -> dict:
+    """The row of a case whose process died while running it: an error that ``--resume`` runs again."""
+    return {**case_row_head(case), "error": f"{CRASHED} the process running this case {how} (a signal, the "
+            "out-of-memory killer, a crash in native code or os._exit in its code); the other cases are unaffected"}
+
+
+def is_crash(error: str) -> bool:
+    """Whether a row's ``error`` says that its process died (not an exception of the case's own)."""
+    return error.startswith(CRASHED)
+
+
+class _Worker:
+    """One spawned worker process and the sweep's end of its pipe; it holds at most one case at a time."""
+
+    def __init__(self, ctx) -> None:
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_serve, args=(child, os.getpid()), daemon=True)
+        self.process.start()
+        child.close()
+        self.case: dict | None = None
+
+    def give(self, case: dict) -> None:
+        self.case = case
+        with contextlib.suppress(OSError):  # a process already dead: its sentinel makes this case's crash row
+            self.conn.send(case)
+
+    def stop(self) -> None:
+        """Ask the process to end, then make sure it does (a worker in the middle of a case is terminated)."""
+        if self.case is None:
+            with contextlib.suppress(OSError):
+                self.conn.send(None)
+        else:
+            self.process.terminate()
+
+    def join(self) -> None:
+        self.process.join(timeout=5)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(timeout=5)
+        self.conn.close()
+
+
+def run_local(cases: list[dict], workers: int) -> Iterator[dict]:
+    """Run cases on ``workers`` spawned processes; yield one row per case as they finish.
+
+    Each worker holds one case at a time, so a worker that dies (a signal, the out-of-memory killer, a
+    segmentation fault, ``os._exit`` in user code) names its case exactly: that case's row is a crash row
+    (:func:`crash_row`), a new worker takes the worker's place, and the other cases run on. Closing the generator
+    (or an exception in the consumer, e.g. Ctrl-C) stops the workers, those in the middle of a case at once.
     """
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from multiprocessing.connection import wait
 
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                               initargs=(os.getpid(),))
+    queue = deque(cases)
+    pool: list[_Worker] = []
     try:
-        pending = {pool.submit(_safe_run, c): c for c in cases}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                case = pending.pop(fut)
+        pool = [_Worker(ctx) for _ in range(max(1, min(workers, len(cases))))]
+        for w in pool:
+            if queue:
+                w.give(queue.popleft())
+        while any(w.case is not None for w in pool):
+            busy = [w for w in pool if w.case is not None]
+            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
+            for i, w in enumerate(pool):
+                if w.case is None or not ({w.conn, w.process.sentinel} & ready):
+                    continue
+                case, row = w.case, None
                 try:
-                    yield fut.result()
-                except Exception as ex:  # the worker died (e.g. a crash in native code)
-                    yield error_row(case, ex)
+                    if w.conn.poll():
+                        row = w.conn.recv()
+                except (EOFError, OSError):  # the process died before it sent its row
+                    row = None
+                if row is None:  # dead: this case (it held no other) is the culprit; a new worker takes over
+                    w.process.join(timeout=5)
+                    row = crash_row(case, how_it_died(w.process.exitcode))
+                    w.case = None
+                    w.join()
+                    w = pool[i] = _Worker(ctx)
+                w.case = None
+                if queue:
+                    w.give(queue.popleft())
+                yield row
     finally:
-        procs = list(getattr(pool, "_processes", {}).values())  # to stop cases in flight at once
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-        for p in procs:
-            p.join(timeout=5)
+        for w in pool:
+            w.stop()
+        for w in pool:
+            w.join()
 
 
 def connect_dask(address: str):
@@ -270,7 +436,7 @@ def run_dask(cases: list[dict], client) -> Iterator[dict]:
                     futures[again] = (case, resubmits + 1)
                     running.add(again)
                     continue
-                row = error_row(case, ex)
+                row = crash_row(case, f"died each time it was run on the cluster ({describe(ex)})")
             except Exception as ex:  # the task failed for good in the cluster (run_case's errors are rows)
                 row = error_row(case, ex)
             yield row
@@ -278,4 +444,5 @@ def run_dask(cases: list[dict], client) -> Iterator[dict]:
         client.cancel([f for f in futures if not f.done()])
 
 
-__all__ = ["ResultsFile", "connect_dask", "error_row", "result_columns", "run_dask", "run_local"]
+__all__ = ["CRASHED", "ResultsFile", "WriteError", "connect_dask", "crash_row", "error_row", "how_it_died",
+           "is_crash", "result_columns", "run_dask", "run_local"]
