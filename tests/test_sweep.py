@@ -489,3 +489,95 @@ def test_a_signal_between_a_row_and_its_count_changes_neither(tmp_path, capsys, 
     assert main(["sweep", str(scen), "--workers", "1", "--out", str(out)]) == 143
     summary = capsys.readouterr().out
     assert len(read_rows(out)) == 1 and "1 of 2 cases" in summary and "terminated" in summary, summary
+
+
+GAIN_CONTROLLER = "class Gain:\n    def step(self, obs):\n        return {gain} * obs.e\n"
+
+
+def test_resume_after_editing_the_user_controller_is_refused(tmp_path, capsys):
+    # Before: the fingerprint covered the controller's path only; an edited ctl.py resumed into the same CSV
+    # (two controllers under one name).
+    ctl = tmp_path / "ctl.py"
+    ctl.write_text(GAIN_CONTROLLER.format(gain=5.0))
+    scen = write(tmp_path, '[sweep]\nbackend = "linear"\nduration_s = 0.2\ncontrollers = ["ctl.py:Gain"]\n'
+                 '[[grid]]\nparams = { theta_max = [1.0, 1.1] }\n')
+    out = tmp_path / "out.csv"
+    assert main(["sweep", str(scen), "--workers", "1", "--out", str(out)]) == 0
+    capsys.readouterr()
+    before = out.read_bytes()
+    ctl.write_text(GAIN_CONTROLLER.format(gain=7.0))  # same path, same class name, another controller
+    assert main(["sweep", str(scen), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and "user code" in err[0], err
+    assert out.read_bytes() == before
+    ctl.write_text(GAIN_CONTROLLER.format(gain=5.0))  # the same contents again: the same sweep
+    assert main(["sweep", str(scen), "--out", str(out), "--resume"]) == 0
+    assert "0 of 0 cases" in capsys.readouterr().out and out.read_bytes() == before
+
+
+def test_fingerprint_follows_the_source_of_a_module_controller(tmp_path, monkeypatch):
+    from rcbf.robustness.scenarios import fingerprint, user_files
+
+    (tmp_path / "mypkg").mkdir()
+    (tmp_path / "mypkg" / "__init__.py").write_text("")
+    source = tmp_path / "mypkg" / "ctl.py"
+    source.write_text(GAIN_CONTROLLER.format(gain=5.0))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cases = [{"case_id": "a", "controller": "mypkg.ctl:Gain"}, {"case_id": "b", "controller": "pd",
+                                                                  "filter": "mypkg.ctl:Gain"}]
+    assert user_files(cases) == [str(source)]
+    first = fingerprint(cases)
+    source.write_text(GAIN_CONTROLLER.format(gain=7.0))
+    assert fingerprint(cases) != first
+    source.write_text(GAIN_CONTROLLER.format(gain=5.0))
+    assert fingerprint(cases) == first
+
+
+def _grid_of(n_lambda: int, n_theta: int) -> str:
+    lambdas = ", ".join(f"{30.0 + i}" for i in range(n_lambda))
+    thetas = ", ".join(f"{1.0 + 0.001 * i}" for i in range(n_theta))
+    return (f'[sweep]\nbackend = "linear"\nduration_s = 0.5\ncontrollers = ["rc-cbf"]\n'
+            f"[[grid]]\nparams = {{ lambda = [{lambdas}], theta_max = [{thetas}] }}\n")
+
+
+@pytest.mark.parametrize("n", [10, pytest.param(100, marks=pytest.mark.slow)])
+def test_checking_a_filter_grid_designs_the_rc_once_and_reports_progress(tmp_path, monkeypatch, n):
+    # Before: each case of an n x n grid of (lambda, theta_max) redid the RC design (about 30 ms), though
+    # neither value enters it: 100 x 100 sat silent for 153 s before its first line.
+    import rcbf.core.context as context
+    import rcbf.core.design as design
+
+    context._design.cache_clear()
+    calls = []
+    real = design.design_rc
+    monkeypatch.setattr(design, "design_rc", lambda *a, **k: calls.append(1) or real(*a, **k))
+    seen = []
+    settings, cases = __import__("rcbf.robustness.scenarios", fromlist=["x"]).expand_settings(
+        write(tmp_path, _grid_of(n, n)), progress=lambda *a: seen.append(a))
+    assert len(cases) == 1 + n * n
+    assert len(calls) == 1  # one plant, one set of gains, one period: one design
+    for stage in ("expanding", "checking"):
+        counts = [done for s, done, total in seen if s == stage]
+        totals = {total for s, _, total in seen if s == stage}
+        assert counts == sorted(counts) and counts[-1] == totals.pop() and not totals
+    assert [done for s, done, _ in seen if s == "checking"][-1] == 1 + n * n
+
+
+def test_preparation_progress_is_quiet_for_a_second_then_a_line_every_two(capsys):
+    from rcbf.cli.sweep import _Preparing
+
+    now = [0.0]
+    prep = _Preparing("big.toml", clock=lambda: now[0])
+    for t, done in ((0.0, 0), (0.5, 500), (1.2, 1000), (1.5, 1500), (3.3, 2000), (3.4, 2500)):
+        now[0] = t
+        prep("checking", done, 2500)
+    now[0] = 0.0
+    quick = _Preparing("small.toml", clock=lambda: now[0])
+    quick("checking", 0, 4)
+    now[0] = 0.1
+    quick("checking", 4, 4)
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["rcbf: sweep big.toml: checking cases: 0 of 2500 (0 s)",  # 1000 cases or more: at once
+                   "rcbf: sweep big.toml: checking cases: 1000 of 2500 (1 s)",
+                   "rcbf: sweep big.toml: checking cases: 2000 of 2500 (3 s)",
+                   "rcbf: sweep big.toml: checking cases: 2500 of 2500 (3 s)"]

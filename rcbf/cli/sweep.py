@@ -8,7 +8,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from rcbf.cli.common import (
     EXIT_INTERRUPTED,
@@ -26,6 +26,7 @@ SECONDS_PER_SIM_SECOND = {"linear": 1 / 300, "mujoco": 1 / 16}
 LONG_SWEEP_S = 3600.0  # warn before a sweep estimated to take longer than this
 PREPARE_QUIET_S = 1.0  # a preparation stage (expanding, checking the cases) that runs longer says how far it is
 PREPARE_EVERY_S = 2.0  # ... at most this often
+PREPARE_MANY = 1000  # a stage of this many cases says so when it starts (checking 1000 takes about a second)
 
 
 def add_parser(sub) -> None:
@@ -48,22 +49,36 @@ class _Terminated(Exception):
 
 
 class _Preparing:
-    """A progress(stage, done, total) callback: a line on stderr once a stage has run PREPARE_QUIET_S, then
-    every PREPARE_EVERY_S, and at its end (a small sweep's stages are quiet)."""
+    """A progress(stage, done, total) callback for the preparation (expanding, checking the cases) on stderr.
 
-    def __init__(self, name: str) -> None:
-        self.name, self.stage, self.start, self.last = name, "", 0.0, 0.0
+    A stage of PREPARE_MANY cases or more says so when it starts; any stage that has run PREPARE_QUIET_S says
+    how far it is, then every PREPARE_EVERY_S, and once more at its end. A small sweep's stages are quiet.
+    """
+
+    def __init__(self, name: str, clock: Callable[[], float] = time.monotonic) -> None:
+        self.name, self.clock, self.stage, self.start = name, clock, "", 0.0
+        self.last: float | None = None  # when this stage last said how far it is (after its quiet start)
+        self.said = False  # whether this stage printed a line
 
     def __call__(self, stage: str, done: int, total: int) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if stage != self.stage:
-            self.stage, self.start, self.last = stage, now, 0.0
-        if now - self.start < PREPARE_QUIET_S or (done < total and now - self.last < PREPARE_EVERY_S):
+            self.stage, self.start, self.last, self.said = stage, now, None, False
+            if total >= PREPARE_MANY and done < total:
+                self._say(done, total, now)
             return
-        if done >= total and not self.last:  # the stage ended before any line: nothing to close
+        if now - self.start < PREPARE_QUIET_S:
+            return
+        if done >= total and not self.said:  # the stage ended before any line: nothing to close
+            return
+        if done < total and self.last is not None and now - self.last < PREPARE_EVERY_S:
             return
         self.last = now
-        print(f"rcbf: sweep {self.name}: {stage} cases: {done} of {total} ({now - self.start:.0f} s)",
+        self._say(done, total, now)
+
+    def _say(self, done: int, total: int, now: float) -> None:
+        self.said = True
+        print(f"rcbf: sweep {self.name}: {self.stage} cases: {done} of {total} ({now - self.start:.0f} s)",
               file=sys.stderr, flush=True)
 
 

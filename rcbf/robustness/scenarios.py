@@ -382,7 +382,7 @@ def expand(path: str | os.PathLike) -> list[dict]:
 
 
 Progress = Callable[[str, int, int], None]  # (what is being done, how many done, of how many)
-PROGRESS_EVERY = 500  # cases between two calls of a progress callback (each case takes well under 1 ms here)
+PROGRESS_EVERY = 100  # cases between two calls of a progress callback (checking one takes about 1 ms)
 
 
 def expand_settings(path: str | os.PathLike, progress: Progress | None = None) -> tuple[dict, list[dict]]:
@@ -397,6 +397,8 @@ def expand_settings(path: str | os.PathLike, progress: Progress | None = None) -
     cases: dict[str, dict] = {}
     total = sum(len(b[2]) * len(b[3]) * len(b[4]) * len(b[5]) for b in blocks)
     done = 0
+    if progress is not None:
+        progress("expanding", 0, total)
     for effects, params, ctrls, filters, rems, seeds in blocks:
         for controller, flt, remedy, seed in itertools.product(ctrls, filters, rems, seeds):
             done += 1
@@ -425,6 +427,8 @@ def validate_cases(path: Path, cases: list[dict], progress: Progress | None = No
     the slow part, is shared by every case with the same plant, gains and period). ``progress("checking",
     done, total)`` is called every PROGRESS_EVERY cases and at the end.
     """
+    if progress is not None:  # before the imports below (seconds, the first time): a big sweep says so at once
+        progress("checking", 0, len(cases))
     from rcbf.backends.mujoco.config import MujocoConfig
     from rcbf.build import build_parts
     from rcbf.robustness.cases import case_spec
@@ -432,7 +436,7 @@ def validate_cases(path: Path, cases: list[dict], progress: Progress | None = No
 
     built: set[str] = set()
     for i, case in enumerate(cases):
-        if progress is not None and i % PROGRESS_EVERY == 0:
+        if progress is not None and i and i % PROGRESS_EVERY == 0:
             progress("checking", i, len(cases))
         try:
             spec = case_spec(case)
