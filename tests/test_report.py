@@ -425,3 +425,57 @@ def test_an_older_results_layout_is_read_with_defaults(tmp_path, capsys):
     assert finding["smallest size with sampled violation > 0.001 rad"] == "2 control steps"
     assert "Judged on the violation at the control instants" in md
     assert _cells(md, "## Overview", "rc-cbf")["> 0.001 rad continuous"] == "n/a"
+
+
+# --------------------------------------------------------------------------------------------- damaged files
+
+
+def test_a_last_row_cut_inside_a_number_is_dropped_with_a_warning(tmp_path, capsys):
+    # Before: a sweep killed while writing its last row (0.1668 cut to "0.1") was read as 0.1, without a word.
+    rows = _table()
+    rows[-1] = _row(len(rows) - 1, "rc-cbf", {"delay_samples": 2}, 0.1668)
+    path = _write(tmp_path / "results.csv", rows)
+    text = path.read_bytes()
+    last = text.rindex(b"\r\n", 0, len(text) - 2) + 2  # where the last row starts
+    cut = text.index(b"0.1668", last) + len(b"0.1")
+    path.write_bytes(text[:cut])
+    assert main(["report", str(path), "--out", str(tmp_path / "rep")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "warning" in err[0] and "last line" in err[0] and str(path) in err[0], err
+    read = load_results(path)[0]
+    assert [r["case_id"] for r in read] == [r["case_id"] for r in rows[:-1]]  # every complete row, no more
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert md.count(f"{len(rows) - 1} cases:") == 1 and "last line had no line end" in md
+
+
+@pytest.mark.parametrize("column, value", [("max_violation_rad", "lots"), ("steps_run", "4000 steps"),
+                                           ("delay_samples", "two"), ("diverged", "maybe")])
+def test_text_in_a_numeric_column_is_refused_naming_row_and_column(tmp_path, capsys, column, value):
+    # Before: "lots" became NaN silently and the overview's counts no longer added up.
+    rows = _table()
+    rows[5][column] = value
+    path = _write(tmp_path / "results.csv", rows)
+    assert main(["report", str(path), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0], err
+    assert f"row 6 (line 7, case {rows[5]['case_id']}), column {column}: {value!r}" in err[0]
+    assert not (tmp_path / "rep").exists()
+
+
+@pytest.mark.parametrize("damage", ["nul_cell", "nul_line", "short_row"])
+def test_a_damaged_results_file_is_one_line_exit_2(tmp_path, capsys, damage):
+    # Before: a NUL byte in a row gave a TypeError traceback (the csv module reads NUL as text since 3.11).
+    path = _write(tmp_path / "results.csv", _table())
+    lines = path.read_bytes().split(b"\r\n")
+    if damage == "nul_cell":
+        lines[3] = lines[3].replace(b",", b",\0", 1)
+    elif damage == "nul_line":
+        lines[3] = b"abc\0def"
+    else:
+        lines[3] = lines[3].rsplit(b",", 3)[0]
+    path.write_bytes(b"\r\n".join(lines))
+    assert main(["report", str(path), "--out", str(tmp_path / "rep")]) == 2  # no exception: no traceback
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert str(path) in err[0] and ("NUL byte on line 4" in err[0] if damage != "short_row" else "row 3" in err[0])
+    assert not (tmp_path / "rep").exists()

@@ -581,3 +581,27 @@ def test_preparation_progress_is_quiet_for_a_second_then_a_line_every_two(capsys
                    "rcbf: sweep big.toml: checking cases: 1000 of 2500 (1 s)",
                    "rcbf: sweep big.toml: checking cases: 2000 of 2500 (3 s)",
                    "rcbf: sweep big.toml: checking cases: 2500 of 2500 (3 s)"]
+
+
+def test_a_unicode_sweep_name_on_an_ascii_terminal_is_escaped_not_a_traceback(tmp_path, monkeypatch):
+    # Before: PYTHONIOENCODING=ascii rcbf sweep with name "wärme ✓" ended in UnicodeEncodeError at the summary.
+    import io
+
+    from rcbf.robustness.scenarios import fingerprint
+
+    scen = write(tmp_path, '[sweep]\nname = "wärme ✓"\nbackend = "linear"\ncontrollers = ["pd"]\n')
+    out = tmp_path / "out.csv"
+    cases = expand(scen)
+    results = ResultsFile(out, result_columns(), fingerprint(cases), resume=False)
+    for c in cases:  # a finished sweep: resuming it runs nothing, and prints the name
+        results.write({"case_id": c["case_id"], "controller": c["controller"]})
+    results.close()
+    streams = {name: io.TextIOWrapper(io.BytesIO(), encoding="ascii") for name in ("stdout", "stderr")}
+    for name, stream in streams.items():
+        monkeypatch.setattr(sys, name, stream)
+    assert main(["sweep", str(scen), "--out", str(out), "--resume"]) == 0
+    for stream in streams.values():
+        stream.flush()
+    text = {name: s.buffer.getvalue().decode("ascii") for name, s in streams.items()}
+    assert text["stdout"].startswith("rcbf sweep w\\xe4rme \\u2713: 0 of 0 cases"), text
+    assert "w\\xe4rme \\u2713: 1 cases" in text["stderr"], text

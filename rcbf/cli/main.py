@@ -64,8 +64,21 @@ def _dispatch(args) -> int:
     return getattr(importlib.import_module(module), func)(args)
 
 
+def _tolerant_output() -> None:
+    """Text the terminal's encoding cannot show (a case named in Unicode under PYTHONIOENCODING=ascii or a C
+    locale) is written as backslash escapes instead of ending the command with UnicodeEncodeError."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            try:
+                reconfigure(errors="backslashreplace")
+            except (ValueError, OSError):  # a closed or detached stream: nothing to print to anyway
+                pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rcbf`` console script; returns the exit status."""
+    _tolerant_output()
     # Rerun's own log lines (its write errors, for one) would interleave with rcbf's one-line reports; rcbf
     # checks every recording it writes and says what failed. RUST_LOG set by the user is kept.
     os.environ.setdefault("RUST_LOG", "off")

@@ -10,6 +10,7 @@ from dataclasses import replace
 from rcbf.cli import args as cli_args
 from rcbf.cli.common import UsageError, check_output_folder, jsonable, prepare_output, progress_lines
 from rcbf.core.config import PAPER_TS
+from rcbf.views.files import OutputError
 
 PAPER_VARIANTS = ("stated", "simulink-pd")
 # Simulink's discrete PID filters the derivative as Kd N / (1 + N Ts/(z - 1)) (Forward Euler); its default
@@ -58,11 +59,15 @@ def cmd_paper(args: argparse.Namespace) -> int:
         if not os.path.isdir(args.rerun):
             raise UsageError(f"--rerun {args.rerun}: not an existing folder")
         check_output_folder("--rerun", args.rerun)  # and one that takes a file
+    failed: OutputError | None = None
     pd_rows = replace(base.gains, pd_filter_s=SIMULINK_PD_FILTER_S) if args.variant == "simulink-pd" else None
     result = paper_tables(base, backends, progress=None if args.json else progress_lines("paper"),
                           pd_rows_gains=pd_rows)
     if md:
-        write_markdown(render_tables(result, variant=args.variant), md)
+        try:
+            write_markdown(render_tables(result, variant=args.variant), md)
+        except OSError as ex:  # a full disk or the like: the tables still print below, then exit 1
+            failed = OutputError(f"--markdown {md}: cannot write ({ex.strerror or ex}); no file written")
     if args.rerun:
         from rcbf.views import recording
 
@@ -73,4 +78,6 @@ def cmd_paper(args: argparse.Namespace) -> int:
         print(json.dumps(jsonable({"variant": args.variant, **result.metrics_json()})))
     else:
         print(render_text(result, variant=args.variant), end="")
+    if failed is not None:
+        raise failed
     return 0

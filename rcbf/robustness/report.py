@@ -64,12 +64,14 @@ from rcbf.robustness.results import (
     OPTIONAL,
     REQUIRED,
     SAMPLED,
+    ResultsRead,
     _bases,
     active_effects,
     controller_label,
     labels_of,
     load_results,
     read_results,
+    read_results_file,
     split_controller,
 )
 from rcbf.robustness.tables import (
@@ -91,7 +93,8 @@ from rcbf.robustness.tables import (
 __all__ = [
     # reading (rcbf.robustness.results)
     "CONTINUOUS", "SAMPLED", "REQUIRED", "OPTIONAL", "BASE_ORDER", "FILTER_ORDER", "split_controller",
-    "controller_label", "load_results", "read_results", "active_effects", "labels_of",
+    "controller_label", "load_results", "read_results", "read_results_file", "ResultsRead", "active_effects",
+    "labels_of",
     # axes (rcbf.robustness.axes)
     "SMALLER_IS_LARGER", "TWO_SIDED", "Axis", "effect_axis", "parameter_default", "parameter_axes",
     "fixed_parameters", "off_baseline", "effect_size", "split_rows", "by_effect", "axis_value",
@@ -272,7 +275,18 @@ def _errors_section(errors: list[dict], params: list[Axis]) -> list[str]:
                     [[r["case_id"], r["label"], _long_effects(r, params), r["error"]] for r in errors]), ""]
 
 
-def make_report(csv_path: str | os.PathLike, out_dir: str | os.PathLike) -> Path:
+def _written(path: Path, write: Callable[[str], None]) -> None:
+    """``write(tmp)`` into a temporary file renamed onto ``path``; an OSError names ``path`` (its filename)."""
+    from rcbf.views.files import atomic_path
+
+    try:
+        with atomic_path(path) as tmp:
+            write(tmp)
+    except OSError as ex:
+        raise OSError(ex.errno, ex.strerror or str(ex), str(path)) from None
+
+
+def make_report(csv_path: str | os.PathLike, out_dir: str | os.PathLike, read: ResultsRead | None = None) -> Path:
     """Write ``report.md`` and its PNGs into ``out_dir``; return the path of ``report.md``.
 
     The PNGs: one per effect (``NAME.png``), one per swept parameter (``param-NAME.png``) and, when there
@@ -284,8 +298,16 @@ def make_report(csv_path: str | os.PathLike, out_dir: str | os.PathLike) -> Path
         Results of ``rcbf sweep``.
     out_dir : str or PathLike
         Folder for the report (created if missing).
+    read : the file as already read by :func:`~rcbf.robustness.results.read_results_file` (else it is read).
+
+    Raises
+    ------
+    OSError
+        A file of the report could not be written (its ``filename`` says which); each is written whole or not at
+        all (temporary name, then renamed).
     """
-    rows, missing = load_results(csv_path)
+    read = read or read_results_file(csv_path)
+    rows, missing = read.rows, read.missing
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = parameter_axes(rows)
@@ -298,6 +320,9 @@ def make_report(csv_path: str | os.PathLike, out_dir: str | os.PathLike) -> Path
            "params": params, "filters": {r["label"]: r["filter_name"] for r in rows}}
     judge = ctx["judge"] = judged_metric([r for r in rows if not r["error"]])
     md = _intro(Path(csv_path), rows, parts, ctx, missing)
+    if read.truncated is not None:
+        md += [f"The file's last line had no line end (a sweep stopped while writing it): it was dropped "
+               f"(`{read.truncated[:40]}`); the {len(rows)} complete rows are read.", ""]
     md += _overview(rows, labels, judge)
     for label in (c for c in labels if ctx["filters"][c] != "none"):
         md += _findings_section(rows, label, remedies, judge)
@@ -316,5 +341,5 @@ def make_report(csv_path: str | os.PathLike, out_dir: str | os.PathLike) -> Path
         md += _combined_section(combined, ctx, out)
     md += _early_section(rows, params) + _errors_section(errors, params)
     path = out / "report.md"
-    path.write_text("\n".join(md))
+    _written(path, lambda tmp: Path(tmp).write_text("\n".join(md)))
     return path

@@ -54,8 +54,20 @@ def _figure(width: float, height: float, ncols: int = 1):
 
 
 def save_figure(fig, path: str | os.PathLike) -> Path:
-    """Write ``fig`` as a PNG."""
-    fig.savefig(path, dpi=110)
+    """Write ``fig`` as a PNG, whole or not at all (a temporary name renamed onto ``path``).
+
+    Raises
+    ------
+    OSError
+        When it cannot be written; its ``filename`` is ``path``.
+    """
+    from rcbf.views.files import atomic_path
+
+    try:
+        with atomic_path(path, suffix=".png.part") as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    except OSError as ex:
+        raise OSError(ex.errno, ex.strerror or str(ex), str(path)) from None
     return Path(path)
 
 

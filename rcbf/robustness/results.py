@@ -14,12 +14,14 @@ continuous one is unknown, and the report judges the sampled one and says so.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
+from dataclasses import dataclass
 
 from rcbf.core.config import ConfigError
 from rcbf.core.controllers import CONTROLLER_ALIASES
-from rcbf.robustness.cases import PARAMETERS
+from rcbf.robustness.cases import PARAMETERS, ROW_METRICS
 from rcbf.robustness.effects import EFFECTS
 
 CONTINUOUS = "max_violation_rad"
@@ -36,6 +38,10 @@ OPTIONAL = {
     "stop_reason": "empty (ran to the end)",
     **{name: "empty (the default)" for name in PARAMETERS},
 }
+# Columns that hold a number or nothing (NaN and inf are numbers); any other text there is refused, naming it.
+NUMERIC = (*ROW_METRICS, "rc_growth", "steps_run", "n_planned", "seed",
+           *(name for name, spec in EFFECTS.items() if spec.kind is not str), *PARAMETERS)
+FLAGS = ("rc_diverged", "diverged")  # True, False (any case), 1, 0 or nothing
 # Label order: the paper's controllers first, each unfiltered, with the CBF, with the sampled-data CBF.
 BASE_ORDER = ("pd", "rc")
 FILTER_ORDER = ("none", "cbf", "sampled-cbf")
@@ -118,6 +124,99 @@ def _typed_row(r: dict) -> dict:
     return row
 
 
+@dataclass(frozen=True)
+class ResultsRead:
+    """A results CSV as read: typed rows, the optional columns it lacks, and a truncated last line if it had one.
+
+    Attributes
+    ----------
+    rows, missing : see :func:`load_results`.
+    truncated : the text of a last line without its line end (a sweep killed while writing it), dropped;
+        ``None`` when the file ends with a complete line. Every row a sweep writes ends with a line end.
+    """
+
+    rows: list[dict]
+    missing: list[str]
+    truncated: str | None
+
+
+def _refuse(path, message: str) -> ConfigError:
+    return ConfigError(f"report FILE {path}: {message}")
+
+
+def _check_cells(path, header: list[str], raw: list[list[str]], first_line: list[int]) -> None:
+    """Refuse a row of the wrong length, or text in a numeric or a flag column, naming its line and column."""
+    numeric = [(i, c) for i, c in enumerate(header) if c in NUMERIC]
+    flags = [(i, c) for i, c in enumerate(header) if c in FLAGS]
+    for n, (cells, line) in enumerate(zip(raw, first_line, strict=True), start=1):
+        where = f"row {n} (line {line}" + (f", case {cells[0]})" if cells and cells[0] else ")")
+        if len(cells) != len(header):
+            raise _refuse(path, f"{where} has {len(cells)} cells, the header {len(header)}; not a results "
+                          "file as a sweep writes it")
+        for i, col in numeric:
+            text = cells[i]
+            if text:
+                try:
+                    float(text)
+                except ValueError:
+                    raise _refuse(path, f"{where}, column {col}: {text[:40]!r} is not a number (a results "
+                                  "file holds a number there, or nothing)") from None
+        for i, col in flags:
+            if cells[i] and _flag(cells[i]) is None:
+                raise _refuse(path, f"{where}, column {col}: {cells[i][:40]!r} is not True or False")
+
+
+def read_results_file(path: str | os.PathLike) -> ResultsRead:
+    """Read and check a sweep results CSV (see :func:`load_results`); a truncated last line is dropped.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file: it cannot be read, is not UTF-8 text, holds a NUL byte, lacks the columns
+        of a results file, or has a row of the wrong length or a non-number in a numeric column (named by its
+        row, line and column).
+    """
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as ex:
+        raise _refuse(path, f"cannot read ({ex.strerror})") from None
+    if b"\0" in data:
+        line = data.count(b"\n", 0, data.index(b"\0")) + 1
+        raise _refuse(path, f"not a results CSV (a NUL byte on line {line}; a results file is text)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as ex:
+        raise _refuse(path, f"not a results CSV (not UTF-8 text: byte {ex.start})") from None
+    truncated = None
+    end = text.rfind("\n") + 1
+    if end and end < len(text):  # a last line without its line end: the sweep was stopped while writing it
+        truncated, text = text[end:], text[:end]
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(reader, [])
+        raw, first_line = [], []
+        while True:
+            line = reader.line_num + 1
+            cells = next(reader, None)
+            if cells is None:
+                break
+            if cells:
+                raw.append(cells)
+                first_line.append(line)
+    except csv.Error as ex:
+        raise _refuse(path, f"not a results CSV (line {reader.line_num}: {ex})") from None
+    missing = [c for c in REQUIRED if c not in header]
+    if missing:
+        raise _refuse(path, f"not a sweep results file (missing columns {', '.join(missing)})")
+    _check_cells(path, header, raw, first_line)
+    rows = [_typed_row(dict(zip(header, cells, strict=True))) for cells in raw]
+    if SAMPLED not in header:  # the older layout: its one violation was taken at the samples
+        for row in rows:
+            row[SAMPLED], row[CONTINUOUS] = row[CONTINUOUS], math.nan
+    return ResultsRead(rows, [c for c in OPTIONAL if c not in header], truncated)
+
+
 def load_results(path: str | os.PathLike) -> tuple[list[dict], list[str]]:
     """Read a sweep results CSV into typed rows, and name the optional columns it lacks.
 
@@ -132,27 +231,16 @@ def load_results(path: str | os.PathLike) -> tuple[list[dict], list[str]]:
         Without ``max_violation_sampled_rad``, the file's ``max_violation_rad`` becomes the sampled violation
         and the continuous one is NaN (see :func:`~rcbf.robustness.findings.judged_metric`).
 
+    A truncated last line is dropped (:func:`read_results_file` says whether there was one).
+
     Raises
     ------
     ConfigError
-        When the file cannot be read or lacks the columns of a results file.
+        When the file cannot be read, lacks the columns of a results file or holds a cell that is not of its
+        column's kind (see :func:`read_results_file`).
     """
-    try:
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            header = reader.fieldnames or []
-            raw = list(reader)
-    except (OSError, UnicodeDecodeError, csv.Error) as ex:
-        raise ConfigError(f"report FILE {path}: cannot read ({ex})") from None
-    missing = [c for c in REQUIRED if c not in header]
-    if missing:
-        raise ConfigError(f"report FILE {path}: not a sweep results file "
-                          f"(missing columns {', '.join(missing)})")
-    rows = [_typed_row(r) for r in raw]
-    if SAMPLED not in header:  # the older layout: its one violation was taken at the samples
-        for row in rows:
-            row[SAMPLED], row[CONTINUOUS] = row[CONTINUOUS], math.nan
-    return rows, [c for c in OPTIONAL if c not in header]
+    read = read_results_file(path)
+    return read.rows, read.missing
 
 
 def read_results(path: str | os.PathLike) -> list[dict]:

@@ -9,6 +9,13 @@ import tempfile
 from collections.abc import Iterator
 
 
+class OutputError(OSError):
+    """An output that could not be written, as one line naming its flag and file (``str`` has no errno prefix)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "an output could not be written"
+
+
 def _default_mode() -> int:
     """0o666 less the process umask: the mode an ordinary open() would give (mkstemp gives 0o600)."""
     umask = os.umask(0)
