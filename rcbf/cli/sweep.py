@@ -242,9 +242,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             results.close()
             if client is not None:
                 client.close()
-        finally:
-            signal.signal(signal.SIGTERM, previous[0])
-            signal.signal(signal.SIGINT, previous[1])
+        finally:  # a handler not set from Python (None) is restored as the default
+            signal.signal(signal.SIGTERM, previous[0] if previous[0] is not None else signal.SIG_DFL)
+            signal.signal(signal.SIGINT, previous[1] if previous[1] is not None else signal.default_int_handler)
     n_run = results.n_written
     crashed = f" ({n_crash} crashed: their process died; --resume runs them again)" if n_crash else ""
     print(f"rcbf sweep {settings['name']}: {n_run} of {len(todo)} cases run on {where} in "

@@ -55,7 +55,12 @@ class Context:
     @cached_property
     def design(self) -> RCDesign:
         """The paper's Table 1 design on the design model: C(z), Ps(z), L(z), Q (with the design delay if set)."""
-        return _design(self.plant, self.gains, self.ts, self.period_s, self.design_delay_samples)
+        key = (self.plant, self.gains, self.ts, self.period_s, self.design_delay_samples)
+        try:
+            hash(key)
+        except TypeError:  # e.g. Q given as a list through the API: designed afresh, not shared
+            return _design.__wrapped__(*key)
+        return _design(*key)
 
 
 # A design takes about 30 ms (python-control's ZOH and minreal) and depends only on these five values: a sweep

@@ -4,14 +4,17 @@ The scenario file format, its validation and its expansion into cases with stabl
 :mod:`rcbf.robustness.scenarios`.
 
 Results go to one CSV, one row per finished case, flushed and fsync'd at once, so a killed sweep loses only the
-cases in flight. Every row carries the sweep's ``fingerprint`` (its cases, rcbf's version and the MJCF): a file
-is resumed only by the same sweep, and only one sweep writes a file at a time (an exclusive lock on it).
-Resuming drops a truncated last line, keeps every complete row and runs only the missing case ids. A case that
-raises gets a row whose ``error`` column holds the message (the column is always present and empty when the
-case ran); such a row counts as done on resume (delete the row to retry it).
+cases in flight. Every row carries the sweep's ``fingerprint`` (its cases, rcbf's version, the MJCF and the
+contents of the user code the cases name): a file is resumed only by the same sweep, and only one sweep writes a
+file at a time (an exclusive lock on it). Resuming drops a truncated last line, keeps every complete row and
+runs only the missing case ids. A case that raises gets a row whose ``error`` column holds the message (the
+column is always present and empty when the case ran); such a row counts as done on resume (delete the row to
+retry it). A case whose process died (a signal, the out-of-memory killer, a segmentation fault, ``os._exit``)
+gets a crash row (its ``error`` begins ``crashed:``) and the other cases run on; resuming runs such cases again
+unless asked to keep their rows.
 
-Local workers are spawned processes that stop on their own within about a second when the sweep's process
-dies, however it dies (they watch their parent).
+Local workers are spawned processes, each holding one case at a time (so a death names its case), that stop on
+their own within about a second when the sweep's process dies, however it dies (they watch their parent).
 """
 
 from __future__ import annotations
@@ -283,8 +286,13 @@ def _safe_run(case: dict) -> dict:
         return error_row(case, ex)
 
 
+STARTED = "started"  # what a worker sends when it takes a case, before its row
+UNSTARTED_DEATHS = 3  # a case whose worker died this many times before starting it gets a crash row
+
+
 def _serve(conn, parent: int) -> None:
-    """A local worker's life: receive a case, send back its row, until told to stop (``None``) or orphaned."""
+    """A local worker's life: receive a case, say it started, send back its row; until told to stop (``None``)
+    or orphaned."""
     _init_worker(parent)
     while True:
         try:
@@ -293,6 +301,7 @@ def _serve(conn, parent: int) -> None:
             return
         if case is None:
             return
+        conn.send(STARTED)
         conn.send(_safe_run(case))
 
 
@@ -329,11 +338,25 @@ class _Worker:
         self.process.start()
         child.close()
         self.case: dict | None = None
+        self.started = False  # whether the process said it took self.case
 
     def give(self, case: dict) -> None:
-        self.case = case
-        with contextlib.suppress(OSError):  # a process already dead: its sentinel makes this case's crash row
+        self.case, self.started = case, False
+        with contextlib.suppress(OSError):  # a process already dead: its sentinel tells
             self.conn.send(case)
+
+    def receive(self) -> dict | None:
+        """The row of its case once it is there; None while the case runs or when the process died."""
+        try:
+            while self.conn.poll():
+                message = self.conn.recv()
+                if message == STARTED:
+                    self.started = True
+                    continue
+                return message
+        except (EOFError, OSError):  # the process died (its end of the pipe closed)
+            pass
+        return None
 
     def stop(self) -> None:
         """Ask the process to end, then make sure it does (a worker in the middle of a case is terminated)."""
@@ -354,18 +377,22 @@ class _Worker:
 def run_local(cases: list[dict], workers: int) -> Iterator[dict]:
     """Run cases on ``workers`` spawned processes; yield one row per case as they finish.
 
-    Each worker holds one case at a time, so a worker that dies (a signal, the out-of-memory killer, a
-    segmentation fault, ``os._exit`` in user code) names its case exactly: that case's row is a crash row
-    (:func:`crash_row`), a new worker takes the worker's place, and the other cases run on. Closing the generator
-    (or an exception in the consumer, e.g. Ctrl-C) stops the workers, those in the middle of a case at once.
+    Each worker holds one case at a time and says when it starts it, so a worker that dies (a signal, the
+    out-of-memory killer, a segmentation fault, ``os._exit`` in user code) names its case exactly: that case's
+    row is a crash row (:func:`crash_row`), a new worker takes the dead one's place, and the other cases run
+    on. A case handed to a worker that died before starting it is handed to the next (up to UNSTARTED_DEATHS
+    times). Closing the generator (or an exception in the consumer, e.g. Ctrl-C) stops the workers, those in
+    the middle of a case at once.
     """
     from multiprocessing.connection import wait
 
     ctx = multiprocessing.get_context("spawn")
     queue = deque(cases)
+    unstarted: dict[str, int] = {}  # case id -> deaths of its worker before it started
     pool: list[_Worker] = []
     try:
-        pool = [_Worker(ctx) for _ in range(max(1, min(workers, len(cases))))]
+        for _ in range(max(1, min(workers, len(cases)))):
+            pool.append(_Worker(ctx))
         for w in pool:
             if queue:
                 w.give(queue.popleft())
@@ -375,22 +402,27 @@ def run_local(cases: list[dict], workers: int) -> Iterator[dict]:
             for i, w in enumerate(pool):
                 if w.case is None or not ({w.conn, w.process.sentinel} & ready):
                     continue
-                case, row = w.case, None
-                try:
-                    if w.conn.poll():
-                        row = w.conn.recv()
-                except (EOFError, OSError):  # the process died before it sent its row
-                    row = None
-                if row is None:  # dead: this case (it held no other) is the culprit; a new worker takes over
+                case, row = w.case, w.receive()
+                if row is None and w.process.is_alive():  # it said it started: the row comes later
+                    continue
+                if row is None:  # dead: the case it held is the culprit, unless it never started it
                     w.process.join(timeout=5)
-                    row = crash_row(case, how_it_died(w.process.exitcode))
+                    how = how_it_died(w.process.exitcode)
+                    cid = str(case["case_id"])
+                    unstarted[cid] = unstarted.get(cid, 0) + (not w.started)
+                    if w.started or unstarted[cid] >= UNSTARTED_DEATHS:
+                        row = crash_row(case, how if w.started else f"{how} before it started, "
+                                        f"{unstarted[cid]} times")
+                    else:
+                        queue.appendleft(case)
                     w.case = None
                     w.join()
                     w = pool[i] = _Worker(ctx)
                 w.case = None
                 if queue:
                     w.give(queue.popleft())
-                yield row
+                if row is not None:
+                    yield row
     finally:
         for w in pool:
             w.stop()
