@@ -17,6 +17,7 @@ from rcbf.cli.common import (
     warn_amplifier,
 )
 from rcbf.core.config import PAPER_TS
+from rcbf.views.files import OutputError
 
 PAPER_VARIANTS = ("stated", "simulink-pd")
 # Simulink's discrete PID filters the derivative as Kd N / (1 + N Ts/(z - 1)) (Forward Euler); its default
@@ -65,6 +66,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
         if not os.path.isdir(args.rerun):
             raise UsageError(f"--rerun {args.rerun}: not an existing folder")
         check_output_folder("--rerun", args.rerun)  # and one that takes a file
+    failed: OutputError | None = None
     pd_rows = replace(base.gains, pd_filter_s=SIMULINK_PD_FILTER_S) if args.variant == "simulink-pd" else None
     result = paper_tables(base, backends, progress=None if args.json else progress_lines("paper"),
                           pd_rows_gains=pd_rows)
@@ -79,7 +81,10 @@ def cmd_paper(args: argparse.Namespace) -> int:
         beyond = [name for name, v in over.items() if v > AMPLIFIER_RANGE_V]
         warn_amplifier(over[worst], f"the applied voltage of {len(beyond)} of {len(over)} rows (worst: {worst})")
     if md:
-        write_markdown(render_tables(result, variant=args.variant), md)
+        try:
+            write_markdown(render_tables(result, variant=args.variant), md)
+        except OSError as ex:  # a full disk or the like: the tables still print below, then exit 1
+            failed = OutputError(f"--markdown {md}: cannot write ({ex.strerror or ex}); no file written")
     if args.rerun:
         from rcbf.views import recording
 
@@ -90,4 +95,6 @@ def cmd_paper(args: argparse.Namespace) -> int:
         print(json.dumps(jsonable({"variant": args.variant, **result.metrics_json()})))
     else:
         print(render_text(result, variant=args.variant), end="")
+    if failed is not None:
+        raise failed
     return 0
