@@ -15,7 +15,7 @@ import time
 
 from rcbf.backends.linear import LinearBackend
 from rcbf.backends.mujoco import backend as mj
-from rcbf.build import RunSpec, build
+from rcbf.builder import RunSpec, build
 from rcbf.core.config import Scenario
 from rcbf.core.protocols import Measurement
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import Scenario
 from rcbf.views.recording import save_recording
 

@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python bench/bitwise_regression.py [--against 330bafc]
 The commit's code is checked out in a temporary git worktree and run with its own API (rcbf.runner.simulate,
-rcbf.cases.simulate_with_effects); this code runs the same cases through rcbf.build.RunSpec. Every array of
+rcbf.cases.simulate_with_effects); this code runs the same cases through rcbf.builder.RunSpec. Every array of
 every run is compared exactly (qp_time_s, a wall-clock timing, excepted). The cases: the paper's four
 controllers with and without its disturbance on both backends, the Simulink-filtered PD rows, five reference
 shapes beyond theta_max, input bounds, lambda = 264, a 2-sample delay with four remedies, and ten effects (MuJoCo
@@ -71,7 +71,7 @@ np.savez(sys.argv[1], **out)
 
 
 def new_cases() -> dict:
-    from rcbf.build import RunSpec
+    from rcbf.builder import RunSpec
     from rcbf.core.config import CBFParams, ControllerParams, Scenario
 
     cases = {}
@@ -101,7 +101,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--against", default="330bafc", help="the commit to compare with (old API)")
     args = ap.parse_args()
-    from rcbf.build import simulate
+    from rcbf.builder import simulate
 
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "old"

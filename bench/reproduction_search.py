@@ -66,7 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from rcbf.backends.linear import LinearBackend
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.core.cbf import CBFFilter
 from rcbf.core.config import CBFParams, ControllerParams, PlantParams
 from rcbf.core.controllers import PDController, RCController

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import Scenario
 from rcbf.core.metrics import compute_metrics
 from rcbf.robustness.remedies import paper_disturbance_peak_V

@@ -15,7 +15,7 @@ import itertools
 import sys
 from collections import defaultdict
 
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.core.metrics import compute_metrics
 
 CONTROLLERS = ("rc", "pd")

@@ -14,7 +14,7 @@ import argparse
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.core.metrics import compute_metrics
 from rcbf.robustness.remedies import paper_disturbance_peak_V
 

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from rcbf.build import RunSpec, build
+from rcbf.builder import RunSpec, build
 from rcbf.core.config import Scenario
 
 RUNS = (("pd", "none"), ("pd", "cbf"), ("rc", "none"), ("rc", "cbf"), ("rc", "sampled-cbf"))

@@ -15,7 +15,7 @@ import time
 import mujoco
 
 from rcbf.backends.mujoco.srv02 import MODEL_PATH
-from rcbf.build import RunSpec, build
+from rcbf.builder import RunSpec, build
 from rcbf.core.config import PAPER_TS, Scenario
 
 

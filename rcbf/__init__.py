@@ -22,10 +22,10 @@ __version__ = "0.2.0"
 
 # name -> module that defines it (imported on first access, PEP 562).
 _EXPORTS = {
-    "RunSpec": "rcbf.build",
-    "Run": "rcbf.build",
-    "build": "rcbf.build",
-    "simulate": "rcbf.build",
+    "RunSpec": "rcbf.builder",
+    "Run": "rcbf.builder",
+    "build": "rcbf.builder",
+    "simulate": "rcbf.builder",
     "Scenario": "rcbf.core.config",
     "PlantParams": "rcbf.core.config",
     "ControllerParams": "rcbf.core.config",

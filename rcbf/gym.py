@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from rcbf.build import Run, RunSpec, build
+from rcbf.builder import Run, RunSpec, build
 from rcbf.core.loop import DIVERGED_RAD
 from rcbf.core.protocols import STATUS_NONE, FilterResult, Measurement, Observation, UnstableError
 from rcbf.core.references import make_disturbance, make_reference
@@ -28,7 +28,7 @@ def _filter_name(safety_filter: object) -> object:
 
 
 class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
-    """The SRV02 tracking a periodic reference, stepped by :func:`rcbf.build.build`'s parts in the loop's order.
+    """The SRV02 tracking a periodic reference, stepped by :func:`rcbf.builder.build`'s parts in the loop's order.
 
     Each step is one control period Ts (5 ms by default) of :func:`rcbf.core.loop.run` with the action as the nominal
     input u_nom: the optional safety filter certifies it at the observation the agent acted on, the actuator
@@ -70,7 +70,7 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
     physics_dt_s : MuJoCo physics timestep (s); remedy : ``rcbf`` remedies joined by ``+``.
     action_limit_V : bound of the action box (V). Default 10 V, the SRV02 DAQ's +/-10 V output; the paper's
         PD and RC ask for far more at the reference's start, so pass e.g. 1e6 to reproduce them.
-    run_spec : a base :class:`~rcbf.build.RunSpec` for anything else (the arguments above override it).
+    run_spec : a base :class:`~rcbf.builder.RunSpec` for anything else (the arguments above override it).
     render_mode : only None (no rendering).
     """
 

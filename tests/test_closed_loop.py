@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.core.cbf import project
 from rcbf.core.config import PAPER_TS, CBFParams, ControllerParams, PlantParams
 from rcbf.core.plant import continuous_model, discretize_zoh

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from rcbf.build import RunSpec
+from rcbf.builder import RunSpec
 from rcbf.cli.main import main
 from rcbf.core.config import Scenario
 from rcbf.paper.compare import TARGET_RAD, compare_backends

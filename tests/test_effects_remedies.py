@@ -6,7 +6,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import PAPER_TS, CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
 from rcbf.core.design import design_rc, plant_with_delay, q_response
 from rcbf.robustness.cases import run_case

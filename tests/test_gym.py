@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.core.cbf import CBFFilter
 from rcbf.core.config import CBFParams, ConfigError, PlantParams, Scenario
 from rcbf.core.controllers import PDController, RCController

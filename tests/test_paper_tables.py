@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.cli import args as cli_args
 from rcbf.cli.main import build_parser, main
 from rcbf.paper.tables import difference

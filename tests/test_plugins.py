@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.cli.main import main
 from rcbf.core.config import ConfigError, Scenario
 from rcbf.core.loop import RunError

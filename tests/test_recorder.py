@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.cli.recorder import EXIT_CANCELLED, BackgroundRecording, RecordingError
 from rcbf.views.recording import read_back_series, save_recording
 from rcbf.views.trace import read_trace_csv

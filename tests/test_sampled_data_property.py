@@ -20,7 +20,7 @@ import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.core.config import PlantParams
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.references import paper_disturbance

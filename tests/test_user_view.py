@@ -67,7 +67,7 @@ def test_figures_name_their_backend_in_every_title(tmp_path, monkeypatch):
         return real_save(fig, path)
 
     monkeypatch.setattr(figures, "_save", spy)
-    from rcbf.build import simulate
+    from rcbf.builder import simulate
 
     runs = {c: simulate(controller=c, duration_s=4.0) for c in ("pd", "pd-cbf", "rc", "rc-cbf")}
     figures.render_all(tmp_path, (0.5, 0.25), 0.005, runs, runs, backend="mujoco")

@@ -8,7 +8,7 @@ import math
 from rcbf.backends import BACKENDS
 from rcbf.backends.mujoco.config import INTEGRATORS
 from rcbf.backends.mujoco.srv02 import INTEGRATOR, PHYSICS_DT_S
-from rcbf.build import RunSpec
+from rcbf.builder import RunSpec
 from rcbf.cli.common import finite_float, whole_number
 from rcbf.core.config import (
     DISTURBANCES,

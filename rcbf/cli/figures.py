@@ -38,7 +38,7 @@ def add_parsers(sub) -> None:
 
 def _runs(backend: str, disturbance: str, duration_s: float, controllers: tuple[str, ...] | None = None) -> dict:
     """The paper's four controllers (or ``controllers``), each simulated for ``duration_s``; a line per run."""
-    from rcbf.build import RunSpec, simulate
+    from rcbf.builder import RunSpec, simulate
     from rcbf.core.config import Scenario
     from rcbf.paper.tables import ORDER
 
@@ -77,7 +77,7 @@ def cmd_figures(args: argparse.Namespace) -> int:
 def make_recordings(out_dir: str, duration_s: float = 20.0) -> list[str]:
     """Write the example recordings: the four controllers with and without disturbance on MuJoCo, and the
     robustness case (10 ms delay, the paper's filter against the remedies)."""
-    from rcbf.build import RunSpec, simulate
+    from rcbf.builder import RunSpec, simulate
     from rcbf.core.config import Scenario
     from rcbf.views import recording
 

@@ -29,7 +29,7 @@ def add_parser(sub) -> None:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from rcbf.build import RunSpec
+    from rcbf.builder import RunSpec
     from rcbf.paper.identify import FIT_WARN_REL, identify_backend, plot_bode
     from rcbf.robustness.effects import parse_effects
 

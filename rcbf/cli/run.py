@@ -22,7 +22,7 @@ from rcbf.cli.common import (
 )
 
 if TYPE_CHECKING:
-    from rcbf.build import RunSpec
+    from rcbf.builder import RunSpec
     from rcbf.cli.recorder import BackgroundRecording
     from rcbf.core.trajectory import Trajectory
 
@@ -102,7 +102,7 @@ def _label(spec: RunSpec) -> str:
 
 def _run_and_report(args: argparse.Namespace, spec: RunSpec, recorder: BackgroundRecording | None) -> int:
     """The body of ``rcbf run`` once its inputs are checked; ``recorder`` (if any) is given the run."""
-    from rcbf.build import build
+    from rcbf.builder import build
     from rcbf.core.loop import RunError
     from rcbf.views.trace import TraceWriter
 

@@ -269,12 +269,12 @@ class _WithActuator:
 
 
 def identify_backend(spec, methods: Sequence[str] = METHODS) -> dict[str, IdentifyResult]:
-    """Identify K and tau of the backend of the run ``spec`` (a :class:`rcbf.build.RunSpec`), effects on.
+    """Identify K and tau of the backend of the run ``spec`` (a :class:`rcbf.builder.RunSpec`), effects on.
 
     Loop-level actuator effects (delay, saturation) are applied in front of the plant, so what is identified is
     what the controller drives. The controller and filter of ``spec`` are not used. Returns a result per method.
     """
-    from rcbf.build import build
+    from rcbf.builder import build
 
     def make() -> Backend:
         run = build(spec)

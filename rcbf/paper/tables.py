@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import ControllerParams
 from rcbf.core.metrics import compute_metrics, per_period
 from rcbf.core.trajectory import Trajectory

@@ -50,7 +50,7 @@ def effect_axis(name: str) -> Axis:
 def parameter_default(name: str) -> object:
     """The value a run uses for parameter ``name`` when its column is empty (None if unknown)."""
     try:
-        from rcbf.build import RunSpec
+        from rcbf.builder import RunSpec
 
         spec = RunSpec()
     except Exception:  # the report does not need it: the default is then named "default"

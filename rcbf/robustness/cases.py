@@ -7,7 +7,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import Scenario
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory

@@ -15,7 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from rcbf.build import RunSpec, build
+from rcbf.builder import RunSpec, build
 from rcbf.core.config import PAPER_PERIOD, PAPER_TS, ControllerParams, PlantParams, Scenario
 from rcbf.core.design import design_rc, q_response
 from rcbf.core.loop import run

@@ -19,7 +19,7 @@
 
 Each remedy is a composition, not a hook threaded through the runner: it changes the safe-set settings
 (``margin``), the design context (``delay-rc``), or wraps the controller (``rc-freeze``) or the filter
-(``predictive``). The run builder (:mod:`rcbf.build`) applies them in that order.
+(``predictive``). The run builder (:mod:`rcbf.builder`) applies them in that order.
 """
 
 from __future__ import annotations

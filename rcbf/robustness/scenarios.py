@@ -409,7 +409,7 @@ def validate_cases(path: Path, cases: list[dict]) -> None:
     parameter combination is built once (user code imported, the filter's constraints derived).
     """
     from rcbf.backends.mujoco.config import MujocoConfig
-    from rcbf.build import build_parts
+    from rcbf.builder import build_parts
     from rcbf.robustness.cases import case_spec
     from rcbf.robustness.effects import build_effects
 
