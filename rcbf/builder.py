@@ -105,6 +105,8 @@ class RunSpec:
         object.__setattr__(self, "effects", MappingProxyType(dict(self.effects)))
         object.__setattr__(self, "barriers", tuple(self.barriers))
         name, flt = self.controller, self.filter
+        if isinstance(flt, str) and not is_reference(flt):  # first: the advice below repeats the filter's name
+            FILTERS.lookup(flt)
         if isinstance(name, str) and name in CONTROLLER_ALIASES:
             base, implied = CONTROLLER_ALIASES[name]
             if flt is not None and flt != implied:
@@ -112,8 +114,6 @@ class RunSpec:
                                   f"use --controller {base} with --filter {flt}")
         elif isinstance(name, str) and not is_reference(name):
             CONTROLLERS.lookup(name)
-        if isinstance(flt, str) and not is_reference(flt):
-            FILTERS.lookup(flt)
         BACKENDS.lookup(self.backend)
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
             raise ConfigError(f"--seed must be a whole number >= 0 (got {self.seed!r})")

@@ -1,16 +1,19 @@
-"""User code by reference: ``FILE.py:NAME`` or ``package.module:NAME``, a class or factory made into an object."""
+"""User code by reference: ``FILE.py:NAME`` or ``package.module:NAME``, a class or factory made into an object.
+
+Making the object (:func:`instantiate`) lives in :mod:`rcbf.core.factories`, which entry-point plug-ins share."""
 
 from __future__ import annotations
 
 import hashlib
 import importlib
 import importlib.util
-import inspect
 import os
 import sys
-from collections.abc import Callable
 
 from rcbf.core.config import ConfigError, describe
+from rcbf.core.factories import instantiate
+
+__all__ = ["instantiate", "is_reference", "load_reference"]
 
 
 def is_reference(text: object) -> bool:
@@ -60,43 +63,3 @@ def load_reference(ref: str, flag: str) -> object:
         return getattr(module, name)
     except AttributeError:
         raise ConfigError(f"{flag} {ref}: {where} has no {name}") from None
-
-
-def _takes_context(factory: Callable) -> bool:
-    """Whether ``factory`` is called with one argument (the context) rather than none."""
-    try:
-        sig = inspect.signature(factory)
-    except (TypeError, ValueError):
-        return False
-    required = [p for p in sig.parameters.values()
-                if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and p.default is p.empty]
-    if len(required) > 1:
-        raise TypeError(f"takes {len(required)} required arguments; it must take none or one (the context)")
-    return len(required) == 1 or any(p.kind == p.VAR_POSITIONAL for p in sig.parameters.values())
-
-
-def instantiate(obj: object, context: object, flag: str, label: str, method: str) -> object:
-    """An object with a callable ``method``: ``obj`` itself, or what calling it (with ``context`` if it takes one)
-    returns.
-
-    Raises
-    ------
-    ConfigError
-        When there is no such method, or the factory cannot be called as described, naming ``flag`` and ``label``.
-    """
-    if not isinstance(obj, type) and callable(getattr(obj, method, None)):
-        return obj
-    if not callable(obj):
-        raise ConfigError(f"{flag} {label}: {type(obj).__name__} is neither a class nor a factory with {method}()")
-    try:
-        made = obj(context) if _takes_context(obj) else obj()
-    except TypeError as ex:
-        raise ConfigError(f"{flag} {label}: cannot be called with no argument or the context ({describe(ex)})") \
-            from None
-    except ConfigError:
-        raise
-    except Exception as ex:
-        raise ConfigError(f"{flag} {label}: building it raised {describe(ex)}") from None
-    if not callable(getattr(made, method, None)):
-        raise ConfigError(f"{flag} {label}: the object it makes ({type(made).__name__}) has no {method}() method")
-    return made

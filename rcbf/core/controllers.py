@@ -7,8 +7,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rcbf.core.factories import made_with_context
 from rcbf.core.protocols import Controller, Observation
-from rcbf.core.registry import Registry
+from rcbf.core.registry import CONTROLLER_GROUP, Registry
 
 if TYPE_CHECKING:
     from rcbf.core.context import Context
@@ -158,10 +159,14 @@ class RCController:
 # The controller registry: name -> factory called with the run's Context. The paper's two are registered here;
 # `register_controller` adds more. Names ending in "-cbf" are the paper's shorthands for a controller with
 # the CBF filter (see CONTROLLER_ALIASES).
-CONTROLLERS: Registry[Callable[[Context], Controller]] = Registry("controller", "--controller")
+# Installed packages add controllers through the `rcbf.controllers` entry points (an entry point NAME =
+# package.module:OBJECT makes `--controller NAME` what `--controller package.module:OBJECT` is).
+CONTROLLER_ALIASES: dict[str, tuple[str, str]] = {"pd-cbf": ("pd", "cbf"), "rc-cbf": ("rc", "cbf")}
+CONTROLLERS: Registry[Callable[[Context], Controller]] = Registry(
+    "controller", "--controller", group=CONTROLLER_GROUP, adapt=made_with_context("--controller", "step"),
+    aliases=CONTROLLER_ALIASES, forms="your own as FILE.py:NAME or package.module:NAME")
 CONTROLLERS.register("pd", PDController.from_context, "the paper's PD, C(z) = Kp + Kd (1 - z^-1)/Ts")
 CONTROLLERS.register("rc", RCController.from_context, "the paper's plug-in repetitive controller ahead of the PD")
-CONTROLLER_ALIASES: dict[str, tuple[str, str]] = {"pd-cbf": ("pd", "cbf"), "rc-cbf": ("rc", "cbf")}
 
 
 def register_controller(name: str, factory: Callable[[Context], Controller], help: str = "") -> None:

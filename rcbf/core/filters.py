@@ -5,8 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from rcbf.core.context import Context
+from rcbf.core.factories import made_with_context
 from rcbf.core.protocols import SafetyFilter
-from rcbf.core.registry import Registry
+from rcbf.core.registry import FILTER_GROUP, Registry
 
 
 def _none(ctx: Context) -> None:
@@ -26,7 +27,10 @@ def _sampled_cbf(ctx: Context) -> SafetyFilter:
 
 
 # name -> factory called with the run's Context (None: no filter).
-FILTERS: Registry[Callable[[Context], SafetyFilter | None]] = Registry("filter", "--filter")
+# Installed packages add filters through the `rcbf.filters` entry points (NAME = package.module:OBJECT).
+FILTERS: Registry[Callable[[Context], SafetyFilter | None]] = Registry(
+    "filter", "--filter", group=FILTER_GROUP, adapt=made_with_context("--filter", "filter"),
+    forms="your own as FILE.py:NAME or package.module:NAME")
 FILTERS.register("none", _none, "no filter: the nominal voltage is applied")
 FILTERS.register("cbf", _cbf, "the paper's exponential-CBF QP (eq. 48) at the sample, over every barrier")
 FILTERS.register("sampled-cbf", _sampled_cbf,
