@@ -1,10 +1,20 @@
 """Shared fixtures (the paper's design, built once) and the fixed-seed hypothesis profile every test run uses."""
 
-import pytest
-from hypothesis import settings
+import os
 
-from rcbf.core.config import ControllerParams, PlantParams
-from rcbf.core.design import design_rc
+# One BLAS thread in the test process and the processes it starts (CLI runs, sweep workers), set before numpy
+# loads OpenBLAS. The tests' arrays are small; on 2 shared cores OpenBLAS's own threads only wait for each other:
+# the hold property tests took 20-60x longer with its default thread count when another process used a core
+# (tests/test_hold.py::test_omega_extremes_match_dense_reference: 55.7 s against 2.4 s with one thread, same load).
+# A value the caller set is kept.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+from rcbf.core.config import ControllerParams, PlantParams  # noqa: E402
+from rcbf.core.design import design_rc  # noqa: E402
 
 # Property tests draw the same examples on every run (derandomized, no example database): a landing must not
 # depend on a lucky draw. Wider random searches live in bench/ (bench/sampled_data_search.py).

@@ -4,6 +4,9 @@ Nothing here reuses the module's closed forms. The reference state at time s int
 expm([[A, B], [0, 0]] s) @ [theta0, omega0, u] (scipy.linalg.expm, Pade with scaling and squaring); extremes over
 the hold are the best of 20001 grid points refined by scipy.optimize.minimize_scalar; input bounds are found by
 bisection on u with that dense evaluation.
+
+Each property has a fast test over its pinned cases (the examples found or chosen so far, run by the default
+``pytest``) and a wide hypothesis search over the same check, marked ``slow`` (``pytest -m slow``, run by CI).
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 from scipy.optimize import minimize_scalar
@@ -96,14 +99,6 @@ def ref_theta_max(plant, theta0, omega0, u):
 
 def ref_theta_min(plant, theta0, omega0, u):
     return -_ref_extreme(plant, 0, -1.0, theta0, omega0, u)
-
-
-def ref_omega_max(plant, omega0, u):
-    return _ref_extreme(plant, 1, 1.0, 0.0, omega0, u)
-
-
-def ref_omega_min(plant, omega0, u):
-    return -_ref_extreme(plant, 1, -1.0, 0.0, omega0, u)
 
 
 def theta_scale(plant, theta0, omega0, u) -> float:
@@ -190,41 +185,22 @@ def test_end_state_is_the_exact_zoh_discretisation(plant):
     np.testing.assert_allclose(got, phi, rtol=1e-12, atol=0.0)
 
 
-@PROPERTY
-@given(case=hold_cases(), frac=st.floats(0.0, 1.0))
-@example(case=(PAPER, 0.3, 5.0, -20.0), frac=0.0)  # s = 0 returns the initial state
-@example(case=(SLOW, 0.0, 0.0, 1e-9), frac=1e-9)  # s/tau = 2.5e-12: the series branch of h
-@example(case=(FAST, -1.0, 15.0, 1e4), frac=1.0)  # huge input, omega fully settled
-def test_state_at_matches_expm(case, frac):
-    plant, theta0, omega0, u = case
-    m = model(plant)
-    s = frac * plant[2]
-    theta, omega = m.state_at(theta0, omega0, u, s)
-    theta_ref, omega_ref = ref_state(plant, theta0, omega0, u, s)
-    # Both sides sum terms of the size below with errors of a few ulps each; 1e-12 of that scale is ~1e4 ulps of margin.
-    row = _phi(plant, s)[:2]
-    t_scale = abs(theta0) + abs(row[0, 1] * omega0) + abs(row[0, 2] * u)
-    w_scale = abs(row[1, 1] * omega0) + abs(row[1, 2] * u)
-    assert abs(theta - theta_ref) <= 1e-12 * t_scale + 1e-300
-    assert abs(omega - omega_ref) <= 1e-12 * w_scale + 1e-300
-    if s == plant[2]:  # the precomputed end step and the general formula agree to rounding
-        theta_end, omega_end = m.end_state(theta0, omega0, u)
-        assert abs(theta - theta_end) <= 1e-14 * t_scale + 1e-300
-        assert abs(omega - omega_end) <= 1e-14 * w_scale + 1e-300
-
-
 # --- extremes over the hold ----------------------------------------------------------------------------------------
 
 
-@PROPERTY
-@given(case=hold_cases())
-@example(case=(PAPER, 1.0, 0.0, 0.0))  # at rest
-@example(case=(PAPER, 1.0, 0.0, -50.0))  # omega0 = 0: no interior extremum, monotone from the start
-@example(case=(PAPER, 1.0, 10.0, -1e4))  # huge braking input: the peak is 1e-5 s into the hold
-@example(case=(PAPER, -0.5, -3.0, 1e-9))  # tiny input, no sign change
-@example(case=(FAST, 0.2, 12.0, -40.0))  # peak well inside the hold on the fast plant
-@example(case=(SLOW, 0.0, -1.0, 1e4))  # trough on the slow plant
-def test_theta_extremes_match_dense_reference(case):
+THETA_EXTREMES_CASES = [
+    (PAPER, 1.0, 0.0, 0.0),  # at rest
+    (PAPER, 1.0, 0.0, -50.0),  # omega0 = 0: no interior extremum, monotone from the start
+    (PAPER, 1.0, 10.0, -1e4),  # huge braking input: the peak is 1e-5 s into the hold
+    (PAPER, -0.5, -3.0, 1e-9),  # tiny input, no sign change
+    (FAST, 0.2, 12.0, -40.0),  # peak well inside the hold on the fast plant
+    (SLOW, 0.0, -1.0, 1e4),  # trough on the slow plant
+    (FAST, 0.0, 15.0, -1e4),  # omega settles within the hold, huge input
+    (STIFF, 0.3, 5.0, -3.0),
+]
+
+
+def check_theta_extremes(case):
     plant, theta0, omega0, u = case
     lo, hi = model(plant).theta_extremes(theta0, omega0, u)
     # The reference adds the grid/refinement error (<= 1e-12 rad, see _ref_extreme) to the rounding of both sides.
@@ -232,6 +208,18 @@ def test_theta_extremes_match_dense_reference(case):
     assert lo <= hi
     assert abs(hi - ref_theta_max(plant, theta0, omega0, u)) <= tol
     assert abs(lo - ref_theta_min(plant, theta0, omega0, u)) <= tol
+
+
+@pytest.mark.parametrize("case", THETA_EXTREMES_CASES)
+def test_theta_extremes_match_dense_reference(case):
+    check_theta_extremes(case)
+
+
+@pytest.mark.slow
+@PROPERTY
+@given(case=hold_cases())
+def test_theta_extremes_match_dense_reference_search(case):
+    check_theta_extremes(case)
 
 
 def test_theta_extremes_include_the_interior_peak():
@@ -244,19 +232,6 @@ def test_theta_extremes_include_the_interior_peak():
     assert hi > max(theta0, end) + 1e-3
     assert lo == min(theta0, end)
     assert hi == pytest.approx(ref_theta_max(PAPER, theta0, omega0, u), abs=1e-12)
-
-
-@PROPERTY
-@given(case=hold_cases())
-@example(case=(FAST, 0.0, 15.0, -1e4))
-def test_omega_extremes_match_dense_reference(case):
-    plant, theta0, omega0, u = case
-    lo, hi = model(plant).omega_extremes(theta0, omega0, u)
-    row = _phi(plant, plant[2])[1]
-    tol = 1e-12 * (abs(omega0) + abs(row[2] * u)) + 1e-300
-    assert lo <= hi
-    assert abs(hi - ref_omega_max(plant, omega0, u)) <= tol
-    assert abs(lo - ref_omega_min(plant, omega0, u)) <= tol
 
 
 # --- input bounds for the angle ------------------------------------------------------------------------------------
@@ -280,16 +255,20 @@ def _delta(bound: float) -> float:
     return 1e-6 * max(abs(bound), 1.0)
 
 
-@PROPERTY
-@given(case=bound_cases())
-@example(case=(PAPER, 1.13, 15.0, LIMIT))  # the interior peak binds
-@example(case=(PAPER, 1.0, 15.0, LIMIT))  # rho just above phi(Ts/tau): the end binds
-@example(case=(PAPER, LIMIT - 1e-4, 15.0, LIMIT))  # very close: the peak comes ~1e-6 s into the hold
-@example(case=(PAPER, 0.0, -10.0, LIMIT))  # moving away from the limit
-@example(case=(FAST, 1.13, 15.0, LIMIT))
-@example(case=(SLOW, 1.13, 15.0, LIMIT))
-@example(case=(STIFF, 1.0, 15.0, LIMIT))
-def test_upper_input_bound_is_tight(case):
+UPPER_BOUND_CASES = [
+    (PAPER, 1.13, 15.0, LIMIT),  # the interior peak binds
+    (PAPER, 1.0, 15.0, LIMIT),  # rho just above phi(Ts/tau): the end binds
+    (PAPER, LIMIT - 1e-4, 15.0, LIMIT),  # very close: the peak comes ~1e-6 s into the hold
+    (PAPER, 0.0, -10.0, LIMIT),  # moving away from the limit
+    (FAST, 1.13, 15.0, LIMIT),
+    (SLOW, 1.13, 15.0, LIMIT),
+    (STIFF, 1.0, 15.0, LIMIT),
+]
+LOWER_BOUND_CASES = [(PAPER, 1.13, 15.0, LIMIT), (FAST, 1.0, 15.0, LIMIT), (SLOW, 0.2, 3.0, 0.3)]
+BISECTION_CASES = [(PAPER, 1.13, 15.0, LIMIT), (PAPER, 0.5, -15.0, LIMIT)]
+
+
+def check_upper_input_bound_is_tight(case):
     plant, theta0, omega0, limit = case
     U = model(plant).upper_input_bound(theta0, omega0, limit)
     assert math.isfinite(U)
@@ -300,11 +279,19 @@ def test_upper_input_bound_is_tight(case):
     assert ref_theta_max(plant, theta0, omega0, U - d) < limit
 
 
+@pytest.mark.parametrize("case", UPPER_BOUND_CASES)
+def test_upper_input_bound_is_tight(case):
+    check_upper_input_bound_is_tight(case)
+
+
+@pytest.mark.slow
 @PROPERTY
 @given(case=bound_cases())
-@example(case=(PAPER, 1.13, 15.0, LIMIT))
-@example(case=(FAST, 1.0, 15.0, LIMIT))
-def test_lower_input_bound_is_tight(case):
+def test_upper_input_bound_is_tight_search(case):
+    check_upper_input_bound_is_tight(case)
+
+
+def check_lower_input_bound_is_tight(case):
     plant, theta0, omega0, limit = case
     theta0, omega0 = -theta0, -omega0  # the mirror image: approaching -limit from above
     L = model(plant).lower_input_bound(theta0, omega0, limit)
@@ -315,11 +302,19 @@ def test_lower_input_bound_is_tight(case):
     assert ref_theta_min(plant, theta0, omega0, L + d) > -limit
 
 
-@BISECTION
+@pytest.mark.parametrize("case", LOWER_BOUND_CASES)
+def test_lower_input_bound_is_tight(case):
+    check_lower_input_bound_is_tight(case)
+
+
+@pytest.mark.slow
+@PROPERTY
 @given(case=bound_cases())
-@example(case=(PAPER, 1.13, 15.0, LIMIT))
-@example(case=(PAPER, 0.5, -15.0, LIMIT))
-def test_upper_input_bound_matches_bisection(case):
+def test_lower_input_bound_is_tight_search(case):
+    check_lower_input_bound_is_tight(case)
+
+
+def check_upper_input_bound_matches_bisection(case):
     plant, theta0, omega0, limit = case
     U = model(plant).upper_input_bound(theta0, omega0, limit)
 
@@ -334,6 +329,18 @@ def test_upper_input_bound_matches_bisection(case):
     # The bisection is limited by the reference's rounding of theta (~1e-15 rad) over the slope dtheta/du (>= 1e-5
     # rad/V here), ~1e-10 V; 1e-9 relative (1e-9 V at least) is a comfortable bound.
     assert U == pytest.approx(bisect_sup(feasible, lo, hi), rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("case", BISECTION_CASES)
+def test_upper_input_bound_matches_bisection(case):
+    check_upper_input_bound_matches_bisection(case)
+
+
+@pytest.mark.slow
+@BISECTION
+@given(case=bound_cases())
+def test_upper_input_bound_matches_bisection_search(case):
+    check_upper_input_bound_matches_bisection(case)
 
 
 @pytest.mark.parametrize("plant", PLANTS)
@@ -411,29 +418,3 @@ def test_upper_input_bound_very_close_to_the_limit(plant, theta0, omega0, limit)
 
 def test_upper_input_bound_without_a_limit():
     assert model(PAPER).upper_input_bound(0.0, 15.0, math.inf) == math.inf
-
-
-# --- input bounds for the velocity ---------------------------------------------------------------------------------
-
-
-@PROPERTY
-@given(plant=plants, omega0=st.floats(-20.0, 20.0), limit=st.sampled_from([15.0, 1.0, 50.0]))
-@example(plant=PAPER, omega0=15.0, limit=15.0)
-def test_omega_input_bounds_are_tight(plant, omega0, limit):
-    m = model(plant)
-    U = m.omega_upper_input_bound(omega0, limit)
-    L = m.omega_lower_input_bound(omega0, limit)
-    if omega0 > limit:
-        assert U == -math.inf
-    else:
-        assert abs(ref_omega_max(plant, omega0, U) - limit) <= 1e-12 * (limit + abs(omega0))
-        d = _delta(U)
-        assert ref_omega_max(plant, omega0, U + d) > limit
-        assert ref_omega_max(plant, omega0, U - d) < limit or omega0 == limit
-    if omega0 < -limit:
-        assert L == math.inf
-    else:
-        assert abs(ref_omega_min(plant, omega0, L) + limit) <= 1e-12 * (limit + abs(omega0))
-        d = _delta(L)
-        assert ref_omega_min(plant, omega0, L - d) < -limit
-        assert ref_omega_min(plant, omega0, L + d) > -limit or omega0 == -limit

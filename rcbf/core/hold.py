@@ -1,4 +1,4 @@
-"""Exact state of the servo within one zero-order hold: closed-form trajectory, its extremes, and the input bounds."""
+"""Exact state of the servo over one zero-order hold: the end state, the extremes of the angle, and the input bounds."""
 
 # Notation (SI throughout: rad, rad/s, V, s). The plant is K/(s (tau s + 1)), state [theta, omega], with the input u
 # held over one period Ts. With x = s/tau, g(x) = 1 - e^{-x} and h(x) = x - g(x) = e^{-x} - 1 + x (both >= 0):
@@ -209,34 +209,6 @@ class HoldModel:
         object.__setattr__(self, "_x", x)
         object.__setattr__(self, "_phi_x", _phi(x))
 
-    def state_at(self, theta0: float, omega0: float, u: float, s: float) -> tuple[float, float]:
-        """State a time s into the hold.
-
-        Parameters
-        ----------
-        theta0 : float
-            Angle at the start of the hold in rad.
-        omega0 : float
-            Angular velocity at the start of the hold in rad/s.
-        u : float
-            Held input in V.
-        s : float
-            Time since the start of the hold in s, 0 <= s <= ts (the formula is exact for any s >= 0).
-
-        Returns
-        -------
-        theta : float
-            Angle at s in rad.
-        omega : float
-            Angular velocity at s in rad/s.
-        """
-        x = s / self.tau
-        g = -math.expm1(-x)
-        ku = self.K * u
-        theta = theta0 + self.tau * (g * omega0 + _h(x) * ku)
-        omega = math.exp(-x) * omega0 + g * ku
-        return theta, omega
-
     def end_state(self, theta0: float, omega0: float, u: float) -> tuple[float, float]:
         """State at the end of the hold (s = ts): the exact ZOH step x[k+1] = Ad x[k] + Bd u[k].
 
@@ -297,28 +269,6 @@ class HoldModel:
                 lo = extremum
         return lo, hi
 
-    def omega_extremes(self, theta0: float, omega0: float, u: float) -> tuple[float, float]:
-        """Smallest and largest angular velocity over the hold (its endpoints: omega is monotone in s).
-
-        Parameters
-        ----------
-        theta0 : float
-            Angle at the start of the hold in rad (unused; the signature matches theta_extremes).
-        omega0 : float
-            Angular velocity at the start of the hold in rad/s.
-        u : float
-            Held input in V.
-
-        Returns
-        -------
-        omega_min : float
-            Minimum of omega(s) over the hold in rad/s.
-        omega_max : float
-            Maximum of omega(s) over the hold in rad/s.
-        """
-        omega1 = self._a * omega0 + self._c_wu * u
-        return (omega0, omega1) if omega0 <= omega1 else (omega1, omega0)
-
     def upper_input_bound(self, theta0: float, omega0: float, limit: float) -> float:
         """Supremum U of the held inputs that keep theta(s) <= limit for all s in [0, ts].
 
@@ -377,43 +327,3 @@ class HoldModel:
             L in V; +inf when no input is feasible (theta0 < -limit, or theta0 == -limit with omega0 < 0).
         """
         return -self.upper_input_bound(-theta0, -omega0, limit)
-
-    def omega_upper_input_bound(self, omega0: float, limit: float) -> float:
-        """Largest held input that keeps omega(s) <= limit for all s in [0, ts].
-
-        omega is monotone over the hold, so the condition is omega0 <= limit and omega(ts) <= limit.
-
-        Parameters
-        ----------
-        omega0 : float
-            Angular velocity at the start of the hold in rad/s.
-        limit : float
-            Upper velocity limit in rad/s.
-
-        Returns
-        -------
-        float
-            The bound in V (feasible inputs are u <= it); -inf when omega0 > limit.
-        """
-        if omega0 > limit:
-            return -math.inf
-        return (limit - self._a * omega0) / self._c_wu
-
-    def omega_lower_input_bound(self, omega0: float, limit: float) -> float:
-        """Smallest held input that keeps omega(s) >= -limit for all s in [0, ts].
-
-        Parameters
-        ----------
-        omega0 : float
-            Angular velocity at the start of the hold in rad/s.
-        limit : float
-            Magnitude of the lower velocity limit in rad/s (the bound is omega >= -limit).
-
-        Returns
-        -------
-        float
-            The bound in V (feasible inputs are u >= it); +inf when omega0 < -limit.
-        """
-        if omega0 < -limit:
-            return math.inf
-        return (-limit - self._a * omega0) / self._c_wu
