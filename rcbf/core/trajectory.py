@@ -130,37 +130,72 @@ class Trajectory:
     def from_arrays(cls, ts: float, theta_max_rad: float, **arrays) -> Trajectory:
         """A trajectory from some of its arrays (e.g. a log from hardware), for the metrics and the views.
 
-        ``t`` defaults to k Ts; missing arrays are zeros (booleans False, ``qp_status`` -1: no filter), the hold
-        extremes default to the sampled theta/omega (no knowledge between samples), ``h_upper``/``h_lower``
-        follow from theta. Other keywords (``amplitude_rad``, ``period_s``, ``meta``, ...) set those fields.
+        An array not given is derived from those given, as a log without a filter or a model means:
+
+        - ``theta`` and ``y`` stand for each other (the measured angle is the angle);
+        - ``e`` is ``r - y``; ``r`` is ``y + e`` when only ``e`` is given;
+        - ``u`` and ``u_nom`` stand for each other (no filter: the nominal voltage was applied);
+        - ``omega`` is the backward difference of ``theta`` over ``t`` (0 at the first sample, the plant at rest),
+          ``omega_meas`` is ``omega``;
+        - the hold extremes are the sampled ``theta``/``omega`` (no knowledge between samples), ``h_upper``/
+          ``h_lower`` follow from ``theta``; ``u_lower``/``u_upper`` are -inf/inf (no filter), ``qp_status`` -1;
+        - ``t`` is k Ts; anything else (``d``, ``u_rc``, ``qp_time_s``, flags) is zero or False.
+
+        Other keywords (``amplitude_rad``, ``period_s``, ``meta``, ...) set those fields.
         """
         fields_ = {k: arrays.pop(k) for k in list(arrays) if k not in ARRAY_FIELDS}
         given = {k: np.asarray(v) for k, v in arrays.items()}
         n = len(next(iter(given.values()))) if given else 0
         if any(len(v) != n for v in given.values()):
             raise ValueError("every array must have the same length")
-        out: dict[str, np.ndarray] = {"t": np.arange(n) * ts}
+        out: dict[str, np.ndarray] = dict(given)
+        out.setdefault("t", np.arange(n) * ts)
+
+        def pick(name: str, *sources: str) -> None:
+            """``name`` from the first of ``sources`` present, when not given."""
+            for source in sources:
+                if name not in out and source in out:
+                    out[name] = np.asarray(out[source], dtype=float)
+
+        pick("theta", "y")
+        pick("y", "theta")
+        if "r" not in out and "e" in out and "y" in out:
+            out["r"] = np.asarray(out["y"], dtype=float) + out["e"]
+        for name in ("r", "y", "theta"):
+            out.setdefault(name, np.zeros(n))
+        if "e" not in out:
+            out["e"] = np.asarray(out["r"], dtype=float) - out["y"]
+        pick("u", "u_nom")
+        pick("u_nom", "u")
+        if "omega" not in out:
+            omega = np.zeros(n)
+            if n > 1:
+                omega[1:] = np.diff(np.asarray(out["theta"], dtype=float)) / np.diff(np.asarray(out["t"], float))
+            out["omega"] = omega
+        pick("omega_meas", "omega")
+        pick("theta_hold_min", "theta")
+        pick("theta_hold_max", "theta")
+        pick("omega_hold_min", "omega")
+        pick("omega_hold_max", "omega")
+        if "h_upper" not in out:
+            out["h_upper"] = theta_max_rad - out["theta"]
+        if "h_lower" not in out:
+            out["h_lower"] = out["theta"] + theta_max_rad
         for name in ARRAY_FIELDS:
-            if name in given:
-                out[name] = given[name]
-            elif name in ("active_upper", "active_lower", "qp_infeasible"):
+            if name in out:
+                continue
+            if name in ("active_upper", "active_lower", "qp_infeasible"):
                 out[name] = np.zeros(n, dtype=bool)
             elif name == "qp_status":
                 out[name] = np.full(n, -1, dtype=np.int8)
-            elif name not in out:
+            elif name in ("u_lower", "u_upper"):
+                out[name] = np.full(n, -math.inf if name == "u_lower" else math.inf)
+            else:
                 out[name] = np.zeros(n)
-        for name, source in (("theta_hold_min", "theta"), ("theta_hold_max", "theta"), ("omega_hold_min", "omega"),
-                             ("omega_hold_max", "omega"), ("omega_meas", "omega")):
-            if name not in given:
-                out[name] = np.asarray(out[source], dtype=float)
-        if "h_upper" not in given:
-            out["h_upper"] = theta_max_rad - out["theta"]
-        if "h_lower" not in given:
-            out["h_lower"] = out["theta"] + theta_max_rad
         fields_.setdefault("n_planned", n)
         if "amplitude_rad" not in fields_:
             fields_["amplitude_rad"] = float(np.max(np.abs(out["r"]), initial=0.0))
-        return cls(**out, ts=ts, theta_max_rad=theta_max_rad, **fields_)
+        return cls(**{k: out[k] for k in ARRAY_FIELDS}, ts=ts, theta_max_rad=theta_max_rad, **fields_)
 
     def truncated(self, n: int) -> Trajectory:
         """The first ``n`` steps."""
