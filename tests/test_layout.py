@@ -16,6 +16,7 @@ import rcbf
 from rcbf.backends import BACKENDS, BackendRequest, register_backend
 from rcbf.backends.linear import LinearBackend
 from rcbf.cli.main import main
+from rcbf.core.config import PlantParams
 from rcbf.core.controllers import CONTROLLERS, PDController, register_controller
 from rcbf.core.filters import FILTERS
 
@@ -91,8 +92,14 @@ def test_backend_choices_come_from_the_registry(capsys):
 
 
 def test_a_registered_controller_filter_and_backend_run_by_name(capsys):
+    requests: list[BackendRequest] = []
+
+    def linear_again(req: BackendRequest) -> LinearBackend:
+        requests.append(req)
+        return LinearBackend(req.plant, req.ts)
+
     register_controller("pd-again", PDController.from_context, "the paper's PD under another name")
-    register_backend("linear-again", lambda req: LinearBackend(req.plant, req.ts))
+    register_backend("linear-again", linear_again)
     try:
         assert main(["run", "--controller", "pd-again", "--backend", "linear-again", "--duration", "0.5",
                      "--json"]) == 0
@@ -100,8 +107,13 @@ def test_a_registered_controller_filter_and_backend_run_by_name(capsys):
         assert main(["run", "--controller", "pd", "--duration", "0.5", "--json"]) == 0
         paper = json.loads(capsys.readouterr().out)
         assert mine["max_error_deg"] == paper["max_error_deg"] and mine["settings"]["backend"] == "linear-again"
+        # The factory is given the run's plant and control period, the plant scaled by a K_scale effect.
+        assert main(["run", "--backend", "linear-again", "--duration", "0.1", "--ts", "0.01", "--K", "2.0",
+                     "--effect", "K_scale=1.5", "--json"]) == 0
+        capsys.readouterr()
     finally:
         CONTROLLERS._entries.pop("pd-again")
         BACKENDS._entries.pop("linear-again")
     assert set(FILTERS) == {"none", "cbf", "sampled-cbf"}
-    assert isinstance(BackendRequest(), BackendRequest)
+    assert [(r.plant.K, r.plant.tau, r.ts) for r in requests] == [
+        (PlantParams().K, PlantParams().tau, 0.005), (3.0, PlantParams().tau, 0.01)]

@@ -35,8 +35,12 @@ VOLTS = np.random.default_rng(7).uniform(-10.0, 10.0, 200)  # 1 s of random held
 
 def test_model_compiles_with_named_motor_and_load_shaft() -> None:
     b = MujocoBackend()
-    assert b.model.actuator("motor").id >= 0
-    assert b.model.joint("load_shaft").type[0] == mujoco.mjtJoint.mjJNT_HINGE
+    motor, shaft = b.model.actuator("motor"), b.model.joint("load_shaft")
+    assert shaft.type[0] == mujoco.mjtJoint.mjJNT_HINGE
+    # The voltage actuator drives the load shaft through its joint, unclipped (the paper's RC peaks above 10 V).
+    assert b.model.actuator_trntype[motor.id] == mujoco.mjtTrn.mjTRN_JOINT
+    assert b.model.actuator_trnid[motor.id, 0] == shaft.id
+    assert not b.model.actuator_ctrllimited[motor.id]
     assert b.model.opt.timestep == 1e-4 and b.n_substeps == 50
     assert b.reset()[:2] == (0.0, 0.0)
 

@@ -337,8 +337,11 @@ def test_duplicate_prefixes_rejected(tmp_path: Path, model_path: str) -> None:
 
 
 def test_default_blueprint_builds() -> None:
-    bp = recording.default_blueprint(["/pd", "/rc-cbf"])
-    assert bp is not None
+    # Two runs: a tab each (the servo of that run beside its plots), then the "All runs" tab; the first is shown.
+    root = recording.default_blueprint(["/pd", "/rc-cbf"]).root_container
+    assert isinstance(root, rrb.Tabs) and root.active_tab == 0
+    assert [tab.name for tab in root.contents] == ["pd", "rc-cbf", "All runs"]
+    assert [tab.contents[0].origin for tab in root.contents[:2]] == ["/pd/servo", "/rc-cbf/servo"]
 
 
 TILTED = """
@@ -738,8 +741,11 @@ def test_several_runs_get_a_tab_each_and_all_runs(tmp_path: Path, model_path: st
 
 
 def test_blueprint_without_runs_builds() -> None:
-    bp = recording.default_blueprint(["/pd", "/rc-cbf"])
-    assert bp is not None
+    # One run fills the window: its servo beside its plots, no tabs.
+    root = recording.default_blueprint(["/pd"]).root_container
+    assert isinstance(root, rrb.Horizontal) and root.name == "pd"
+    servo = root.contents[0]
+    assert isinstance(servo, rrb.Spatial3DView) and servo.origin == "/pd/servo"
     assert _zoom(0.0) == (-0.02, 0.02)  # no run known: +-20 mrad
 
 
