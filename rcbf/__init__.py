@@ -9,7 +9,7 @@ The public surface (everything else may move):
 - the built-ins: :class:`PDController`, :class:`RCController`, :class:`CBFFilter`, :class:`SampledCBFFilter`,
   :class:`AffineBarrier`, :class:`LinearBackend`, :class:`MujocoBackend`;
 - results and views: :class:`Trajectory`, :func:`compute_metrics`, :func:`save_recording`,
-  :func:`write_trace_csv`.
+  :func:`read_recording` (a recording's signals back as arrays), :func:`write_trace_csv`.
 
 Modules that import MuJoCo or Rerun are loaded on first use of their names.
 """
@@ -53,6 +53,7 @@ _EXPORTS = {
     "Trajectory": "rcbf.core.trajectory",
     "compute_metrics": "rcbf.core.metrics",
     "save_recording": "rcbf.views.recording",
+    "read_recording": "rcbf.views.readback",
     "write_trace_csv": "rcbf.views.trace",
 }
 

@@ -3,17 +3,43 @@
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 import numpy as np
 
 from rcbf.views.servo3d import TIMELINE
 
 
-def read_back_series(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Scalar series of a .rrd by entity path, as (sim_time in s, values), sorted by time.
+class Series(NamedTuple):
+    """One scalar signal of a recording: times and values, both of shape (n,), sorted by time."""
 
-    Reads the first recording store with ``rerun.chunk.RrdReader(path).store()`` and keeps the chunks that
-    carry ``Scalars:scalars`` on the ``sim_time`` timeline.
+    t: np.ndarray
+    """Simulated time ``sim_time`` in s."""
+    values: np.ndarray
+    """The signal's values, in its unit (rad, V, s, 0/1; see the entity's name)."""
+
+
+def read_recording(path: str | os.PathLike) -> dict[str, Series]:
+    """Every scalar signal of a recording made by rcbf (``rcbf run --rerun FILE.rrd``, :func:`save_recording`).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The ``.rrd`` file.
+
+    Returns
+    -------
+    dict of str to Series
+        By entity path: ``/signals/reference``, ``/signals/output``, ``/signals/error``, ``/signals/u``,
+        ``/signals/u_nom``, ``/signals/theta``, ``/cbf/u_lower``, ``/cbf/violation``, ... (prefixed by the run's
+        name when a file holds several runs, e.g. ``/rc-cbf/signals/output``); each a :class:`Series` of
+        ``sim_time`` (s) and values. A recording that keeps every ``stride``-th step holds those steps only.
+
+    Notes
+    -----
+    rerun-sdk 0.41 (the pinned version) has no ``rerun.dataframe``; this reads the file with
+    ``rerun.chunk.RrdReader(path).store()`` and keeps the chunks that carry ``Scalars:scalars`` on the
+    ``sim_time`` timeline (the first recording store of the file).
     """
     from rerun.chunk import RrdReader
 
@@ -32,10 +58,14 @@ def read_back_series(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.
         t_ns = np.concatenate([c[0] for c in chunks])
         values = np.concatenate([c[1] for c in chunks])
         order = np.argsort(t_ns, kind="stable")
-        out[entity] = (t_ns[order] * 1e-9, values[order])
+        out[entity] = Series(t_ns[order] * 1e-9, values[order])
     return out
+
+
+# The name the views and tests used before read_recording was public.
+read_back_series = read_recording
 
 
 def read_back(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Scalar values of a .rrd by entity path (e.g. ``"/rc-cbf/signals/output"``), sorted by ``sim_time``."""
-    return {entity: values for entity, (_, values) in read_back_series(path).items()}
+    return {entity: series.values for entity, series in read_recording(path).items()}
