@@ -98,7 +98,8 @@ def add_run_choice(p: argparse.ArgumentParser, controller_default: str | None = 
                        help=f"{names}, or your own as FILE.py:NAME or package.module:NAME (a class or factory "
                             "whose object has step(obs) -> volts)")
         g.add_argument("--filter", default=None,
-                       help=f"{', '.join(FILTERS)}, or FILE.py:NAME (default: cbf for the -cbf names, else none)")
+                       help=f"{', '.join(FILTERS)}, or your own as FILE.py:NAME or package.module:NAME (a class or "
+                            "factory whose object has filter(u_nom, obs)) (default: cbf for the -cbf names, else none)")
     g.add_argument("--backend", default="linear", choices=tuple(BACKENDS), help="the plant")
     g.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
                    help="an unmodelled effect (repeatable); see `rcbf effects`")

@@ -10,6 +10,8 @@ import sys
 import tempfile
 from collections.abc import Callable
 
+from rcbf.cli.helpformat import DefaultsHelpFormatter
+
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143  # 128 + SIGTERM
@@ -24,7 +26,7 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage dump), exit status 2, and defaults shown in every help."""
 
     def __init__(self, *args, **kwargs) -> None:
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", DefaultsHelpFormatter)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
