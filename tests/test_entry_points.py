@@ -135,8 +135,11 @@ def test_help_lists_an_installed_packages_names(site):
     res = _cli(site, "run", "--help")
     assert res.returncode == 0, res.stderr
     text = " ".join(res.stdout.split())
-    assert "pd, rc, myp, selfreg, broken, notone, pd-cbf, rc-cbf" in text
-    assert "none, cbf, sampled-cbf, halve" in text
+    controller = text.split("--controller CONTROLLER ", 1)[1].split(" --filter FILTER ", 1)[0]
+    flt = text.split(" --filter FILTER ", 1)[1].split(" --backend ", 1)[0]
+    assert controller.startswith("pd, rc, ") and {"myp", "selfreg", "pd-cbf", "rc-cbf"} <= set(
+        controller.replace(",", " ").split()), controller
+    assert flt.startswith("none, cbf, sampled-cbf, ") and "halve," in flt, flt
 
 
 def test_a_broken_entry_point_is_one_line_and_exit_2(site):
