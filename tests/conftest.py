@@ -10,6 +10,14 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import signal  # noqa: E402
+
+# Ctrl-C as at a terminal: a shell without job control starts background commands with SIGINT ignored, Python
+# then keeps it ignored, and so do the processes the tests start, so the tests that send SIGINT to a run
+# (test_recorder, test_reliability) saw it finish with status 0 instead of stopping with 130.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
