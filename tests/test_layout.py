@@ -31,6 +31,63 @@ EXITS_ALLOWED = {
 }
 
 
+def _module_path(module: str) -> Path:
+    base = PACKAGE.parent / module.replace(".", "/")
+    return base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
+
+
+def _imports_at_import_time(tree: ast.Module) -> set[str]:
+    """The rcbf modules a module's body imports when it runs (function bodies and TYPE_CHECKING blocks left out)."""
+    found: set[str] = set()
+
+    def visit(body: list[ast.stmt]) -> None:
+        for node in body:
+            if isinstance(node, ast.If):
+                if "TYPE_CHECKING" in ast.unparse(node.test):
+                    visit(node.orelse)
+                else:
+                    visit(node.body)
+                    visit(node.orelse)
+            elif isinstance(node, ast.Try):
+                for block in (node.body, *(h.body for h in node.handlers), node.orelse, node.finalbody):
+                    visit(block)
+            elif isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module)
+                found.update(f"{node.module}.{a.name}" for a in node.names)  # a name may be a submodule
+
+    visit(tree.body)
+    return found & set(MODULES)
+
+
+def test_no_import_cycle_between_modules():
+    # The fast check of what the fresh-interpreter test below shows (that one is slow: an interpreter a module).
+    graph = {m: _imports_at_import_time(ast.parse(_module_path(m).read_text())) - {m} for m in MODULES}
+    assert "rcbf.core.config" in graph["rcbf.core.barriers"]  # the walk sees imports
+    done: set[str] = set()
+
+    def walk(module: str, path: list[str]) -> None:
+        if module in path:
+            raise AssertionError("import cycle: " + " -> ".join([*path[path.index(module):], module]))
+        if module not in done:
+            for dep in sorted(graph[module]):
+                walk(dep, [*path, module])
+            done.add(module)
+
+    for module in MODULES:
+        walk(module, [])
+
+
+def test_every_module_imports():
+    # In this process (modules imported before may hide an order dependence; the slow test below does not).
+    import importlib
+
+    for module in MODULES:
+        importlib.import_module(module)
+
+
+@pytest.mark.slow
 def test_every_module_imports_on_its_own_in_a_fresh_interpreter():
     # One interpreter per module, so an import cycle cannot hide behind a module imported earlier.
     def load(module: str) -> tuple[str, int, str]:
