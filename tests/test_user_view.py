@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import pytest
 
 from rcbf.cli.main import build_parser, main
@@ -60,11 +61,11 @@ def test_the_readme_and_the_effects_table_stand_alone(capsys):
 
 def test_figures_name_their_backend_in_every_title(tmp_path, monkeypatch):
     titles = []
-    real_save = figures._save
 
-    def spy(fig, path):
+    def spy(fig, path):  # the titles only: drawing the PNGs is test_figures' (and most of the time)
         titles.append(fig._suptitle.get_text() if fig._suptitle else "")
-        return real_save(fig, path)
+        plt.close(fig)
+        return Path(path)
 
     monkeypatch.setattr(figures, "_save", spy)
     from rcbf.builder import simulate
