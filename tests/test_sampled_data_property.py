@@ -17,7 +17,8 @@ searches are bench/sampled_data_search.py.
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, example, given, settings
+import pytest
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rcbf.builder import simulate
@@ -78,11 +79,11 @@ def test_the_paper_filter_leaves_the_safe_set_between_samples():
     assert _violation(_run(**FALSIFIED))[0] > 1e-9
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(D=st.floats(0.0, 2.0), **common)
-@example(**FALSIFIED, D=0.0)
-@example(**BETWEEN, D=0.0)
-def test_paper_filter_within_disturbance_and_hold_bound(controller, reference, amplitude, period, lam, D):
+# Each property: a check, run over its pinned cases in the default run and by a hypothesis search marked slow.
+SEARCH = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def check_paper_filter_within_disturbance_and_hold_bound(controller, reference, amplitude, period, lam, D):
     traj = _run(controller, reference, amplitude, period, lam, D, flt="cbf", bound=0.0)
     violation = _violation(traj)[0]
     p = PlantParams()
@@ -91,11 +92,19 @@ def test_paper_filter_within_disturbance_and_hold_bound(controller, reference, a
     assert violation <= bound + 1e-12
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(**common)
-@example(**FALSIFIED)
-@example(**BETWEEN)
-def test_sampled_cbf_is_safe_between_samples_on_the_linear_plant(controller, reference, amplitude, period, lam):
+@pytest.mark.parametrize("case", [dict(FALSIFIED, D=0.0), dict(BETWEEN, D=0.0), dict(BETWEEN, D=1.5)])
+def test_paper_filter_within_disturbance_and_hold_bound(case):
+    check_paper_filter_within_disturbance_and_hold_bound(**case)
+
+
+@pytest.mark.slow
+@settings(max_examples=30, **SEARCH)
+@given(D=st.floats(0.0, 2.0), **common)
+def test_paper_filter_within_disturbance_and_hold_bound_search(controller, reference, amplitude, period, lam, D):
+    check_paper_filter_within_disturbance_and_hold_bound(controller, reference, amplitude, period, lam, D)
+
+
+def check_sampled_cbf_is_safe_between_samples_on_the_linear_plant(controller, reference, amplitude, period, lam):
     traj = _run(controller, reference, amplitude, period, lam, flt="sampled-cbf")
     violation, infeasible, fallback = _violation(traj)
     assert infeasible == 0 and fallback == 0
@@ -103,11 +112,20 @@ def test_sampled_cbf_is_safe_between_samples_on_the_linear_plant(controller, ref
     assert traj.complete and _is_the_qp_optimum(traj)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(D=st.floats(0.05, 2.0), **common)
-@example(controller="rc", reference="sine", amplitude=1.0, period=1.0, lam=5.0, D=1.0)  # needs the adapted decay
-@example(**BETWEEN, D=0.44)
-def test_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(controller, reference, amplitude, period, lam, D):
+@pytest.mark.parametrize("case", [FALSIFIED, BETWEEN])
+def test_sampled_cbf_is_safe_between_samples_on_the_linear_plant(case):
+    check_sampled_cbf_is_safe_between_samples_on_the_linear_plant(**case)
+
+
+@pytest.mark.slow
+@settings(max_examples=40, **SEARCH)
+@given(**common)
+def test_sampled_cbf_is_safe_between_samples_on_the_linear_plant_search(controller, reference, amplitude, period,
+                                                                        lam):
+    check_sampled_cbf_is_safe_between_samples_on_the_linear_plant(controller, reference, amplitude, period, lam)
+
+
+def check_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(controller, reference, amplitude, period, lam, D):
     traj = _run(controller, reference, amplitude, period, lam, D, flt="sampled-cbf")
     violation, infeasible, fallback = _violation(traj)
     assert infeasible == 0 and fallback == 0
@@ -115,11 +133,35 @@ def test_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(controller, refe
     assert _is_the_qp_optimum(traj)
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(**common)
-@example(**BETWEEN)
-def test_sampled_cbf_is_safe_between_samples_on_mujoco(controller, reference, amplitude, period, lam):
+@pytest.mark.parametrize("case", [
+    dict(controller="rc", reference="sine", amplitude=1.0, period=1.0, lam=5.0, D=1.0),  # needs the adapted decay
+    dict(BETWEEN, D=0.44),
+])
+def test_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(case):
+    check_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(**case)
+
+
+@pytest.mark.slow
+@settings(max_examples=25, **SEARCH)
+@given(D=st.floats(0.05, 2.0), **common)
+def test_sampled_cbf_told_the_disturbance_bound_is_safe_with_it_search(controller, reference, amplitude, period,
+                                                                       lam, D):
+    check_sampled_cbf_told_the_disturbance_bound_is_safe_with_it(controller, reference, amplitude, period, lam, D)
+
+
+def check_sampled_cbf_is_safe_between_samples_on_mujoco(controller, reference, amplitude, period, lam):
     traj = _run(controller, reference, amplitude, period, lam, flt="sampled-cbf", backend="mujoco", duration=3.0)
     violation, infeasible, fallback = _violation(traj)
     assert infeasible == 0 and fallback == 0
     assert violation <= MUJOCO_TOL_RAD
+
+
+def test_sampled_cbf_is_safe_between_samples_on_mujoco():
+    check_sampled_cbf_is_safe_between_samples_on_mujoco(**BETWEEN)
+
+
+@pytest.mark.slow
+@settings(max_examples=6, **SEARCH)
+@given(**common)
+def test_sampled_cbf_is_safe_between_samples_on_mujoco_search(controller, reference, amplitude, period, lam):
+    check_sampled_cbf_is_safe_between_samples_on_mujoco(controller, reference, amplitude, period, lam)
