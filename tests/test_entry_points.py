@@ -131,10 +131,12 @@ def test_an_installed_packages_controller_and_filter_run_by_name_from_the_cli(si
     np.testing.assert_array_equal(tr["u"], 0.5 * tr["u_nom"])  # ... through the package's filter
 
 
-def test_help_lists_an_installed_packages_names(site):
-    res = _cli(site, "run", "--help")
-    assert res.returncode == 0, res.stderr
-    text = " ".join(res.stdout.split())
+def test_help_lists_an_installed_packages_names(installed, capsys):
+    from rcbf.cli.main import main
+
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
     controller = text.split("--controller CONTROLLER ", 1)[1].split(" --filter FILTER ", 1)[0]
     flt = text.split(" --filter FILTER ", 1)[1].split(" --backend ", 1)[0]
     assert controller.startswith("pd, rc, ") and {"myp", "selfreg", "pd-cbf", "rc-cbf"} <= set(
@@ -142,12 +144,14 @@ def test_help_lists_an_installed_packages_names(site):
     assert flt.startswith("none, cbf, sampled-cbf, ") and "halve," in flt, flt
 
 
-def test_a_broken_entry_point_is_one_line_and_exit_2(site):
-    res = _cli(site, "run", "--controller", "broken", "--duration", "0.1")
-    lines = res.stderr.strip().splitlines()
-    assert res.returncode == 2 and len(lines) == 1, res.stderr
-    assert "--controller broken" in lines[0] and "rcbf_demo_plugin_missing" in lines[0]
-    assert "Traceback" not in res.stderr and not res.stdout
+def test_a_broken_entry_point_is_one_line_and_exit_2(installed, capsys):
+    from rcbf.cli.main import main
+
+    assert main(["run", "--controller", "broken", "--duration", "0.1"]) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "--controller broken" in lines[0] and "rcbf_demo_plugin_missing" in lines[0], err
+    assert "Traceback" not in err and not out
 
 
 def test_entry_points_are_imported_only_when_their_name_is_used(installed):
