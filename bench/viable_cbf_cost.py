@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from rcbf.build import RunSpec, build
+from rcbf.builder import RunSpec, build
 from rcbf.core.config import CBFParams, Scenario
 
 T0, T1 = 4.0, 20.0  # s: the window every RMS-ESS below is taken over

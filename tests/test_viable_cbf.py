@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from viable_helpers import ADVERSARIES, adversary, disturbance, make_filter, run_viable, safe_state
 
-from rcbf.build import simulate
+from rcbf.builder import simulate
 from rcbf.core.config import CBFParams, ConfigError, PlantParams
 from rcbf.core.hold import HoldModel
 from rcbf.core.viability import Braking, EndState, viability_lower_bound, viability_upper_bound
@@ -256,7 +256,7 @@ REALISTIC = {"encoder_cpr": 4096, "velocity": "diff", "delay_samples": 1, "volta
 
 
 def test_effects_reach_the_filter():
-    from rcbf.build import RunSpec, build
+    from rcbf.builder import RunSpec, build
 
     run = build(RunSpec(filter="viable-cbf", effects=REALISTIC, cbf=CBFParams(disturbance_bound_V=0.44)))
     f = run.filter

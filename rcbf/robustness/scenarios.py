@@ -430,7 +430,7 @@ def validate_cases(path: Path, cases: list[dict], progress: Progress | None = No
     if progress is not None:  # before the imports below (seconds, the first time): a big sweep says so at once
         progress("checking", 0, len(cases))
     from rcbf.backends.mujoco.config import MujocoConfig
-    from rcbf.build import build_parts
+    from rcbf.builder import build_parts
     from rcbf.robustness.cases import case_spec
     from rcbf.robustness.effects import build_effects
 
