@@ -172,5 +172,13 @@ CONTROLLERS.register("rc", RCController.from_context, "the paper's plug-in repet
 def register_controller(name: str, factory: Callable[[Context], Controller], help: str = "") -> None:
     """Make ``factory`` (called with the run's :class:`~rcbf.core.context.Context`) available by ``name``."""
     CONTROLLERS.register(name, factory, help)
-CONTROLLERS.register("rc-flex", lambda ctx: __import__("rcbf.core.flex_rc", fromlist=["x"]).FlexRCController(ctx),
+
+
+def _rc_flex(ctx: Context) -> Controller:
+    from rcbf.core.flex_rc import FlexRCController  # imported on use: it designs on the two-mass model
+
+    return FlexRCController(ctx)
+
+
+CONTROLLERS.register("rc-flex", _rc_flex,
                      "PD + deflection feedback + RC designed on the two-mass servo (5 N m/rad), on an observer")
