@@ -1,0 +1,347 @@
+"""Fit MJCF parameters to measured runs with ``mujoco.sysid``: values, 95 % intervals, what the data cannot tell.
+
+The toolbox supplies the parameters with bounds (``Parameter``/``ParameterDict``), the bounded least squares
+(``optimize`` with MuJoCo's ``minimize.least_squares``) and the white-noise confidence intervals
+(``calculate_intervals``); the rollouts go through ``mujoco.rollout`` (:mod:`.replay`). Two parts are ours,
+because the toolbox's defaults do not fit a servo under a zero-order-hold controller:
+
+* the replay (segments from measured states, the held voltage shifted by a continuous delay, nuisances
+  projected out; the toolbox resamples the control linearly, which smears every step of a held voltage);
+* the intervals also come heteroskedasticity-and-autocorrelation consistent (Newey-West, lags up to where the
+  residual's autocorrelation dies out): encoder quantisation is not white noise (at rest its error is a
+  constant), so the white-noise intervals would be too narrow. The report gives the wider of the two.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.stats
+
+from rcbf.calibration.measured import MeasuredRun
+from rcbf.calibration.params import PARAMS, check_names, load_spec, read_start, start_value
+from rcbf.calibration.replay import Replay
+from rcbf.core.config import ConfigError
+
+# Finite-difference step of the Jacobian, as a fraction of each parameter's typical scale: large against the
+# solver's tolerance inside a rollout, small against the curvature of the fit.
+FD_REL_STEP = 1e-3
+CORRELATION_LIMIT = 0.95  # |correlation| above this: the data cannot tell two parameters apart
+Z95 = scipy.stats.norm.ppf(0.975)
+AT_BOUND_REL = 1e-3  # a value this close to a bound (fraction of the range) "ends at a bound"
+# The residual is "at the noise floor" when its RMS is within this factor of the measurement's own noise (the
+# encoder's quantisation, q / sqrt(12), and any stated sensor noise); above it, whiteness decides.
+NOISE_FLOOR_FACTOR = 1.5
+WHITENESS_LAGS = 20  # Ljung-Box lags, in samples
+WHITENESS_P = 0.01  # below this p-value the residual is not white
+DEFAULT_SEGMENT_S = 1.0
+XTOL = 1e-5  # stop when a step changes the scaled parameters by less than this (relative)
+DEFAULT_MAX_ITERS = 30
+# The replay's physics step: RK4 at 1 ms holds the rigid servo (tau ~ 27 ms) to 1e-7 rad against 0.1 ms; the
+# tooth contact of the backlash needs half its time constant (MESH_CONTACT_TIMECONST_S / 2).
+FIT_DT_RIGID_S = 1e-3
+FIT_DT_MESH_S = 2e-4
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """What to fit and how.
+
+    fit : parameter names; start, bounds : overrides by name; physics_dt_s : None chooses FIT_DT_*;
+    noise_rad : stated sensor noise (RMS, rad) beyond the encoder's quantisation.
+    """
+
+    fit: tuple[str, ...]
+    start: Mapping[str, float] = field(default_factory=dict)
+    fixed: Mapping[str, float] = field(default_factory=dict)  # values set, not fitted (e.g. a known load)
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    physics_dt_s: float | None = None
+    segment_s: float = DEFAULT_SEGMENT_S
+    max_iters: int = DEFAULT_MAX_ITERS
+    noise_rad: float = 0.0
+    nthread: int = 2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fit", tuple(check_names(list(self.fit))))
+        for name in self.fixed:
+            if name not in PARAMS:
+                raise ConfigError(f"--set: unknown parameter {name!r}; allowed: {', '.join(PARAMS)}")
+            if name in self.fit:
+                raise ConfigError(f"--set {name}: it is also in --fit; a parameter is either set or fitted")
+        for name in (*self.start, *self.bounds):
+            if name not in PARAMS:
+                raise ConfigError(f"--start/--bound: unknown parameter {name!r}; allowed: {', '.join(PARAMS)}")
+        if not (math.isfinite(self.segment_s) and self.segment_s >= 0.1):
+            raise ConfigError(f"--segment must be a number >= 0.1 s (got {self.segment_s!r})")
+        if self.physics_dt_s is not None and not (self.physics_dt_s > 0 and math.isfinite(self.physics_dt_s)):
+            raise ConfigError(f"--physics-dt must be a finite number > 0 s (got {self.physics_dt_s!r})")
+        if not (self.noise_rad >= 0 and math.isfinite(self.noise_rad)):
+            raise ConfigError(f"--noise-rad must be a finite number >= 0 (got {self.noise_rad!r})")
+
+
+@dataclass
+class FitResult:
+    """The outcome of a calibration (JSON-able through :meth:`to_dict`)."""
+
+    names: list[str]
+    start: dict[str, float]  # every parameter in the start model
+    initial: dict[str, float]  # where the fitted ones started
+    values: dict[str, float]  # fitted values (and the others at their start)
+    half_width: dict[str, float]  # 95 % interval half-widths (the wider of white-noise and HAC)
+    half_width_white: dict[str, float]
+    bounds: dict[str, tuple[float, float]]
+    correlation: np.ndarray
+    rms_rad: float
+    rms_start_rad: float
+    rms_rel: float
+    noise_floor_rad: float
+    whiteness_p: float
+    autocorr_lag1: float
+    structured: bool
+    iterations: int
+    converged: bool
+    at_bound: list[str]
+    indistinct: list[tuple[str, str, float]]
+    loose: list[str]
+    fit_time_s: float
+    n_residuals: int
+    n_segments: int
+    physics_dt_s: float
+    objective_trace: list[float]
+    candidate_trace: list[list[float]]
+
+    def warnings(self) -> list[str]:
+        """The plain-words findings about identifiability, bounds and convergence (one line each)."""
+        out = []
+        for a, b, c in self.indistinct:
+            out.append(f"the data cannot tell {a} from {b} apart (correlation {c:+.2f}): only a combination is "
+                       "pinned down; fit one of them, or excite what separates them")
+        for n in self.loose:
+            out.append(f"{n} is not identified: its 95 % interval (+-{self.half_width[n]:.3g}) is wider than "
+                       f"its value ({self.values[n]:.3g}); the experiment does not excite it enough, or it is ~0")
+        for n in self.at_bound:
+            lo, hi = self.bounds[n]
+            out.append(f"{n} ended at a bound ({self.values[n]:.4g} in [{lo:.4g}, {hi:.4g}]): widen it with "
+                       f"--bound {n}=LO:HI or fix the model")
+        if not self.converged:
+            out.append(f"the fit did not converge in {self.iterations} iterations: raise --max-iters or start "
+                       "closer (--start NAME=VALUE)")
+        if self.structured:
+            out.append(f"the residual is structured, not noise (RMS {self.rms_rad:.3g} rad, "
+                       f"{self.rms_rad / self.noise_floor_rad:.1f}x the measurement floor; whiteness p = "
+                       f"{self.whiteness_p:.1e}): the model misses an effect (e.g. a friction curve or a "
+                       "compliance it cannot express)" if self.noise_floor_rad > 0 else
+                       f"the residual is structured, not noise (whiteness p = {self.whiteness_p:.1e})")
+        return out
+
+    def to_dict(self) -> dict:
+        return {
+            "fit": self.names,
+            "parameters": {n: {"value": self.values[n], "half_width_95": self.half_width[n],
+                               "interval_95": [self.values[n] - self.half_width[n],
+                                               self.values[n] + self.half_width[n]],
+                               "half_width_95_white_noise": self.half_width_white[n],
+                               "start": self.initial[n], "bounds": list(self.bounds[n]),
+                               "unit": PARAMS[n].unit, "what": PARAMS[n].doc} for n in self.names},
+            "correlation": self.correlation.tolist(),
+            "residual": {"rms_rad": self.rms_rad, "rms_rad_at_start": self.rms_start_rad, "rms_rel": self.rms_rel,
+                         "noise_floor_rad": self.noise_floor_rad, "whiteness_p": self.whiteness_p,
+                         "autocorr_lag1": self.autocorr_lag1, "structured": self.structured},
+            "converged": self.converged, "iterations": self.iterations, "at_bound": self.at_bound,
+            "indistinct": [list(x) for x in self.indistinct], "not_identified": self.loose,
+            "warnings": self.warnings(), "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
+            "n_segments": self.n_segments, "physics_dt_s": self.physics_dt_s,
+        }
+
+
+def _hac_covariance(jac: np.ndarray, res: np.ndarray, segments: Sequence[int]) -> tuple[np.ndarray, int]:
+    """Newey-West covariance of least-squares estimates, lags per segment (Bartlett weights)."""
+    h_inv = np.linalg.pinv(jac.T @ jac)
+    # Bandwidth: the first lag at which the pooled residual autocorrelation drops below 2/sqrt(N).
+    n = res.size
+    e = res - res.mean()
+    denom = float(e @ e) or 1.0
+    lag = 1
+    limit = min(200, min(segments) // 4)
+    while lag < limit and abs(float(e[:-lag] @ e[lag:]) / denom) > 2 / math.sqrt(n):
+        lag += 1
+    omega = np.zeros((jac.shape[1], jac.shape[1]))
+    start = 0
+    for m in segments:
+        g = jac[start:start + m] * res[start:start + m, None]
+        omega += g.T @ g
+        for ell in range(1, min(lag, m - 1) + 1):
+            w = 1 - ell / (lag + 1)
+            c = g[ell:].T @ g[:-ell]
+            omega += w * (c + c.T)
+        start += m
+    return h_inv @ omega @ h_inv, lag
+
+
+def _ljung_box(res_by_seg: Sequence[np.ndarray], lags: int) -> tuple[float, float]:
+    """Ljung-Box p-value of the pooled per-segment autocorrelations, and the lag-1 autocorrelation."""
+    num = np.zeros(lags + 1)
+    n = 0
+    for e in res_by_seg:
+        e = e - e.mean()
+        n += e.size
+        for k in range(lags + 1):
+            if k < e.size:
+                num[k] += float(e[: e.size - k] @ e[k:])
+    rho = num[1:] / num[0] if num[0] > 0 else np.zeros(lags)
+    q = n * (n + 2) * float(np.sum(rho**2 / (n - np.arange(1, lags + 1))))
+    return float(scipy.stats.chi2.sf(q, lags)), float(rho[0])
+
+
+def choose_physics_dt(settings: FitSettings, start: Mapping[str, float]) -> float:
+    if settings.physics_dt_s is not None:
+        return settings.physics_dt_s
+    mesh = any(n in settings.fit for n in ("backlash", "gear_stiffness")) or start["backlash"] > 0 or \
+        math.isfinite(start["gear_stiffness"])
+    return FIT_DT_MESH_S if mesh else FIT_DT_RIGID_S
+
+
+def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSettings,
+              progress: Callable[[str], None] | None = None) -> tuple[FitResult, Replay]:
+    """Fit ``settings.fit`` of the MJCF at ``model_path`` to ``runs``; return the result and the replay used.
+
+    The replay is returned open (for plots and reports); close it when done.
+    """
+    import mujoco.sysid as sysid  # the optional toolbox: `pip install "mujoco[sysid]"`
+
+    say = progress or (lambda text: None)
+    spec = load_spec(model_path)
+    start = read_start(spec)
+    names = list(settings.fit)
+    initial, bounds, scales = {}, {}, {}
+    for n in names:
+        p = PARAMS[n]
+        v0 = float(settings.start.get(n, start_value(n, start[n])))
+        lo, hi = settings.bounds.get(n, p.bounds(v0, start["am_per_volt"]))
+        if not (lo < hi):
+            raise ConfigError(f"--bound {n}: the lower bound {lo:g} must be below the upper {hi:g}")
+        if not (lo <= v0 <= hi):
+            raise ConfigError(f"{n}: the start {v0:.6g} {p.unit} is outside its bounds [{lo:.6g}, {hi:.6g}]; "
+                              f"widen --bound {n}=LO:HI or give --start {n}=VALUE inside")
+        if not math.isfinite(v0):
+            raise ConfigError(f"{n}: the start is not finite ({v0}); give --start {n}=VALUE")
+        initial[n], bounds[n], scales[n] = v0, (float(lo), float(hi)), float(p.scale(v0))
+    dt = choose_physics_dt(settings, start)
+    replay = Replay(runs, model_path, start, dt, settings.segment_s, settings.nthread)
+    try:
+        return _fit(sysid, replay, names, start, initial, bounds, scales, settings, say), replay
+    except BaseException:
+        replay.close()
+        raise
+
+
+def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
+    params = sysid.ParameterDict({n: sysid.Parameter(n, initial[n], bounds[n][0], bounds[n][1]) for n in names})
+    scale = np.array([scales[n] for n in names])
+    lo = np.array([bounds[n][0] for n in names])
+    hi = np.array([bounds[n][1] for n in names])
+    fixed = {k: v for k, v in start.items() if k != "am_per_volt"}
+    fixed.update({k: float(v) for k, v in settings.fixed.items()})
+
+    def value_sets(x: np.ndarray) -> list[dict[str, float]]:
+        x = x.reshape(len(names), -1)
+        return [{**fixed, **{n: float(x[i, c]) for i, n in enumerate(names)}} for c in range(x.shape[1])]
+
+    def residual_fn(x, _params, return_pred_all=False, **_):
+        r = replay.residuals(value_sets(np.asarray(x, float)))
+        return [r if np.ndim(x) > 1 else r[:, 0]], [], []
+
+    def jacobian(x, r):
+        x = np.asarray(x, float).reshape(-1)
+        h = FD_REL_STEP * scale
+        h = np.where(x + h > hi, -h, h)  # step inward at the upper bound
+        cols = x[:, None] + np.diag(h)
+        rh = replay.residuals(value_sets(cols))
+        return (rh - np.asarray(r).reshape(-1, 1)) / h[None, :]
+
+    r0 = replay.residuals(value_sets(np.array([initial[n] for n in names])))[:, 0]
+    rms0 = float(np.sqrt(np.mean(r0**2)))
+    say(f"calibrate: {len(names)} parameters ({', '.join(names)}), {replay.n_residuals} samples in "
+        f"{len(replay.segments)} segments, physics step {replay.dt:g} s; start RMS {rms0:.3g} rad")
+    t_start = time.perf_counter()
+    iters = [0]
+
+    def on_iter(trace) -> None:
+        iters[0] = len(trace)
+        last = trace[-1]
+        rms = math.sqrt(2 * float(last.objective) / replay.n_residuals)
+        say(f"calibrate: iteration {len(trace)}: RMS {rms:.4g} rad ({time.perf_counter() - t_start:.0f} s)")
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        opt_params, result = sysid.optimize(
+            params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
+            x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL)
+    fit_time = time.perf_counter() - t_start
+    x = opt_params.as_vector()
+    values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
+    by_seg = replay.residual_by_segment(values)
+    res = np.concatenate(by_seg)
+    jac = jacobian(x, res)
+    _, white = sysid.calculate_intervals([res], jac)
+    cov, _lag = _hac_covariance(jac, res, [e.size for e in by_seg])
+    hac = Z95 * np.sqrt(np.maximum(np.diag(cov), 0))
+    half = np.maximum(np.asarray(white, float), hac)
+    sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    corr = cov / np.outer(sd, sd)
+    rms = float(np.sqrt(np.mean(res**2)))
+    signal = np.concatenate([replay._project(j, -s.theta) for j, s in enumerate(replay.segments)])
+    quantum = max(run.quantum_rad for run in replay.runs)
+    floor = math.sqrt(quantum**2 / 12 + settings.noise_rad**2)
+    p_white, rho1 = _ljung_box(by_seg, WHITENESS_LAGS)
+    structured = (rms > NOISE_FLOOR_FACTOR * floor) and p_white < WHITENESS_P if floor > 0 else \
+        p_white < WHITENESS_P
+    at_bound = [n for i, n in enumerate(names)
+                if min(x[i] - lo[i], hi[i] - x[i]) <= AT_BOUND_REL * (hi[i] - lo[i]) and not
+                (n in ("coulomb", "delay", "backlash") and lo[i] == 0 and x[i] - lo[i] <= AT_BOUND_REL * (hi[i] - lo[i])
+                 and half[i] >= x[i])]
+    indistinct = [(names[i], names[j], float(corr[i, j])) for i in range(len(names)) for j in range(i + 1, len(names))
+                  if abs(corr[i, j]) > CORRELATION_LIMIT]
+    loose = [n for i, n in enumerate(names) if not half[i] < abs(x[i])]
+    converged = iters[0] < settings.max_iters
+    return FitResult(
+        names=names, start=fixed, initial=dict(initial), values=values,
+        half_width={n: float(half[i]) for i, n in enumerate(names)},
+        half_width_white={n: float(white[i]) for i, n in enumerate(names)},
+        bounds=bounds, correlation=corr, rms_rad=rms, rms_start_rad=rms0,
+        rms_rel=rms / float(np.sqrt(np.mean(signal**2))), noise_floor_rad=floor, whiteness_p=p_white,
+        autocorr_lag1=rho1, structured=bool(structured), iterations=iters[0], converged=converged,
+        at_bound=at_bound, indistinct=indistinct, loose=loose, fit_time_s=fit_time,
+        n_residuals=int(res.size), n_segments=len(replay.segments), physics_dt_s=replay.dt,
+        objective_trace=[float(v) for v in result.extras.get("objective", [])] if "extras" in result else [],
+        candidate_trace=[list(map(float, c)) for c in result.extras.get("candidate", [])] if "extras" in result
+        else [],
+    )
+
+
+def replay_rms(runs: Sequence[MeasuredRun], model_path: str, physics_dt_s: float | None = None,
+               segment_s: float = DEFAULT_SEGMENT_S) -> tuple[float, Replay]:
+    """RMS (rad) of a model's replay of ``runs`` against the measured angle, with its own values and delay.
+
+    The replay is returned open (for plots); close it when done.
+    """
+    start = read_start(load_spec(model_path))
+    mesh = start["backlash"] > 0 or math.isfinite(start["gear_stiffness"])
+    dt = physics_dt_s or (FIT_DT_MESH_S if mesh else FIT_DT_RIGID_S)
+    replay = Replay(runs, model_path, start, dt, segment_s)
+    values = {k: v for k, v in start.items() if k != "am_per_volt"}
+    res = np.concatenate(replay.residual_by_segment(values))
+    return float(np.sqrt(np.mean(res**2))), replay
+
+
+def stderr_progress(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+__all__ = ["FitResult", "FitSettings", "calibrate", "replay_rms", "stderr_progress"]

@@ -1,0 +1,241 @@
+"""Replay measured voltages through candidate MJCFs, in segments, batched through ``mujoco.rollout``.
+
+Open loop, the servo is an integrator: a replay of a long log drifts on any model error (a stick-slip event of
+Coulomb friction shifts the angle for good), so each measured run is cut into segments of ``segment_s``
+(multiple shooting). Each segment starts at the measured angle with the velocity estimated from the samples
+around its start (or the logged ``omega``), the gear mesh centred. Its residual is the predicted minus the
+measured angle at the measured instants, with two nuisances projected out (least squares, per segment): a
+constant, because with nothing pulling the shaft to a position the dynamics do not depend on where it is (the
+offset is exact to remove), and the response to an error of the initial velocity, tau (1 - exp(-t/tau)) with the
+start model's time constant (the velocity estimated from encoder counts is the least certain number of a
+segment's start; this makes the fit insensitive to it to first order).
+
+The input is the measured voltage held from sample to sample (zero-order hold), shifted by the candidate
+input delay, and averaged over each physics step (exact for a held voltage, and continuous in the delay, so
+the delay is fitted as a real number).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from rcbf.backends.mujoco.config import MESH_JOINT
+from rcbf.calibration.measured import MeasuredRun
+from rcbf.calibration.params import apply_values, load_spec
+
+# Half-width of the window of samples whose quadratic fit gives a segment's initial velocity, s. It spans
+# several encoder counts at moderate speed and is shorter than the servo's time constant (~27 ms).
+VELOCITY_WINDOW_S = 0.01
+# Residuals start this long after a segment's start: the state of what the encoder cannot see (the gear mesh
+# within its play) is unknown there, and settles within a few time constants.
+BURN_IN_S = 0.05
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One replayed piece of a measured run: samples i0..i1 of run ``run``."""
+
+    run: int
+    i0: int
+    i1: int
+    t0: float
+    n_step: int  # physics steps that reach the segment's last sample
+    theta0: float
+    omega0: float
+    t_rel: np.ndarray  # times of samples i0+1..i1 from t0, s
+    theta: np.ndarray  # measured angle at those samples, rad
+
+
+def estimate_velocity(run: MeasuredRun, i: int, window_s: float = VELOCITY_WINDOW_S) -> float:
+    """The velocity at sample ``i`` in rad/s: the logged omega, else the slope of a local quadratic fit."""
+    if run.omega is not None:
+        return float(run.omega[i])
+    t = run.t
+    lo = int(np.searchsorted(t, t[i] - window_s, "left"))
+    hi = int(np.searchsorted(t, t[i] + window_s, "right"))
+    if hi - lo < 3:
+        lo, hi = max(0, i - 1), min(len(t), i + 2)
+    x = t[lo:hi] - t[i]
+    coef = np.polyfit(x, run.theta[lo:hi], 2 if hi - lo >= 4 else 1)
+    return float(coef[-2])
+
+
+def make_segments(runs: Sequence[MeasuredRun], segment_s: float, physics_dt_s: float) -> list[Segment]:
+    """Cut every run into segments of about ``segment_s`` (the last one of a run takes the remainder)."""
+    segs = []
+    for r, run in enumerate(runs):
+        t = run.t
+        n_seg = max(1, int(round(run.duration_s / segment_s)))
+        edges = np.searchsorted(t, t[0] + np.arange(n_seg) * run.duration_s / n_seg)
+        edges = [*sorted(set(int(e) for e in edges)), run.n - 1]
+        for i0, i1 in zip(edges[:-1], edges[1:], strict=True):
+            if i1 - i0 < 2:
+                continue
+            t0 = float(t[i0])
+            first = int(np.searchsorted(t, t0 + BURN_IN_S, "left"))
+            if first >= i1:
+                continue
+            n_step = int(math.ceil((t[i1] - t0) / physics_dt_s - 1e-9))
+            segs.append(Segment(r, i0, i1, t0, n_step, float(run.theta[i0]), estimate_velocity(run, i0),
+                                t[first: i1 + 1] - t0, run.theta[first: i1 + 1].copy()))
+    return segs
+
+
+class Replay:
+    """Predicted angles of the measured runs for candidate parameter values.
+
+    Parameters
+    ----------
+    runs : the measured runs.
+    model_path : the start MJCF.
+    start : every parameter's value in the start model (:func:`rcbf.calibration.params.read_start`).
+    physics_dt_s : the replay's physics timestep (RK4).
+    segment_s : segment length in s.
+    nthread : rollout threads.
+    """
+
+    def __init__(self, runs: Sequence[MeasuredRun], model_path: str | Path, start: Mapping[str, float],
+                 physics_dt_s: float, segment_s: float, nthread: int = 2) -> None:
+        self.runs, self.model_path, self.start = list(runs), str(model_path), dict(start)
+        self.dt = physics_dt_s
+        self.segments = make_segments(self.runs, segment_s, physics_dt_s)
+        self.n_step = max(s.n_step for s in self.segments)
+        self.n_residuals = sum(s.theta.size for s in self.segments)
+        self._spec_xml = load_spec(self.model_path).to_xml()
+        self.tau_s = self._time_constant(self.build_model(self.start))
+        self._basis = [self._nuisance_basis(s.t_rel) for s in self.segments]
+        self._cum = [self._cumulative(run) for run in self.runs]
+        self._pool = mj_rollout.Rollout(nthread=nthread)
+        self._datas: list[mujoco.MjData] = []
+        self.nthread = nthread
+        self.n_rollouts = 0
+
+    def close(self) -> None:
+        self._pool.close()
+
+    def __enter__(self) -> Replay:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @staticmethod
+    def _cumulative(run: MeasuredRun) -> tuple[np.ndarray, np.ndarray]:
+        """Knots (t, integral of the held voltage) with a flat start (rest before t0) and a held end."""
+        t, u = run.t, run.u
+        integral = np.concatenate([[0.0], np.cumsum(u[:-1] * np.diff(t))])
+        far = 1e3 * max(run.duration_s, 1.0)
+        knots = np.concatenate([[t[0] - far], t, [t[-1] + far]])
+        values = np.concatenate([[0.0], integral, [integral[-1] + u[-1] * far]])
+        return knots, values
+
+    @staticmethod
+    def _time_constant(model: mujoco.MjModel) -> float:
+        """Jeq / Bv of a model: its inertia for the whole drive turning together over the viscous damping."""
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, full)
+        act = model.actuator("motor")
+        resistance, km, gear = float(act.gainprm[0]), float(act.gainprm[1]), float(act.gear[0])
+        b_v = float(model.joint("load_shaft").damping[0]) + gear**2 * km**2 / resistance
+        return float(full.sum()) / b_v
+
+    def _nuisance_basis(self, t_rel: np.ndarray) -> np.ndarray:
+        """Orthonormal basis of the segment's nuisances (offset; initial-velocity response), shape (m, 2)."""
+        basis = np.stack([np.ones_like(t_rel), self.tau_s * (1 - np.exp(-t_rel / self.tau_s))], axis=1)
+        q, _ = np.linalg.qr(basis)
+        return q
+
+    def _project(self, j: int, e: np.ndarray) -> np.ndarray:
+        q = self._basis[j]
+        return e - q @ (q.T @ e)
+
+    def controls(self, delay_s: float) -> np.ndarray:
+        """The voltage over each physics step of each segment, shape (n_segments, n_step, 1)."""
+        out = np.zeros((len(self.segments), self.n_step, 1))
+        k = np.arange(self.n_step + 1) * self.dt
+        for j, s in enumerate(self.segments):
+            knots, values = self._cum[s.run]
+            edges = np.interp(s.t0 + k - delay_s, knots, values)
+            out[j, :, 0] = np.diff(edges) / self.dt
+        return out
+
+    def build_model(self, values: Mapping[str, float]) -> mujoco.MjModel:
+        """The start model with ``values`` written in, delay left to the replay, stepped by RK4 at ``dt``."""
+        spec = mujoco.MjSpec.from_string(self._spec_xml)
+        apply_values(spec, values, self.start, with_delay=False)
+        model = spec.compile()
+        model.opt.timestep = self.dt
+        model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        return model
+
+    def _initial_states(self, model: mujoco.MjModel) -> np.ndarray:
+        data = mujoco.MjData(model)
+        shaft = model.joint("load_shaft")
+        mesh = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
+        size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        states = np.empty((len(self.segments), size))
+        for j, s in enumerate(self.segments):
+            mujoco.mj_resetData(model, data)
+            data.qpos[shaft.qposadr[0]] = s.theta0
+            data.qvel[shaft.dofadr[0]] = s.omega0
+            if mesh >= 0:  # the mesh centred and moving with the shaft
+                data.qpos[model.jnt_qposadr[mesh]] = 0.0
+                data.qvel[model.jnt_dofadr[mesh]] = 0.0
+            data.time = 0.0
+            mujoco.mj_getState(model, data, states[j], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        return states
+
+    def predict(self, value_sets: Sequence[Mapping[str, float]]) -> list[list[np.ndarray]]:
+        """Predicted angle at each segment's measured instants, for each value set: [set][segment] -> (m,)."""
+        models, states, ctrls = [], [], []
+        for values in value_sets:
+            model = self.build_model(values)
+            models.extend([model] * len(self.segments))
+            states.append(self._initial_states(model))
+            ctrls.append(self.controls(float(values.get("delay", self.start["delay"]))))
+        model0 = models[0]
+        if len(self._datas) < self.nthread:
+            self._datas = [mujoco.MjData(model0) for _ in range(self.nthread)]
+        shaft = model0.joint("load_shaft")
+        mesh = mujoco.mj_name2id(model0, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
+        state, _ = self._pool.rollout(models, self._datas, np.concatenate(states), np.concatenate(ctrls))
+        self.n_rollouts += len(value_sets)
+        theta = state[:, :, 1 + int(shaft.qposadr[0])]
+        if mesh >= 0:
+            theta = theta + state[:, :, 1 + int(model0.jnt_qposadr[mesh])]
+        out: list[list[np.ndarray]] = []
+        grid = np.arange(self.n_step + 1) * self.dt
+        for v in range(len(value_sets)):
+            per = []
+            for j, s in enumerate(self.segments):
+                row = theta[v * len(self.segments) + j]
+                path = np.concatenate([[s.theta0], row[: s.n_step]])
+                per.append(np.interp(s.t_rel, grid[: s.n_step + 1], path))
+            out.append(per)
+        return out
+
+    def residuals(self, value_sets: Sequence[Mapping[str, float]]) -> np.ndarray:
+        """Residuals (predicted - measured, nuisances projected out), shape (m, len(value_sets))."""
+        preds = self.predict(value_sets)
+        cols = []
+        for per in preds:
+            parts = [self._project(j, p - s.theta) for j, (s, p) in enumerate(zip(self.segments, per, strict=True))]
+            cols.append(np.concatenate(parts))
+        return np.stack(cols, axis=1)
+
+    def residual_by_segment(self, values: Mapping[str, float]) -> list[np.ndarray]:
+        """The residual of each segment (nuisances projected out) for one value set."""
+        per = self.predict([values])[0]
+        return [self._project(j, p - s.theta) for j, (s, p) in enumerate(zip(self.segments, per, strict=True))]
+
+
+__all__ = ["Replay", "Segment", "estimate_velocity", "make_segments"]

@@ -1,0 +1,61 @@
+"""A servo rcbf does not know: the shipped MJCF perturbed by known factors, for tests and the benchmark.
+
+The perturbations are written straight into the model spec (and through the backend's own effects), not
+through :mod:`rcbf.calibration.params`, so a fit checked against them is checked against an independent truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+
+from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.core.config import PAPER_TS
+
+# The true servo of the tests: each parameter changed by 10-50 % from the shipped model, a one-sample delay.
+J_LOAD_FACTOR = 1.4  # a heavier load (disc mass x 1.4)
+DAMPING_FACTOR = 1.3
+K_SCALE = 0.85  # the amplifier delivers 85 % of the command
+COULOMB_NM = 0.025  # about a 0.19 V dead zone (x Am = 0.128 N m/V), inside the 0.07-0.28 V of public data
+BACKLASH_RAD = math.radians(0.35)
+DELAY_S = PAPER_TS  # one control sample
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The perturbed servo: an MJCF file plus the backend effects that complete it, and the true values."""
+
+    model_path: str
+    effects: dict = field(default_factory=dict)
+    values: dict = field(default_factory=dict)
+
+
+def write_truth(folder: str | Path, backlash: bool = True, stribeck_nm: float = 0.0) -> Truth:
+    """Write the perturbed MJCF into ``folder`` and return it with its effects and true parameter values.
+
+    ``stribeck_nm`` > 0 adds an out-of-family friction (see :class:`StribeckServo` in the tests): not here.
+    """
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    joint = spec.joint("load_shaft")
+    damping0 = float(joint.damping[0])
+    joint.damping = [damping0 * DAMPING_FACTOR, 0.0, 0.0]
+    disc = spec.body("load").geoms[0]
+    m0, r0 = float(disc.mass), float(disc.size[0])
+    disc.mass = m0 * J_LOAD_FACTOR
+    act = spec.actuator("motor")
+    act.delay, act.nsample, act.interp = DELAY_S, int(round(DELAY_S / 1e-5)) + 2, 0
+    path = Path(folder) / "true-srv02.xml"
+    path.write_text(spec.to_xml())
+    effects = {"coulomb_Nm": COULOMB_NM, "K_scale": K_SCALE}
+    values = {"J_load": 0.5 * m0 * J_LOAD_FACTOR * r0**2, "damping": damping0 * DAMPING_FACTOR,
+              "coulomb": COULOMB_NM, "K_scale": K_SCALE, "delay": DELAY_S}
+    if backlash:
+        effects["backlash_rad"] = BACKLASH_RAD
+        values["backlash"] = BACKLASH_RAD
+    return Truth(str(path), effects, values)
+
+
+__all__ = ["Truth", "write_truth"]
