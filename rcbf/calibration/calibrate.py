@@ -279,6 +279,9 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         rms = math.sqrt(2 * float(last.objective) / replay.n_residuals)
         say(f"calibrate: iteration {len(trace)}: RMS {rms:.4g} rad ({time.perf_counter() - t_start:.0f} s)")
 
+    from absl import logging as absl_logging  # the toolbox logs through absl; its warnings are ours to word
+
+    absl_logging.set_verbosity(absl_logging.ERROR)
     with contextlib.redirect_stdout(io.StringIO()):
         opt_params, result = sysid.optimize(
             params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,

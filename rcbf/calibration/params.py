@@ -27,9 +27,9 @@ model structure, not a small value) start at rcbf's realistic defaults (``rcbf e
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np

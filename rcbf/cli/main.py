@@ -27,12 +27,14 @@ COMMANDS = {
     "sweep": "rcbf.cli.sweep:cmd_sweep",
     "report": "rcbf.cli.report:cmd_report",
     "effects": "rcbf.cli.main:cmd_effects",
+    "experiment": "rcbf.cli.experiment:cmd_experiment",
+    "calibrate": "rcbf.cli.calibrate:cmd_calibrate",
 }
 
 
 def build_parser() -> Parser:
     from rcbf import __version__
-    from rcbf.cli import compare, figures, identify, paper, report, run, sweep
+    from rcbf.cli import calibrate, compare, experiment, figures, identify, paper, report, run, sweep
 
     parser = Parser(prog="rcbf", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"rcbf {__version__}")
@@ -44,6 +46,8 @@ def build_parser() -> Parser:
     figures.add_parsers(sub)
     sweep.add_parser(sub)
     report.add_parser(sub)
+    experiment.add_parser(sub)
+    calibrate.add_parser(sub)
     sub.add_parser("effects", help="list the unmodelled effects: units, neutral and default values, sources",
                    description="Every effect --effect NAME=VALUE takes, with its unit, the value that changes "
                    "nothing, a realistic default and where that default comes from.")

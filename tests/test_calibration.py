@@ -1,0 +1,169 @@
+"""Calibration: the measured-run format and its bad inputs, the model parameters, the replay, the CLI."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.calibration.measured import read_measured, write_measured
+from rcbf.calibration.params import load_spec, lumped_plant, read_start, write_model
+from rcbf.cli.main import main
+from rcbf.core.config import PAPER_K, PAPER_TAU, ConfigError
+
+TS = 0.005
+
+
+def _good(n=400, dt=TS):
+    t = np.arange(n) * dt
+    u = np.sin(2 * np.pi * 2 * t)
+    counts = np.rint(200 * np.sin(2 * np.pi * 0.5 * t)).astype(int)
+    return t, u, counts
+
+
+def _write(path, header, rows):
+    path.write_text(header + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    return path
+
+
+def test_measured_run_round_trip_counts_to_radians(tmp_path):
+    t, u, counts = _good()
+    write_measured(tmp_path / "run.csv", t=t, u=u, counts=counts)
+    run = read_measured(tmp_path / "run.csv", counts_per_rev=4096)
+    # theta = 2 pi counts / counts_per_rev (the SRV02's 4096 counts a turn in quadrature)
+    np.testing.assert_allclose(run.theta, 2 * np.pi * counts / 4096, rtol=0, atol=1e-15)
+    assert run.quantum_rad == pytest.approx(2 * math.pi / 4096)
+    np.testing.assert_allclose(run.t, t, atol=1e-9)
+
+
+def test_documented_example_parses(tmp_path):
+    # The README's example: a 1 kHz log of a 5 ms controller (u repeated 5 times), angle in counts.
+    t = np.arange(1500) * 1e-3
+    u = np.repeat(np.where(np.arange(300) % 40 < 20, 1.5, -1.5), 5)
+    counts = np.rint(np.cumsum(u) * 0.05).astype(int)
+    write_measured(tmp_path / "log.csv", t=t, u=u, counts=counts)
+    text = (tmp_path / "log.csv").read_text().splitlines()
+    assert text[0] == "t,u,counts"
+    run = read_measured(tmp_path / "log.csv")
+    assert run.n == 1500 and run.duration_s == pytest.approx(1.499)
+
+
+@pytest.mark.parametrize("case, line, words", [
+    ("nan", 5, "NaN"),
+    ("inf", 5, "NaN or inf"),
+    ("repeated", 5, "repeated"),
+    ("backwards", 5, "backwards"),
+    ("short", None, "at least 1 s"),
+    ("slow", 5, "slower than the control rate"),
+    ("constant", None, "constant"),
+    ("degrees", 5, "degrees"),
+    ("nocol", 1, "exactly one of the columns theta"),
+])
+def test_bad_measured_runs_name_file_and_line(tmp_path, case, line, words):
+    t = np.arange(400) * TS
+    u = np.sin(t * 9)
+    th = 0.3 * np.sin(t * 3)
+    rows = [[a, b, c] for a, b, c in zip(t, u, th, strict=True)]
+    header = "t,u,theta"
+    if case == "nan":
+        rows[3][2] = "nan"
+    elif case == "inf":
+        rows[3][1] = "inf"
+    elif case == "repeated":
+        rows[3][0] = rows[2][0]
+    elif case == "backwards":
+        rows[3][0] = rows[2][0] - 0.001
+    elif case == "short":
+        rows = rows[:100]
+    elif case == "slow":
+        for r in rows[3:]:
+            r[0] += 0.004
+    elif case == "constant":
+        for r in rows:
+            r[1] = 2.0
+    elif case == "degrees":
+        for r in rows:
+            r[2] = math.degrees(r[2])
+        rows[3][2] = rows[2][2] + 4.0
+    elif case == "nocol":
+        header = "t,u,angle"
+    path = _write(tmp_path / f"{case}.csv", header, rows)
+    with pytest.raises(ConfigError) as ex:
+        read_measured(path)
+    msg = str(ex.value)
+    assert words in msg
+    assert f"{path}:{line}" in msg if line is not None else str(path) in msg
+    assert "\n" not in msg
+
+
+def test_written_gain_and_inertia_give_the_closed_form_plant(tmp_path):
+    # K_scale k is a voltage factor: K = k K_shipped and tau unchanged (torque/volt x k, back-emf kept).
+    # J_load + dJ: tau = (Jeq + dJ)/Bv at the same K. Expected from the shipped model's K, tau and Jeq.
+    from rcbf.backends.mujoco.srv02 import derive_params
+
+    p = derive_params()
+    start = read_start(load_spec(str(MODEL_PATH)))
+    k, dj = 0.85, 3e-5
+    out = write_model(tmp_path / "m.xml", MODEL_PATH, {"K_scale": k, "J_load": start["J_load"] + dj})
+    plant = lumped_plant(out)
+    assert plant.K == pytest.approx(k * PAPER_K, rel=1e-5)  # 6 significant digits in the written XML
+    assert plant.tau == pytest.approx(PAPER_TAU * (p.Jeq + dj) / p.Jeq, rel=1e-5)
+
+
+def test_written_delay_and_friction_read_back(tmp_path):
+    out = write_model(tmp_path / "m.xml", MODEL_PATH, {"delay": 0.004, "coulomb": 0.02, "damping": 0.006})
+    back = read_start(load_spec(str(out)))
+    assert back["delay"] == pytest.approx(0.004)
+    assert back["coulomb"] == pytest.approx(0.02)
+    assert back["damping"] == pytest.approx(0.006)
+
+
+def test_replay_of_the_true_model_matches_its_run(tmp_path):
+    # Data from a servo perturbed straight in its spec and by the backend's effects (an independent truth);
+    # replaying the same values through the calibration's parametrisation must reproduce it to far below an
+    # encoder count, and the shipped model must not.
+    from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
+    from rcbf.calibration.measured import MeasuredRun
+    from rcbf.calibration.replay import Replay
+    from rcbf.calibration.truth import write_truth
+
+    truth = write_truth(tmp_path, backlash=False)
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
+    traj = run_plan(plan, "mujoco", truth.model_path, dict(truth.effects), physics_dt_s=5e-4)
+    run = MeasuredRun(traj.t, traj.u, traj.theta, None, "x")
+    start = read_start(load_spec(str(MODEL_PATH)))
+    shipped = {k: v for k, v in start.items() if k != "am_per_volt"}
+    with Replay([run], MODEL_PATH, start, 1e-3, 1.0) as rp:
+        r_true = rp.residuals([{**shipped, **truth.values}])
+        r_ship = rp.residuals([shipped])
+    count = 2 * math.pi / 4096
+    assert np.sqrt(np.mean(r_true**2)) < 0.1 * count
+    assert np.sqrt(np.mean(r_ship**2)) > 5 * count
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--fit", "nope"], "unknown parameter 'nope'"),
+    (["--fit", "damping", "--bound", "damping=0.1:0.2"], "outside its bounds"),
+    (["--fit", "damping", "--set", "damping=0.01"], "either set or fitted"),
+])
+def test_calibrate_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys, argv, words):
+    t, u, counts = _good()
+    write_measured(tmp_path / "run.csv", t=t, u=u, counts=counts)
+    out = tmp_path / "cal.xml"
+    code = main(["calibrate", str(tmp_path / "run.csv"), "--out", str(out), *argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert words in err and err.count("\n") == 1
+    assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_calibrate_bad_file_exit_2_one_line_subprocess(tmp_path):
+    bad = _write(tmp_path / "bad.csv", "t,u,theta", [[0, 1, 0], [0.005, 1, "nan"]])
+    out = tmp_path / "cal.xml"
+    p = subprocess.run([sys.executable, "-m", "rcbf", "calibrate", str(bad), "--fit", "damping", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 2
+    assert f"{bad}:3" in p.stderr and "Traceback" not in p.stderr
+    assert not out.exists()
