@@ -59,6 +59,9 @@ def add_plant_and_gains(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("design model and the paper's gains")
     g.add_argument("--K", type=finite_float("--K"), default=PlantParams().K, help="plant gain, rad/(V s)")
     g.add_argument("--tau", type=finite_float("--tau"), default=PlantParams().tau, help="time constant, s")
+    g.add_argument("--design-model", default="paper", choices=("paper", "model"),
+                   help="design the RC and CBF on --K/--tau (paper) or on the K and tau of --model's MJCF (model: "
+                        "its lumped Am/Bv and Jeq/Bv, e.g. a calibrated twin)")
     g.add_argument("--kp", type=finite_float("--kp"), default=PAPER_KP, help="PD proportional gain, V/rad")
     g.add_argument("--kd", type=finite_float("--kd"), default=PAPER_KD, help="PD derivative gain, V s/rad")
     g.add_argument("--pd-filter", type=finite_float("--pd-filter"), default=0.0,
@@ -117,7 +120,7 @@ def spec_from_args(args: argparse.Namespace, **overrides) -> RunSpec:
                     disturbance_bound_V=args.disturbance_bound)
     fields = dict(
         scenario=scen,
-        plant=PlantParams(K=args.K, tau=args.tau),
+        plant=_design_plant(args),
         gains=ControllerParams(kp=args.kp, kd=args.kd, pd_filter_s=args.pd_filter),
         cbf=cbf,
         backend=getattr(args, "backend", "linear"),
@@ -132,6 +135,15 @@ def spec_from_args(args: argparse.Namespace, **overrides) -> RunSpec:
         fields.update(controller=args.controller, filter=args.filter)
     fields.update(overrides)
     return RunSpec(**fields)
+
+
+def _design_plant(args: argparse.Namespace) -> PlantParams:
+    if getattr(args, "design_model", "paper") == "model":
+        from rcbf.backends.mujoco.srv02 import MODEL_PATH
+        from rcbf.calibration.params import lumped_plant
+
+        return lumped_plant(args.model or MODEL_PATH)
+    return PlantParams(K=args.K, tau=args.tau)
 
 
 def _effects(specs: list[str]) -> dict[str, object]:

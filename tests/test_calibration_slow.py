@@ -1,0 +1,105 @@
+"""Calibration end to end against servos rcbf does not know (slow: each fit takes a minute or more)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.build import RunSpec, build
+from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
+from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
+from rcbf.calibration.measured import read_measured, write_measured
+from rcbf.calibration.params import lumped_plant, write_model
+from rcbf.calibration.truth import write_truth
+from rcbf.cli.main import main
+from rcbf.core.config import PAPER_K, Scenario
+
+pytestmark = pytest.mark.slow
+ENC = {"encoder_cpr": 4096}
+# docs/calibration.md states these: the fitted value within 3 % of the truth (0.25 ms for the delay)
+TOLERANCE_REL, DELAY_TOLERANCE_S = 0.03, 2.5e-4
+
+
+def _experiment(tmp_path, truth, duration, extra=None, name="exp"):
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=duration))
+    traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENC, **(extra or {})})
+    write_measured(tmp_path / f"{name}.csv", **measured_columns(traj, 4096))
+    return read_measured(tmp_path / f"{name}.csv")
+
+
+def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
+    truth = write_truth(tmp_path, backlash=False)
+    run = _experiment(tmp_path, truth, 20)
+    fit = ("K_scale", "damping", "coulomb", "delay")
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    for n in fit:
+        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
+        assert abs(v - tv) <= h, (n, v, h, tv)
+        tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * abs(tv)
+        assert abs(v - tv) <= tol, (n, v, tv)
+    assert not res.structured and res.converged and not res.at_bound
+    held = build(RunSpec(controller="pd-cbf", backend="mujoco", model_path=truth.model_path,
+                         effects={**truth.effects, **ENC}, scenario=Scenario(duration_s=6))).simulate()
+    write_measured(tmp_path / "held.csv", **measured_columns(held, 4096))
+    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"J_load": truth.values["J_load"],
+                                                         **{n: res.values[n] for n in fit}})
+    val = [read_measured(tmp_path / "held.csv")]
+    rms_cal, a = replay_rms(val, str(cal))
+    rms_ship, b = replay_rms(val, str(MODEL_PATH))
+    a.close()
+    b.close()
+    assert rms_ship >= 5 * rms_cal
+
+
+def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
+    # Cogging torque (position-periodic, 4 cycles per motor turn) at 5x rcbf's estimate: no --fit parameter
+    # can express it, so the residual must be flagged as structured, not noise.
+    truth = write_truth(tmp_path, backlash=False)
+    run = _experiment(tmp_path, truth, 12, extra={"cogging_Nm": 5 * 1.77e-4})
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("K_scale", "damping", "coulomb"),
+                                                             fixed={"J_load": truth.values["J_load"],
+                                                                    "delay": truth.values["delay"]}))
+    rp.close()
+    assert res.structured
+    assert any("structured" in w for w in res.warnings())
+
+
+def test_load_and_gain_cannot_be_told_apart(tmp_path):
+    # Voltage and angle fix only the ratios to the inertia: J_load and K_scale together are flagged.
+    truth = write_truth(tmp_path, backlash=False)
+    run = _experiment(tmp_path, truth, 10)
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("J_load", "K_scale"), max_iters=8,
+                                                             fixed={"delay": truth.values["delay"],
+                                                                    "coulomb": truth.values["coulomb"],
+                                                                    "damping": truth.values["damping"]}))
+    rp.close()
+    assert any({a, b} == {"J_load", "K_scale"} for a, b, _ in res.indistinct)
+
+
+def test_calibrated_model_runs_everywhere(tmp_path, capsys):
+    # A written model with K_scale 0.9: the run, identify, design-model, Gymnasium and Python API paths take it.
+    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"K_scale": 0.9, "delay": 0.005})
+    assert main(["run", "--backend", "mujoco", "--model", str(cal), "--duration", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["settings"]["model_path"] == str(cal)
+    assert main(["run", "--backend", "mujoco", "--model", str(cal), "--design-model", "model",
+                 "--controller", "pd-cbf", "--duration", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["settings"]["plant"]["K"] == pytest.approx(0.9 * PAPER_K, rel=1e-5)
+    assert main(["identify", "--model", str(cal), "--json", "--plot", ""]) == 0
+    ident = json.loads(capsys.readouterr().out)
+    assert ident["frequency"]["K"] == pytest.approx(0.9 * PAPER_K, rel=0.02)  # delay and the method's own error
+    import gymnasium as gym
+
+    import rcbf.gym  # noqa: F401
+
+    env = gym.make("rcbf/SRV02-v0", backend="mujoco", run_spec=RunSpec(backend="mujoco", model_path=str(cal)))
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(np.array([1.0]))
+    assert np.all(np.isfinite(obs))
+    traj = build(RunSpec(controller="pd", backend="mujoco", model_path=str(cal),
+                         scenario=Scenario(duration_s=0.2))).simulate()
+    assert traj.t.size == 40 and math.isfinite(float(traj.theta[-1]))
