@@ -80,8 +80,8 @@ def test_load_and_gain_cannot_be_told_apart(tmp_path):
 
 
 def test_calibrated_model_runs_everywhere(tmp_path, capsys):
-    # A written model with K_scale 0.9: the run, identify, design-model, Gymnasium and Python API paths take it.
-    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"K_scale": 0.9, "delay": 0.005})
+    # A written model with K_scale 0.9 (no delay: it would bias identify's first-order fit): the run, identify, design-model, Gymnasium and Python API paths take it.
+    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"K_scale": 0.9})
     assert main(["run", "--backend", "mujoco", "--model", str(cal), "--duration", "0.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["settings"]["model_path"] == str(cal)
@@ -91,7 +91,7 @@ def test_calibrated_model_runs_everywhere(tmp_path, capsys):
     assert out["settings"]["plant"]["K"] == pytest.approx(0.9 * PAPER_K, rel=1e-5)
     assert main(["identify", "--model", str(cal), "--json", "--plot", ""]) == 0
     ident = json.loads(capsys.readouterr().out)
-    assert ident["frequency"]["K"] == pytest.approx(0.9 * PAPER_K, rel=0.02)  # delay and the method's own error
+    assert ident["frequency"]["K"] == pytest.approx(0.9 * PAPER_K, rel=0.02)  # the method's own error
     import gymnasium as gym
 
     import rcbf.gym  # noqa: F401
