@@ -80,7 +80,8 @@ def test_load_and_gain_cannot_be_told_apart(tmp_path):
 
 
 def test_calibrated_model_runs_everywhere(tmp_path, capsys):
-    # A written model with K_scale 0.9 (no delay: it would bias identify's first-order fit): the run, identify, design-model, Gymnasium and Python API paths take it.
+    # A written model with K_scale 0.9 (no delay: it would bias identify's first-order fit): run, identify,
+    # design-model, Gymnasium and the Python API take it.
     cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"K_scale": 0.9})
     assert main(["run", "--backend", "mujoco", "--model", str(cal), "--duration", "0.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
