@@ -68,15 +68,16 @@ def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
 
 
 def test_load_and_gain_cannot_be_told_apart(tmp_path):
-    # Voltage and angle fix only the ratios to the inertia: J_load and K_scale together are flagged.
+    # J theta'' = k Am u - Bv theta' - Fc: scaling J, k, Bv and Fc together changes nothing that voltage and
+    # angle show, so with damping and friction fitted too (as a user must: they are the least known), J_load and
+    # K_scale are flagged. (With damping and friction fixed the scaling is broken and both are identifiable.)
     truth = write_truth(tmp_path, backlash=False)
     run = _experiment(tmp_path, truth, 10)
-    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("J_load", "K_scale"), max_iters=8,
-                                                             fixed={"delay": truth.values["delay"],
-                                                                    "coulomb": truth.values["coulomb"],
-                                                                    "damping": truth.values["damping"]}))
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("J_load", "K_scale", "damping", "coulomb"),
+                                                             max_iters=8, fixed={"delay": truth.values["delay"]}))
     rp.close()
     assert any({a, b} == {"J_load", "K_scale"} for a, b, _ in res.indistinct)
+    assert any("cannot tell" in w for w in res.warnings())
 
 
 def test_calibrated_model_runs_everywhere(tmp_path, capsys):

@@ -20,15 +20,15 @@ import math
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.stats
 
 from rcbf.calibration.measured import MeasuredRun
 from rcbf.calibration.params import PARAMS, check_names, load_spec, read_start, start_value
-from rcbf.calibration.replay import Replay
-from rcbf.core.config import ConfigError
+from rcbf.calibration.replay import LEAD_IN_S, Replay
+from rcbf.core.config import PAPER_TS, ConfigError
 
 # Finite-difference step of the Jacobian, as a fraction of each parameter's typical scale: large against the
 # solver's tolerance inside a rollout, small against the curvature of the fit.
@@ -44,10 +44,16 @@ WHITENESS_P = 0.01  # below this p-value the residual is not white
 DEFAULT_SEGMENT_S = 1.0
 XTOL = 1e-5  # stop when a step changes the scaled parameters by less than this (relative)
 DEFAULT_MAX_ITERS = 30
+# The regularizer's factor on a rejected step. The toolbox's default, 10^0.1, needs ~140 rejected trials (each
+# a full replay) to go from mu_min to mu_max; near the optimum, where Coulomb friction's stick-slip makes the
+# objective rough at the 1e-7 level, that was measured as one "iteration" of 150-190 s. Marquardt's 10: 14.
+MU_FACTOR = 10.0
 # The replay's physics step: RK4 at 1 ms holds the rigid servo (tau ~ 27 ms) to 1e-7 rad against 0.1 ms; the
 # tooth contact of the backlash needs half its time constant (MESH_CONTACT_TIMECONST_S / 2).
 FIT_DT_RIGID_S = 1e-3
 FIT_DT_MESH_S = 2e-4
+MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
+SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
 
 
 @dataclass(frozen=True)
@@ -116,6 +122,7 @@ class FitResult:
     physics_dt_s: float
     objective_trace: list[float]
     candidate_trace: list[list[float]]
+    n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
 
     def warnings(self) -> list[str]:
         """The plain-words findings about identifiability, bounds and convergence (one line each)."""
@@ -133,6 +140,10 @@ class FitResult:
         if not self.converged:
             out.append(f"the fit did not converge in {self.iterations} iterations: raise --max-iters or start "
                        "closer (--start NAME=VALUE)")
+        if self.n_chaotic:
+            out.append(f"{self.n_chaotic} of {self.n_chaotic + self.n_segments} segments were left out of the fit: "
+                       "their replay is chaotic (the load rattling in the gear play; a change of 1e-8 in one "
+                       "parameter moves it by more than 1e-6 rad), so no model can follow them")
         if self.structured:
             out.append(f"the residual is structured, not noise (RMS {self.rms_rad:.3g} rad, "
                        f"{self.rms_rad / self.noise_floor_rad:.1f}x the measurement floor; whiteness p = "
@@ -157,7 +168,7 @@ class FitResult:
             "converged": self.converged, "iterations": self.iterations, "at_bound": self.at_bound,
             "indistinct": [list(x) for x in self.indistinct], "not_identified": self.loose,
             "warnings": self.warnings(), "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
-            "n_segments": self.n_segments, "physics_dt_s": self.physics_dt_s,
+            "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic, "physics_dt_s": self.physics_dt_s,
         }
 
 
@@ -200,12 +211,64 @@ def _ljung_box(res_by_seg: Sequence[np.ndarray], lags: int) -> tuple[float, floa
     return float(scipy.stats.chi2.sf(q, lags)), float(rho[0])
 
 
+def has_mesh(settings: FitSettings, start: Mapping[str, float]) -> bool:
+    """Whether the fitted model has the gear_mesh hinge (play or compliance)."""
+    return any(n in settings.fit for n in ("backlash", "gear_stiffness")) or \
+        settings.fixed.get("backlash", start["backlash"]) > 0 or \
+        math.isfinite(settings.fixed.get("gear_stiffness", start["gear_stiffness"]))
+
+
+def has_play(settings: FitSettings, start: Mapping[str, float]) -> bool:
+    return "backlash" in settings.fit or settings.fixed.get("backlash", start["backlash"]) > 0
+
+
 def choose_physics_dt(settings: FitSettings, start: Mapping[str, float]) -> float:
     if settings.physics_dt_s is not None:
         return settings.physics_dt_s
-    mesh = any(n in settings.fit for n in ("backlash", "gear_stiffness")) or start["backlash"] > 0 or \
-        math.isfinite(start["gear_stiffness"])
-    return FIT_DT_MESH_S if mesh else FIT_DT_RIGID_S
+    return FIT_DT_MESH_S if has_mesh(settings, start) else FIT_DT_RIGID_S
+
+
+def delay_start(runs: Sequence[MeasuredRun], upper_s: float, step_s: float = PAPER_TS / 20) -> float:
+    """A start for the input delay from an equation-error regression, cheap and free of local minima.
+
+    For each delay d on a grid 0..``upper_s`` the held voltage u(t - d) is regressed on the load's acceleration,
+    velocity and a smoothed sign of the velocity (J theta'' + Bv theta' + Fc sgn theta' = k Am u(t - d), the
+    coefficients free); derivatives and voltage go through the same Savitzky-Golay filter (quadratic, +-10 ms),
+    whose zero phase leaves the delay unbiased. Returns the delay of least residual (parabola through the best
+    three). The output-error fit that follows starts there: started at 0, it can stop in a local minimum where
+    damping and gain make up for the missing phase (measured: 20 s of data, 4.1 ms for a true 5 ms).
+    """
+    grid = np.arange(0.0, upper_s + step_s / 2, step_s)
+    cost = np.zeros(grid.size)
+    for run in runs:
+        t, u, theta = run.t, run.u, run.theta
+        h = float(np.median(np.diff(t)))
+        w = max(2, int(round(SG_HALF_WINDOW_S / h)))
+        if run.n < 4 * w + 8:
+            continue
+        x = np.arange(-w, w + 1) * h
+        coef_rows = np.linalg.pinv(np.vander(x, 3, increasing=True))
+
+        def smooth(y: np.ndarray, row: int, rows=coef_rows) -> np.ndarray:
+            return np.convolve(y, rows[row][::-1], mode="same")
+
+        vel, acc = smooth(theta, 1), 2 * smooth(theta, 2)
+        speed_scale = max(float(np.percentile(np.abs(vel), 50)), 1e-3)
+        inner = slice(2 * w, run.n - 2 * w)
+        regressors = np.stack([acc, vel, np.tanh(vel / (0.1 * speed_scale))], axis=1)[inner]
+        integral = np.concatenate([[0.0], np.cumsum(u[:-1] * np.diff(t))])
+        for i, d in enumerate(grid):
+            held = (np.interp(t - d + h / 2, t, integral) - np.interp(t - d - h / 2, t, integral)) / h
+            target = smooth(held, 0)[inner]
+            coef, *_ = np.linalg.lstsq(regressors, target, rcond=None)
+            cost[i] += float(np.sum((target - regressors @ coef) ** 2))
+    k = int(np.argmin(cost))
+    if 0 < k < grid.size - 1:
+        c0, c1, c2 = cost[k - 1: k + 2]
+        curvature = c0 - 2 * c1 + c2
+        if curvature > 0:
+            return float(grid[k] + step_s * 0.5 * (c0 - c2) / curvature)
+    return float(grid[k])
 
 
 def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSettings,
@@ -227,6 +290,9 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
         lo, hi = settings.bounds.get(n, p.bounds(v0, start["am_per_volt"]))
         if not (lo < hi):
             raise ConfigError(f"--bound {n}: the lower bound {lo:g} must be below the upper {hi:g}")
+        if n == "delay" and n not in settings.start:
+            v0 = min(max(delay_start(runs, hi), lo), hi)
+            say(f"calibrate: delay starts at {v0 * 1e3:.2f} ms (equation-error regression)")
         if not (lo <= v0 <= hi):
             raise ConfigError(f"{n}: the start {v0:.6g} {p.unit} is outside its bounds [{lo:.6g}, {hi:.6g}]; "
                               f"widen --bound {n}=LO:HI or give --start {n}=VALUE inside")
@@ -234,12 +300,61 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
             raise ConfigError(f"{n}: the start is not finite ({v0}); give --start {n}=VALUE")
         initial[n], bounds[n], scales[n] = v0, (float(lo), float(hi)), float(p.scale(v0))
     dt = choose_physics_dt(settings, start)
-    replay = Replay(runs, model_path, start, dt, settings.segment_s, settings.nthread)
+    lead = LEAD_IN_S if has_mesh(settings, start) else 0.0
+    replay = Replay(runs, model_path, start, dt, settings.segment_s, settings.nthread, lead_s=lead)
     try:
-        return _fit(sysid, replay, names, start, initial, bounds, scales, settings, say), replay
+        if has_play(settings, start):
+            n_all = len(replay.segments)
+            at_start = {**{k: v for k, v in start.items() if k != "am_per_volt"},
+                        **{k: float(v) for k, v in settings.fixed.items()}, **initial}
+            dropped = replay.screen(at_start)
+            if dropped:
+                say(f"calibrate: {len(dropped)} of {n_all} segments left out: their replay is chaotic (the load "
+                    "rattling in the gear play), not reproducible")
+        return _staged_fit(sysid, replay, names, start, initial, bounds, scales, settings, say), replay
     except BaseException:
         replay.close()
         raise
+
+
+def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings,
+                say) -> FitResult:
+    """The fit in stages: the delay held at its start first, then everything; with gear play, re-screened.
+
+    Output error in the delay has local minima about 0.3 ms apart (measured, 20 s of data: started from the
+    equation-error delay with the gain, damping and friction at the shipped model's values, all four together
+    stopped at 5.6 ms, RMS 1.5x the truth's). With the delay held at its regression start (within 0.05 ms), the
+    others come close first; then all are released. With gear play, segments that turn chaotic at the fitted
+    values are left out and the fit resumed (at most MAX_RESCREENS times).
+    """
+    t0 = time.perf_counter()
+    iterations = 0
+    current = dict(initial)
+    rms_start = None
+    if "delay" in names and len(names) > 1:
+        free = [n for n in names if n != "delay"]
+        say(f"calibrate: stage 1, the delay held at {current['delay'] * 1e3:.3g} ms")
+        stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, "delay": current["delay"]})
+        first = _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
+        iterations += first.iterations
+        rms_start = first.rms_start_rad
+        current.update({n: first.values[n] for n in free})
+        say("calibrate: stage 2, all parameters")
+    for _ in range(MAX_RESCREENS + 1):
+        result = _fit(sysid, replay, names, start, current, bounds, scales, settings, say)
+        iterations += result.iterations
+        current = {n: result.values[n] for n in names}
+        if not has_play(settings, start):
+            break
+        dropped = replay.screen(result.values)
+        if not dropped or len(replay.segments) == 0:
+            break
+        say(f"calibrate: {len(dropped)} more segments chaotic at the fitted values: left out, fit resumed")
+    result.initial = dict(initial)
+    result.rms_start_rad = result.rms_start_rad if rms_start is None else rms_start
+    result.iterations = iterations
+    result.fit_time_s = time.perf_counter() - t0
+    return result
 
 
 def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
@@ -285,7 +400,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     with contextlib.redirect_stdout(io.StringIO()):
         opt_params, result = sysid.optimize(
             params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
-            x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL)
+            x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL, mu_factor=MU_FACTOR)
     fit_time = time.perf_counter() - t_start
     x = opt_params.as_vector()
     values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
@@ -324,7 +439,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         n_residuals=int(res.size), n_segments=len(replay.segments), physics_dt_s=replay.dt,
         objective_trace=[float(v) for v in result.extras.get("objective", [])] if "extras" in result else [],
         candidate_trace=[list(map(float, c)) for c in result.extras.get("candidate", [])] if "extras" in result
-        else [],
+        else [], n_chaotic=len(replay.excluded),
     )
 
 
@@ -337,7 +452,7 @@ def replay_rms(runs: Sequence[MeasuredRun], model_path: str, physics_dt_s: float
     start = read_start(load_spec(model_path))
     mesh = start["backlash"] > 0 or math.isfinite(start["gear_stiffness"])
     dt = physics_dt_s or (FIT_DT_MESH_S if mesh else FIT_DT_RIGID_S)
-    replay = Replay(runs, model_path, start, dt, segment_s)
+    replay = Replay(runs, model_path, start, dt, segment_s, lead_s=LEAD_IN_S if mesh else 0.0)
     values = {k: v for k, v in start.items() if k != "am_per_volt"}
     res = np.concatenate(replay.residual_by_segment(values))
     return float(np.sqrt(np.mean(res**2))), replay
