@@ -36,6 +36,13 @@ VELOCITY_WINDOW_S = 0.01
 # Residuals start this long after a segment's start: the state of what the encoder cannot see (the gear mesh
 # within its play) is unknown there, and settles within a few time constants.
 BURN_IN_S = 0.05
+# Lead-in of each segment's simulation when the model has gear play (see make_segments): a few reversals of the
+# load's acceleration, each of which puts the load against one side of the play.
+LEAD_IN_S = 0.2
+# The reproducibility screen (Replay.screen): a relative change this small in one parameter moves a smooth
+# replay by ~1e-10 rad; a segment it moves by more than CHAOS_TOL_RAD is chaotic (gear rattle).
+CHAOS_PROBE_REL = 1e-8
+CHAOS_TOL_RAD = 1e-6
 
 
 @dataclass(frozen=True)
@@ -67,8 +74,15 @@ def estimate_velocity(run: MeasuredRun, i: int, window_s: float = VELOCITY_WINDO
     return float(coef[-2])
 
 
-def make_segments(runs: Sequence[MeasuredRun], segment_s: float, physics_dt_s: float) -> list[Segment]:
-    """Cut every run into segments of about ``segment_s`` (the last one of a run takes the remainder)."""
+def make_segments(runs: Sequence[MeasuredRun], segment_s: float, physics_dt_s: float,
+                  lead_s: float = 0.0) -> list[Segment]:
+    """Cut every run into segments of about ``segment_s`` (the last one of a run takes the remainder).
+
+    Each segment's residual samples follow one another without overlap; its simulation starts ``lead_s``
+    earlier where the run has samples there (a lead-in: what the encoder cannot see, the load's place in the
+    gear play, is settled by the dynamics before the residual counts), else BURN_IN_S of its samples are left
+    out instead.
+    """
     segs = []
     for r, run in enumerate(runs):
         t = run.t
@@ -78,13 +92,18 @@ def make_segments(runs: Sequence[MeasuredRun], segment_s: float, physics_dt_s: f
         for i0, i1 in zip(edges[:-1], edges[1:], strict=True):
             if i1 - i0 < 2:
                 continue
-            t0 = float(t[i0])
-            first = int(np.searchsorted(t, t0 + BURN_IN_S, "left"))
-            if first >= i1:
+            i_sim = int(np.searchsorted(t, t[i0] - lead_s - 1e-12, "left")) if lead_s > 0 else i0
+            t_sim = float(t[i_sim])
+            first = int(np.searchsorted(t, t_sim + BURN_IN_S, "left"))
+            if i0 > 0:  # sample i0 is the previous segment's last
+                first = max(first, i0 + 1) if i_sim < i0 else first
+            if i_sim < i0 and t[i0] - t_sim >= BURN_IN_S:
+                first = i0 + 1 if i0 > 0 else first
+            if first > i1:
                 continue
-            n_step = int(math.ceil((t[i1] - t0) / physics_dt_s - 1e-9))
-            segs.append(Segment(r, i0, i1, t0, n_step, float(run.theta[i0]), estimate_velocity(run, i0),
-                                t[first: i1 + 1] - t0, run.theta[first: i1 + 1].copy()))
+            n_step = int(math.ceil((t[i1] - t_sim) / physics_dt_s - 1e-9))
+            segs.append(Segment(r, i_sim, i1, t_sim, n_step, float(run.theta[i_sim]), estimate_velocity(run, i_sim),
+                                t[first: i1 + 1] - t_sim, run.theta[first: i1 + 1].copy()))
     return segs
 
 
@@ -102,10 +121,10 @@ class Replay:
     """
 
     def __init__(self, runs: Sequence[MeasuredRun], model_path: str | Path, start: Mapping[str, float],
-                 physics_dt_s: float, segment_s: float, nthread: int = 2) -> None:
+                 physics_dt_s: float, segment_s: float, nthread: int = 2, lead_s: float = 0.0) -> None:
         self.runs, self.model_path, self.start = list(runs), str(model_path), dict(start)
         self.dt = physics_dt_s
-        self.segments = make_segments(self.runs, segment_s, physics_dt_s)
+        self.segments = make_segments(self.runs, segment_s, physics_dt_s, lead_s)
         self.n_step = max(s.n_step for s in self.segments)
         self.n_residuals = sum(s.theta.size for s in self.segments)
         self._spec_xml = load_spec(self.model_path).to_xml()
@@ -116,6 +135,29 @@ class Replay:
         self._datas: list[mujoco.MjData] = []
         self.nthread = nthread
         self.n_rollouts = 0
+        self.excluded: list[Segment] = []  # segments left out by screen()
+
+    def screen(self, values: Mapping[str, float], probe: str = "damping") -> list[Segment]:
+        """Leave out the segments whose replay is not reproducible at ``values``; return them.
+
+        A load free inside the gear play, shaken by the gear, is an impact oscillator ("gear rattle"): chaotic.
+        Measured on rcbf's backlash model under the experiment: a change of 1e-9 in the damping moves the angle
+        of some segments by 1e-4 rad within 0.3 s, as much as a change of 1e-3 does. No initial state or physics
+        step makes such a segment's replay follow the measurement, and its finite-difference Jacobian is noise;
+        the others respond linearly (1e-9 -> 3e-12 rad). Probe: ``probe`` x (1 + CHAOS_PROBE_REL).
+        """
+        base = dict(values)
+        bumped = {**base, probe: base[probe] * (1 + CHAOS_PROBE_REL)}
+        a, b = self.predict([base, bumped])
+        keep = [float(np.max(np.abs(x - y))) <= CHAOS_TOL_RAD for x, y in zip(a, b, strict=True)]
+        dropped = [s for s, k in zip(self.segments, keep, strict=True) if not k]
+        if dropped and len(dropped) < len(self.segments):
+            self.excluded.extend(dropped)
+            self.segments = [s for s, k in zip(self.segments, keep, strict=True) if k]
+            self._basis = [q for q, k in zip(self._basis, keep, strict=True) if k]
+            self.n_step = max(s.n_step for s in self.segments)
+            self.n_residuals = sum(s.theta.size for s in self.segments)
+        return dropped if len(dropped) < len(keep) else []  # all chaotic: kept (the residual will say)
 
     def close(self) -> None:
         self._pool.close()
