@@ -167,3 +167,27 @@ def test_calibrate_bad_file_exit_2_one_line_subprocess(tmp_path):
     assert p.returncode == 2
     assert f"{bad}:3" in p.stderr and "Traceback" not in p.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("effect", [{"inductance_H": 0.18e-3}, {"cogging_Nm": 1.77e-4}])
+def test_motor_effects_keep_a_calibrated_amplifier_gain(tmp_path, effect):
+    # rcbf calibrate writes K_scale k into the dcmotor as km/k, R'/k^2: torque per volt gear km/R' grows by k,
+    # back-emf damping gear^2 km^2/R' stays. The inductance and cogging effects re-set the dcmotor block: they
+    # must keep the model's constants, not the datasheet's (expected: k x the datasheet's Am, its B_emf).
+    from rcbf.backends.mujoco.backend import MujocoBackend
+    from rcbf.backends.mujoco.config import MujocoConfig
+    from rcbf.backends.mujoco.srv02 import derive_params
+
+    p = derive_params()
+    am, b_emf = p.gear * p.motorconst / p.resistance_ohm, p.gear**2 * p.motorconst**2 / p.resistance_ohm
+    k = 0.85
+    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"K_scale": k})
+    model = MujocoBackend(MujocoConfig(model_path=cal, effects=effect)).model
+    act = model.actuator("motor")
+    resistance, km, gear = float(act.gainprm[0]), float(act.gainprm[1]), float(act.gear[0])
+    assert gear * km / resistance == pytest.approx(k * am, rel=1e-5)  # 6 digits in the written XML
+    assert gear**2 * km**2 / resistance == pytest.approx(b_emf, rel=1e-5)
+    if "inductance_H" in effect:
+        assert float(act.dynprm[0]) == pytest.approx(0.18e-3 / 2.6)  # L/Rm, the electrical time constant
+    else:
+        assert float(act.biasprm[0]) == pytest.approx(1.77e-4)

@@ -24,17 +24,18 @@ def apply_effects(spec: mujoco.MjSpec, config: MujocoConfig) -> None:
     params = P.derive_params()
     active = {k: v for k, v in config.effects.items() if k in EFFECT_NEUTRAL and v != EFFECT_NEUTRAL[k]}
     if "inductance_H" in active or "cogging_Nm" in active:
-        # Re-set the dcmotor block with the same R' and km; inductance as a time constant keeps L/Rm physical.
-        spec.actuator("motor").set_to_dcmotor(
-            motorconst=[params.motorconst, params.motorconst],
-            resistance=params.resistance_ohm,
-            inductance=[0.0, float(active.get("inductance_H", 0.0)) / P.RM_OHM],
-            cogging=[
-                float(active.get("cogging_Nm", 0.0)),
-                float(config.effects.get("cogging_poles", 4)),
-                0.0,
-            ],
-        )
+        # Re-set the dcmotor block with the model's own R' and km (a calibrated MJCF's amplifier gain lives in
+        # them: rcbf calibrate writes K_scale as km/k, R'/k^2), its own inductance or cogging where the effect
+        # does not set one; inductance as a time constant keeps L/Rm physical.
+        motor = spec.actuator("motor")
+        resistance, motorconst = _dcmotor_constants(motor, params)
+        own_timeconst = float(motor.dynprm[0]) if motor.dyntype == mujoco.mjtDyn.mjDYN_DCMOTOR else 0.0
+        own_cogging = list(motor.biasprm[:3]) if motor.biastype == mujoco.mjtBias.mjBIAS_DCMOTOR else [0.0] * 3
+        timeconst = float(active["inductance_H"]) / P.RM_OHM if "inductance_H" in active else own_timeconst
+        cogging = ([float(active["cogging_Nm"]), float(config.effects.get("cogging_poles", 4)), 0.0]
+                   if "cogging_Nm" in active else [float(x) for x in own_cogging])
+        motor.set_to_dcmotor(motorconst=[motorconst, motorconst], resistance=resistance,
+                             inductance=[0.0, timeconst], cogging=cogging)
     if "coulomb_Nm" in active:
         spec.joint("load_shaft").frictionloss = float(active["coulomb_Nm"])
     if "tau_scale" in active:
@@ -64,6 +65,13 @@ def apply_effects(spec: mujoco.MjSpec, config: MujocoConfig) -> None:
             mesh.solref_limit = [MESH_CONTACT_TIMECONST_S, 1.0]
         elif not math.isfinite(stiffness):
             raise ConfigError("--effect gear_stiffness_Nm_per_rad must be finite, or give backlash_rad > 0")
+
+
+def _dcmotor_constants(motor, params) -> tuple[float, float]:
+    """(R', km) of the ``motor`` actuator when it is a dcmotor, else the datasheet's (srv02.derive_params)."""
+    if motor.gaintype == mujoco.mjtGain.mjGAIN_DCMOTOR and motor.gainprm[0] > 0 and motor.gainprm[1] > 0:
+        return float(motor.gainprm[0]), float(motor.gainprm[1])
+    return float(params.resistance_ohm), float(params.motorconst)
 
 
 def _replace_load(spec: mujoco.MjSpec, geoms: list[dict[str, str]]) -> None:
