@@ -74,7 +74,8 @@ def case_spec(case: Mapping) -> RunSpec:
     ----------
     case : dict with ``controller`` (a registered name or user code ``FILE.py:NAME``), and optionally
         ``filter``, ``effects`` (name -> value), ``params`` (see PARAMETERS), ``backend`` (default mujoco),
-        ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``physics_dt_s``, ``remedy``.
+        ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``physics_dt_s``, ``model_path`` (an MJCF),
+        ``remedy``.
     """
     scen = Scenario(reference=case.get("reference", "paper"), disturbance=case.get("disturbance", "paper"),
                     duration_s=float(case.get("duration_s", 20.0)))
@@ -84,6 +85,8 @@ def case_spec(case: Mapping) -> RunSpec:
                    seed=int(case.get("seed", 0)))
     if "physics_dt_s" in case:
         spec = spec.replace(physics_dt_s=float(case["physics_dt_s"]))
+    if "model_path" in case:
+        spec = spec.replace(model_path=str(case["model_path"]))
     params = {PARAMETERS[k][0]: v for k, v in dict(case.get("params", {})).items()}
     return spec.replace(**params) if params else spec
 

@@ -9,6 +9,7 @@ Scenario format (TOML, read with :mod:`tomllib`; the README's "Scenario files" h
     disturbance = "paper"            # none or paper (default paper)
     duration_s = 20.0                # simulated time of each case, s (default 20)
     physics_dt_s = 1e-4              # optional MuJoCo timestep, s (default 1e-4)
+    model = "my-srv02.xml"           # optional MJCF (e.g. from rcbf calibrate), relative to this file; mujoco only
     controllers = ["pd", "pd-cbf", "rc", "rc-cbf"]   # default: all four; user code as "file.py:Name"
     filters = ["cbf"]                # optional: none, cbf, sampled-cbf or "file.py:Name"; default: as named
     remedies = ["none"]              # optional; every case is run with every remedy ("a+b" combines)
@@ -32,7 +33,8 @@ In a random block a numeric ``[lo, hi]`` is drawn uniformly (whole numbers for i
 included) and a list of strings is a uniform choice. Effects set to their neutral value are dropped, so e.g.
 ``velocity = "true"`` is the nominal case. The nominal case (no effects, no grid parameters) is always included
 once per controller x filter x remedy (with the first seed). Each effect set is crossed with every controller,
-filter, remedy and seed of its block. A user controller or filter path is relative to the scenario file.
+filter, remedy and seed of its block. A user controller or filter path, and the model, are relative to the
+scenario file. The fingerprint hashes the model file's contents (the shipped MJCF's when none is given).
 Every case gets a ``case_id``: the first 12 hex digits of a SHA-1 of its content, so the same case has the same
 id in every expansion; duplicate cases are removed.
 
@@ -64,7 +66,7 @@ from rcbf.robustness.cases import PARAMETERS
 from rcbf.robustness.effects import EFFECTS, parse_effect
 from rcbf.robustness.remedies import parse_remedy
 
-SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "controllers",
+SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "model", "controllers",
               "filters", "remedies", "seeds", "params")
 BLOCK_OVERRIDES = ("controllers", "filters", "remedies", "seeds")
 GRID_KEYS = ("effects", "params", *BLOCK_OVERRIDES)
@@ -267,6 +269,24 @@ def _check_size(path: Path, where: str, n_cases: int) -> None:
 Block = tuple[dict, dict, list, list, list, list]  # effects, params, controllers, filters, remedies, seeds
 
 
+def _model_path(path: Path, value: object, backend: str) -> str:
+    """``[sweep].model``: an MJCF file relative to the scenario file, that loads; only for the mujoco backend."""
+    from rcbf.backends.mujoco.backend import _load_spec  # the one home of the model's error messages
+
+    if not isinstance(value, str) or not value:
+        raise _fail(path, "[sweep].model", f"must be the path of an MJCF file (got {value!r})")
+    if backend != "mujoco":
+        raise _fail(path, "[sweep].model", "is a MuJoCo model; it needs backend = \"mujoco\"")
+    model = Path(value) if os.path.isabs(value) else (path.parent / value).resolve()
+    if not model.is_file():
+        raise _fail(path, "[sweep].model", f"no such file {str(model)!r}")
+    try:
+        _load_spec(model)
+    except ConfigError as ex:
+        raise _fail(path, "[sweep].model", str(ex)) from None
+    return str(model)
+
+
 def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
     """Parse and validate a scenario file.
 
@@ -300,6 +320,8 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise _fail(path, f"[sweep].{key}", f"must be a finite number > 0 s (got {v!r})")
             settings[key] = float(v)
+    if "model" in sw:
+        settings["model_path"] = _model_path(path, sw["model"], settings["backend"])
     fixed = {}
     if "params" in sw:
         fixed = {name: _param_value(path, f"[sweep].params.{name}", name, v)
@@ -384,8 +406,8 @@ def expand(path: str | os.PathLike) -> list[dict]:
 def expand_settings(path: str | os.PathLike) -> tuple[dict, list[dict]]:
     """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`), each validated."""
     settings, blocks = load_scenario(path)
-    common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s")
-              if k in settings}
+    common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s",
+                                       "model_path") if k in settings}
     cases: dict[str, dict] = {}
     for effects, params, ctrls, filters, rems, seeds in blocks:
         for controller, flt, remedy, seed in itertools.product(ctrls, filters, rems, seeds):
@@ -440,7 +462,7 @@ def _describe(case: dict) -> str:
 
 
 def fingerprint(cases: list[dict]) -> str:
-    """What a results file was computed from: the set of case ids, rcbf's version and the shipped MJCF.
+    """What a results file was computed from: the set of case ids, rcbf's version and each MJCF's contents.
 
     A results file is resumed only by a sweep of the same fingerprint (see :mod:`rcbf.robustness.sweep`).
     """
@@ -451,8 +473,9 @@ def fingerprint(cases: list[dict]) -> str:
     for cid in sorted(c["case_id"] for c in cases):
         h.update(cid.encode())
     h.update(__version__.encode())
-    try:
-        h.update(MODEL_PATH.read_bytes())
-    except OSError:
-        h.update(b"no model")
+    for model in sorted({str(c.get("model_path", MODEL_PATH)) for c in cases} or {str(MODEL_PATH)}):
+        try:
+            h.update(Path(model).read_bytes())
+        except OSError:
+            h.update(b"no model")
     return h.hexdigest()[:CASE_ID_DIGITS]
