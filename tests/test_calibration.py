@@ -191,3 +191,17 @@ def test_motor_effects_keep_a_calibrated_amplifier_gain(tmp_path, effect):
         assert float(act.dynprm[0]) == pytest.approx(0.18e-3 / 2.6)  # L/Rm, the electrical time constant
     else:
         assert float(act.biasprm[0]) == pytest.approx(1.77e-4)
+
+
+def test_written_rotor_inertia_reflects_by_gear_squared(tmp_path):
+    # J_rotor is the dcmotor's armature, reflected to the load by gear^2: tau = (Jeq + (a - a0) G^2)/Bv, K kept.
+    from rcbf.backends.mujoco.srv02 import derive_params
+
+    p = derive_params()
+    a0 = read_start(load_spec(str(MODEL_PATH)))["J_rotor"]
+    a = 1.2 * a0
+    out = write_model(tmp_path / "m.xml", MODEL_PATH, {"J_rotor": a})
+    assert read_start(load_spec(str(out)))["J_rotor"] == pytest.approx(a, rel=1e-5)
+    plant = lumped_plant(out)
+    assert plant.K == pytest.approx(PAPER_K, rel=1e-5)
+    assert plant.tau == pytest.approx(PAPER_TAU * (p.Jeq + (a - a0) * p.gear**2) / p.Jeq, rel=1e-5)
