@@ -205,3 +205,30 @@ def test_written_rotor_inertia_reflects_by_gear_squared(tmp_path):
     plant = lumped_plant(out)
     assert plant.K == pytest.approx(PAPER_K, rel=1e-5)
     assert plant.tau == pytest.approx(PAPER_TAU * (p.Jeq + (a - a0) * p.gear**2) / p.Jeq, rel=1e-5)
+
+
+@pytest.mark.slow  # ~6 s alone, 15 s on the shared machine
+def test_calibrate_cli_writes_model_json_and_report_with_its_trace(tmp_path, capsys):
+    # Data from the shipped model with its damping x 1.3 (written straight into the spec), angle exact: one
+    # parameter fitted; the HTML report has the toolbox's optimisation trace.
+    import json
+
+    import mujoco
+
+    from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
+
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    damping = 1.3 * float(spec.joint("load_shaft").damping[0])
+    spec.joint("load_shaft").damping = [damping, 0.0, 0.0]
+    (tmp_path / "true.xml").write_text(spec.to_xml())
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
+    traj = run_plan(plan, "mujoco", str(tmp_path / "true.xml"), {}, physics_dt_s=1e-3)
+    write_measured(tmp_path / "run.csv", **measured_columns(traj, None))
+    out = tmp_path / "cal.xml"
+    code = main(["calibrate", str(tmp_path / "run.csv"), "--fit", "damping", "--out", str(out), "--quiet",
+                 "--plots", ""])
+    assert code == 0, capsys.readouterr().err
+    fit = json.loads(out.with_suffix(".json").read_text())["parameters"]["damping"]
+    assert abs(fit["value"] - damping) <= fit["half_width_95"]
+    html = (tmp_path / "cal-report" / "report.html").read_text()
+    assert "Optimisation trace" in html

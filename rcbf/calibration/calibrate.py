@@ -331,6 +331,8 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
     iterations = 0
     current = dict(initial)
     rms_start = None
+    objective_trace: list[float] = []
+    candidate_trace: list[list[float]] = []
     if "delay" in names and len(names) > 1:
         free = [n for n in names if n != "delay"]
         say(f"calibrate: stage 1, the delay held at {current['delay'] * 1e3:.3g} ms")
@@ -338,11 +340,17 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
         first = _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
         iterations += first.iterations
         rms_start = first.rms_start_rad
+        held = current["delay"]
+        objective_trace = list(first.objective_trace)
+        candidate_trace = [[dict(zip(free, c, strict=True)).get(n, held) for n in names]
+                           for c in first.candidate_trace]
         current.update({n: first.values[n] for n in free})
         say("calibrate: stage 2, all parameters")
     for _ in range(MAX_RESCREENS + 1):
         result = _fit(sysid, replay, names, start, current, bounds, scales, settings, say)
         iterations += result.iterations
+        objective_trace += result.objective_trace
+        candidate_trace += result.candidate_trace
         current = {n: result.values[n] for n in names}
         if not has_play(settings, start):
             break
@@ -351,6 +359,7 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
             break
         say(f"calibrate: {len(dropped)} more segments chaotic at the fitted values: left out, fit resumed")
     result.initial = dict(initial)
+    result.objective_trace, result.candidate_trace = objective_trace, candidate_trace
     result.rms_start_rad = result.rms_start_rad if rms_start is None else rms_start
     result.iterations = iterations
     result.fit_time_s = time.perf_counter() - t0
@@ -388,9 +397,14 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     t_start = time.perf_counter()
     iters = [0]
 
+    objective_trace: list[float] = []
+    candidate_trace: list[list[float]] = []
+
     def on_iter(trace) -> None:
         iters[0] = len(trace)
         last = trace[-1]
+        objective_trace.append(float(last.objective))
+        candidate_trace.append([float(v) for v in np.asarray(last.candidate).reshape(-1)])
         rms = math.sqrt(2 * float(last.objective) / replay.n_residuals)
         say(f"calibrate: iteration {len(trace)}: RMS {rms:.4g} rad ({time.perf_counter() - t_start:.0f} s)")
 
@@ -437,9 +451,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         autocorr_lag1=rho1, structured=bool(structured), iterations=iters[0], converged=converged,
         at_bound=at_bound, indistinct=indistinct, loose=loose, fit_time_s=fit_time,
         n_residuals=int(res.size), n_segments=len(replay.segments), physics_dt_s=replay.dt,
-        objective_trace=[float(v) for v in result.extras.get("objective", [])] if "extras" in result else [],
-        candidate_trace=[list(map(float, c)) for c in result.extras.get("candidate", [])] if "extras" in result
-        else [], n_chaotic=len(replay.excluded),
+        objective_trace=objective_trace, candidate_trace=candidate_trace, n_chaotic=len(replay.excluded),
     )
 
 

@@ -52,6 +52,7 @@ def write_html_report(replay, result, folder: str | os.PathLike) -> str:
     import mujoco.sysid as sysid
     from mujoco.sysid.report.builder import ReportBuilder
     from mujoco.sysid.report.sections.covariance import Covariance
+    from mujoco.sysid.report.sections.optimization_trace import OptimizationTrace
     from mujoco.sysid.report.sections.parameter_distribution import ParameterDistribution
     from mujoco.sysid.report.sections.parameters import ParametersTable
 
@@ -67,6 +68,12 @@ def write_html_report(replay, result, folder: str | os.PathLike) -> str:
     rb.add_section(ParameterDistribution("Parameter distribution", opt, initial, confidence_intervals=half,
                                          anchor="distribution"))
     rb.add_section(Covariance("Covariance and correlation", cov, opt, anchor="covariance"))
+    if result.objective_trace and len(result.candidate_trace) == len(result.objective_trace):
+        lows = [result.bounds[n][0] for n in names]
+        highs = [result.bounds[n][1] for n in names]
+        rb.add_section(OptimizationTrace("Optimisation trace", result.objective_trace,
+                                         [np.asarray(c) for c in result.candidate_trace], bounds=(lows, highs),
+                                         param_names=names, anchor="trace"))
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / "report.html"
