@@ -1,12 +1,13 @@
 """Benchmark of rcbf calibrate against a servo it does not know; writes docs/calibration-results.md.
 
 The true servo (rcbf.calibration.truth): the shipped MJCF with a 1.4x load, 1.3x damping, 0.85 amplifier gain,
-Coulomb friction 0.025 N m and a one-sample (5 ms) input delay, seen through the 4096-count encoder. The
+Coulomb friction 0.025 N m, a one-sample (5 ms) input delay and (--backlash, the default) 0.35 deg of gear play,
+seen through the 4096-count encoder. The
 experiment is `rcbf experiment`'s 40 s plan on it; the held-out run is the paper's PD-CBF tracking its
 reference (closed loop, 10 s). The load is set to its known value (voltage and angle fix only ratios to the
-inertia: see docs/calibration.md); K_scale, damping, coulomb and delay are fitted.
+inertia: see docs/calibration.md); K_scale, damping, coulomb, delay and backlash are fitted (--fit to change).
 
-    python bench/calibration_bench.py [--out docs/calibration-results.md]
+    python bench/calibration_bench.py [--out docs/calibration-results.md] [--fit NAMES] [--no-backlash]
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from rcbf.calibration.params import PARAMS, lumped_plant, write_model
 from rcbf.calibration.truth import write_truth
 from rcbf.core.config import Scenario
 
-FIT = ("K_scale", "damping", "coulomb", "delay")
+FIT = ("K_scale", "damping", "coulomb", "delay", "backlash")
 ENCODER = {"encoder_cpr": 4096}
 
 
@@ -34,9 +35,12 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="docs/calibration-results.md")
     ap.add_argument("--duration", type=float, default=40.0)
+    ap.add_argument("--fit", default=",".join(FIT))
+    ap.add_argument("--no-backlash", action="store_true")
     args = ap.parse_args()
+    fit = tuple(args.fit.split(","))
     folder = tempfile.mkdtemp()
-    truth = write_truth(folder, backlash=False)
+    truth = write_truth(folder, backlash=not args.no_backlash)
     plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=args.duration))
     traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENCODER})
     write_measured(f"{folder}/exp.csv", **measured_columns(traj, 4096))
@@ -44,28 +48,35 @@ def main() -> int:
                          effects={**truth.effects, **ENCODER}, scenario=Scenario(duration_s=10))).simulate()
     write_measured(f"{folder}/held.csv", **measured_columns(held, 4096))
     runs, val = [read_measured(f"{folder}/exp.csv")], [read_measured(f"{folder}/held.csv")]
-    t0 = time.perf_counter()
-    res, rp = calibrate(runs, str(MODEL_PATH), FitSettings(fit=FIT, fixed={"J_load": truth.values["J_load"]}),
+    load = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    res, rp = calibrate(runs, str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}),
                         stderr_progress)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rp.close()
     out_model = f"{folder}/cal.xml"
-    write_model(out_model, MODEL_PATH, {"J_load": truth.values["J_load"], **{n: res.values[n] for n in FIT}})
+    write_model(out_model, MODEL_PATH, {"J_load": truth.values["J_load"], **{n: res.values[n] for n in fit}})
     rms_cal, r1 = replay_rms(val, out_model)
     rms_ship, r2 = replay_rms(val, str(MODEL_PATH))
     r1.close()
     r2.close()
     lines = ["| parameter | unit | true | start | fitted | 95 % interval | inside |", "|---|---|---|---|---|---|---|"]
-    for n in FIT:
+    for n in fit:
         v, h, tv = res.values[n], res.half_width[n], truth.values[n]
         lines.append(f"| {n} | {PARAMS[n].unit} | {tv:.5g} | {res.initial[n]:.5g} | {v:.5g} | "
                      f"[{v - h:.5g}, {v + h:.5g}] | {'yes' if abs(v - tv) <= h else 'NO'} |")
+    true_text = ", ".join(f"{k} {v:.4g}" for k, v in truth.values.items())
+    lines = [f"True servo: {true_text} (J_load set, known); {args.duration:g} s experiment through the "
+             "4096-count encoder; held-out: the paper's PD-CBF run.", "", *lines]
     lines += ["", f"- residual RMS {res.rms_rad:.3g} rad (encoder floor q/sqrt(12) = {res.noise_floor_rad:.3g} rad); "
-              f"{'structured' if res.structured else 'noise-like'}",
+              f"{'structured' if res.structured else 'noise-like'}"
+              + (f"; {res.n_chaotic} of {res.n_chaotic + res.n_segments} segments left out as chaotic (gear rattle)"
+                 if res.n_chaotic else ""),
               f"- held-out closed-loop run (PD-CBF, paper reference, 10 s): RMS calibrated {rms_cal:.3g} rad, "
               f"shipped {rms_ship:.3g} rad: **{rms_ship / rms_cal:.0f}x smaller**",
-              f"- fit: {len(FIT)} parameters, {args.duration:g} s of data at 200 Hz, {res.iterations} iterations, "
-              f"{wall:.0f} s wall time on this machine ({os.cpu_count()} cores, shared)",
+              f"- fit: {len(fit)} parameters, {args.duration:g} s of data at 200 Hz, {res.iterations} iterations, "
+              f"{wall:.0f} s wall time, {cpu:.0f} s CPU on this machine ({os.cpu_count()} cores, shared; "
+              f"load average {load:.1f} at the start)",
               f"- generated by `python bench/calibration_bench.py` ({time.strftime('%Y-%m-%d')})"]
     text = "\n".join(lines) + "\n"
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
