@@ -232,3 +232,28 @@ def test_calibrate_cli_writes_model_json_and_report_with_its_trace(tmp_path, cap
     assert abs(fit["value"] - damping) <= fit["half_width_95"]
     html = (tmp_path / "cal-report" / "report.html").read_text()
     assert "Optimisation trace" in html
+
+
+@pytest.mark.slow  # a 10 s truth run at 0.1 ms and three replays at 0.2 ms
+def test_replay_of_the_true_backlash_model_with_lead_in_and_screen(tmp_path):
+    # The true servo has 0.35 deg of play (the backend's own effect). With the lead-in and the chaotic segments
+    # screened out, its own values replay it to far below an encoder count; the screen keeps most segments and
+    # what it leaves out really is not reproducible (a 1e-8 change moves it by more than 1e-6 rad).
+    from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
+    from rcbf.calibration.measured import MeasuredRun
+    from rcbf.calibration.replay import LEAD_IN_S, Replay
+    from rcbf.calibration.truth import write_truth
+
+    truth = write_truth(tmp_path, backlash=True)
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
+    traj = run_plan(plan, "mujoco", truth.model_path, dict(truth.effects), physics_dt_s=1e-4)
+    run = MeasuredRun(traj.t, traj.u, traj.theta, None, "x")
+    start = read_start(load_spec(str(MODEL_PATH)))
+    values = {**{k: v for k, v in start.items() if k != "am_per_volt"}, **truth.values}
+    with Replay([run], MODEL_PATH, start, 2e-4, 1.0, lead_s=LEAD_IN_S) as rp:
+        n_all = len(rp.segments)
+        dropped = rp.screen(values)
+        r = rp.residuals([values])
+    count = 2 * math.pi / 4096
+    assert len(dropped) <= n_all // 2
+    assert np.sqrt(np.mean(r**2)) < 0.1 * count
