@@ -1,0 +1,259 @@
+"""Calibration: the measured-run format and its bad inputs, the model parameters, the replay, the CLI."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.calibration.measured import read_measured, write_measured
+from rcbf.calibration.params import load_spec, lumped_plant, read_start, write_model
+from rcbf.cli.main import main
+from rcbf.core.config import PAPER_K, PAPER_TAU, ConfigError
+
+TS = 0.005
+
+
+def _good(n=400, dt=TS):
+    t = np.arange(n) * dt
+    u = np.sin(2 * np.pi * 2 * t)
+    counts = np.rint(200 * np.sin(2 * np.pi * 0.5 * t)).astype(int)
+    return t, u, counts
+
+
+def _write(path, header, rows):
+    path.write_text(header + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    return path
+
+
+def test_measured_run_round_trip_counts_to_radians(tmp_path):
+    t, u, counts = _good()
+    write_measured(tmp_path / "run.csv", t=t, u=u, counts=counts)
+    run = read_measured(tmp_path / "run.csv", counts_per_rev=4096)
+    # theta = 2 pi counts / counts_per_rev (the SRV02's 4096 counts a turn in quadrature)
+    np.testing.assert_allclose(run.theta, 2 * np.pi * counts / 4096, rtol=0, atol=1e-15)
+    assert run.quantum_rad == pytest.approx(2 * math.pi / 4096)
+    np.testing.assert_allclose(run.t, t, atol=1e-9)
+
+
+def test_documented_example_parses(tmp_path):
+    # The README's example: a 1 kHz log of a 5 ms controller (u repeated 5 times), angle in counts.
+    t = np.arange(1500) * 1e-3
+    u = np.repeat(np.where(np.arange(300) % 40 < 20, 1.5, -1.5), 5)
+    counts = np.rint(np.cumsum(u) * 0.05).astype(int)
+    write_measured(tmp_path / "log.csv", t=t, u=u, counts=counts)
+    text = (tmp_path / "log.csv").read_text().splitlines()
+    assert text[0] == "t,u,counts"
+    run = read_measured(tmp_path / "log.csv")
+    assert run.n == 1500 and run.duration_s == pytest.approx(1.499)
+
+
+@pytest.mark.parametrize("case, line, words", [
+    ("nan", 5, "NaN"),
+    ("inf", 5, "NaN or inf"),
+    ("repeated", 5, "repeated"),
+    ("backwards", 5, "backwards"),
+    ("short", None, "at least 1 s"),
+    ("slow", 5, "slower than the control rate"),
+    ("constant", None, "constant"),
+    ("degrees", 5, "degrees"),
+    ("nocol", 1, "exactly one of the columns theta"),
+])
+def test_bad_measured_runs_name_file_and_line(tmp_path, case, line, words):
+    t = np.arange(400) * TS
+    u = np.sin(t * 9)
+    th = 0.3 * np.sin(t * 3)
+    rows = [[a, b, c] for a, b, c in zip(t, u, th, strict=True)]
+    header = "t,u,theta"
+    if case == "nan":
+        rows[3][2] = "nan"
+    elif case == "inf":
+        rows[3][1] = "inf"
+    elif case == "repeated":
+        rows[3][0] = rows[2][0]
+    elif case == "backwards":
+        rows[3][0] = rows[2][0] - 0.001
+    elif case == "short":
+        rows = rows[:100]
+    elif case == "slow":
+        for r in rows[3:]:
+            r[0] += 0.004
+    elif case == "constant":
+        for r in rows:
+            r[1] = 2.0
+    elif case == "degrees":
+        for r in rows:
+            r[2] = math.degrees(r[2])
+        rows[3][2] = rows[2][2] + 4.0
+    elif case == "nocol":
+        header = "t,u,angle"
+    path = _write(tmp_path / f"{case}.csv", header, rows)
+    with pytest.raises(ConfigError) as ex:
+        read_measured(path)
+    msg = str(ex.value)
+    assert words in msg
+    assert f"{path}:{line}" in msg if line is not None else str(path) in msg
+    assert "\n" not in msg
+
+
+def test_written_gain_and_inertia_give_the_closed_form_plant(tmp_path):
+    # K_scale k is a voltage factor: K = k K_shipped and tau unchanged (torque/volt x k, back-emf kept).
+    # J_load + dJ: tau = (Jeq + dJ)/Bv at the same K. Expected from the shipped model's K, tau and Jeq.
+    from rcbf.backends.mujoco.srv02 import derive_params
+
+    p = derive_params()
+    start = read_start(load_spec(str(MODEL_PATH)))
+    k, dj = 0.85, 3e-5
+    out = write_model(tmp_path / "m.xml", MODEL_PATH, {"K_scale": k, "J_load": start["J_load"] + dj})
+    plant = lumped_plant(out)
+    assert plant.K == pytest.approx(k * PAPER_K, rel=1e-5)  # 6 significant digits in the written XML
+    assert plant.tau == pytest.approx(PAPER_TAU * (p.Jeq + dj) / p.Jeq, rel=1e-5)
+
+
+def test_written_delay_and_friction_read_back(tmp_path):
+    out = write_model(tmp_path / "m.xml", MODEL_PATH, {"delay": 0.004, "coulomb": 0.02, "damping": 0.006})
+    back = read_start(load_spec(str(out)))
+    assert back["delay"] == pytest.approx(0.004)
+    assert back["coulomb"] == pytest.approx(0.02)
+    assert back["damping"] == pytest.approx(0.006)
+
+
+def test_replay_of_the_true_model_matches_its_run(tmp_path):
+    # Data from a servo perturbed straight in its spec and by the backend's effects (an independent truth);
+    # replaying the same values through the calibration's parametrisation must reproduce it to far below an
+    # encoder count, and the shipped model must not.
+    from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
+    from rcbf.calibration.measured import MeasuredRun
+    from rcbf.calibration.replay import Replay
+    from rcbf.calibration.truth import write_truth
+
+    truth = write_truth(tmp_path, backlash=False)
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
+    traj = run_plan(plan, "mujoco", truth.model_path, dict(truth.effects), physics_dt_s=5e-4)
+    run = MeasuredRun(traj.t, traj.u, traj.theta, None, "x")
+    start = read_start(load_spec(str(MODEL_PATH)))
+    shipped = {k: v for k, v in start.items() if k != "am_per_volt"}
+    with Replay([run], MODEL_PATH, start, 1e-3, 1.0) as rp:
+        r_true = rp.residuals([{**shipped, **truth.values}])
+        r_ship = rp.residuals([shipped])
+    count = 2 * math.pi / 4096
+    assert np.sqrt(np.mean(r_true**2)) < 0.1 * count
+    assert np.sqrt(np.mean(r_ship**2)) > 5 * count
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--fit", "nope"], "unknown parameter 'nope'"),
+    (["--fit", "damping", "--bound", "damping=0.1:0.2"], "outside its bounds"),
+    (["--fit", "damping", "--set", "damping=0.01"], "either set or fitted"),
+])
+def test_calibrate_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys, argv, words):
+    t, u, counts = _good()
+    write_measured(tmp_path / "run.csv", t=t, u=u, counts=counts)
+    out = tmp_path / "cal.xml"
+    code = main(["calibrate", str(tmp_path / "run.csv"), "--out", str(out), *argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert words in err and err.count("\n") == 1
+    assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_calibrate_bad_file_exit_2_one_line_subprocess(tmp_path):
+    bad = _write(tmp_path / "bad.csv", "t,u,theta", [[0, 1, 0], [0.005, 1, "nan"]])
+    out = tmp_path / "cal.xml"
+    p = subprocess.run([sys.executable, "-m", "rcbf", "calibrate", str(bad), "--fit", "damping", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 2
+    assert f"{bad}:3" in p.stderr and "Traceback" not in p.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("effect", [{"inductance_H": 0.18e-3}, {"cogging_Nm": 1.77e-4}])
+def test_motor_effects_keep_a_calibrated_amplifier_gain(tmp_path, effect):
+    # rcbf calibrate writes K_scale k into the dcmotor as km/k, R'/k^2: torque per volt gear km/R' grows by k,
+    # back-emf damping gear^2 km^2/R' stays. The inductance and cogging effects re-set the dcmotor block: they
+    # must keep the model's constants, not the datasheet's (expected: k x the datasheet's Am, its B_emf).
+    from rcbf.backends.mujoco.backend import MujocoBackend
+    from rcbf.backends.mujoco.config import MujocoConfig
+    from rcbf.backends.mujoco.srv02 import derive_params
+
+    p = derive_params()
+    am, b_emf = p.gear * p.motorconst / p.resistance_ohm, p.gear**2 * p.motorconst**2 / p.resistance_ohm
+    k = 0.85
+    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"K_scale": k})
+    model = MujocoBackend(MujocoConfig(model_path=cal, effects=effect)).model
+    act = model.actuator("motor")
+    resistance, km, gear = float(act.gainprm[0]), float(act.gainprm[1]), float(act.gear[0])
+    assert gear * km / resistance == pytest.approx(k * am, rel=1e-5)  # 6 digits in the written XML
+    assert gear**2 * km**2 / resistance == pytest.approx(b_emf, rel=1e-5)
+    if "inductance_H" in effect:
+        assert float(act.dynprm[0]) == pytest.approx(0.18e-3 / 2.6)  # L/Rm, the electrical time constant
+    else:
+        assert float(act.biasprm[0]) == pytest.approx(1.77e-4)
+
+
+def test_written_rotor_inertia_reflects_by_gear_squared(tmp_path):
+    # J_rotor is the dcmotor's armature, reflected to the load by gear^2: tau = (Jeq + (a - a0) G^2)/Bv, K kept.
+    from rcbf.backends.mujoco.srv02 import derive_params
+
+    p = derive_params()
+    a0 = read_start(load_spec(str(MODEL_PATH)))["J_rotor"]
+    a = 1.2 * a0
+    out = write_model(tmp_path / "m.xml", MODEL_PATH, {"J_rotor": a})
+    assert read_start(load_spec(str(out)))["J_rotor"] == pytest.approx(a, rel=1e-5)
+    plant = lumped_plant(out)
+    assert plant.K == pytest.approx(PAPER_K, rel=1e-5)
+    assert plant.tau == pytest.approx(PAPER_TAU * (p.Jeq + (a - a0) * p.gear**2) / p.Jeq, rel=1e-5)
+
+
+@pytest.mark.slow  # ~6 s alone, 15 s on the shared machine
+def test_calibrate_cli_writes_model_json_and_report_with_its_trace(tmp_path, capsys):
+    # Data from the shipped model with its damping x 1.3 (written straight into the spec), angle exact: one
+    # parameter fitted; the HTML report has the toolbox's optimisation trace.
+    import json
+
+    import mujoco
+
+    from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
+
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    damping = 1.3 * float(spec.joint("load_shaft").damping[0])
+    spec.joint("load_shaft").damping = [damping, 0.0, 0.0]
+    (tmp_path / "true.xml").write_text(spec.to_xml())
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
+    traj = run_plan(plan, "mujoco", str(tmp_path / "true.xml"), {}, physics_dt_s=1e-3)
+    write_measured(tmp_path / "run.csv", **measured_columns(traj, None))
+    out = tmp_path / "cal.xml"
+    code = main(["calibrate", str(tmp_path / "run.csv"), "--fit", "damping", "--out", str(out), "--quiet",
+                 "--plots", ""])
+    assert code == 0, capsys.readouterr().err
+    fit = json.loads(out.with_suffix(".json").read_text())["parameters"]["damping"]
+    assert abs(fit["value"] - damping) <= fit["half_width_95"]
+    html = (tmp_path / "cal-report" / "report.html").read_text()
+    assert "Optimisation trace" in html
+
+
+@pytest.mark.slow  # a 10 s truth run at 0.1 ms and three replays at 0.2 ms
+def test_replay_of_the_true_backlash_model_with_lead_in_and_screen(tmp_path):
+    # The true servo has 0.35 deg of play (the backend's own effect). With the lead-in and the chaotic segments
+    # screened out, its own values replay it to far below an encoder count; the screen keeps most segments and
+    # what it leaves out really is not reproducible (a 1e-8 change moves it by more than 1e-6 rad).
+    from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
+    from rcbf.calibration.measured import MeasuredRun
+    from rcbf.calibration.replay import LEAD_IN_S, Replay
+    from rcbf.calibration.truth import write_truth
+
+    truth = write_truth(tmp_path, backlash=True)
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
+    traj = run_plan(plan, "mujoco", truth.model_path, dict(truth.effects), physics_dt_s=1e-4)
+    run = MeasuredRun(traj.t, traj.u, traj.theta, None, "x")
+    start = read_start(load_spec(str(MODEL_PATH)))
+    values = {**{k: v for k, v in start.items() if k != "am_per_volt"}, **truth.values}
+    with Replay([run], MODEL_PATH, start, 2e-4, 1.0, lead_s=LEAD_IN_S) as rp:
+        n_all = len(rp.segments)
+        dropped = rp.screen(values)
+        r = rp.residuals([values])
+    count = 2 * math.pi / 4096
+    assert len(dropped) <= n_all // 2
+    assert np.sqrt(np.mean(r**2)) < 0.1 * count

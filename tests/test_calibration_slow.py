@@ -1,0 +1,152 @@
+"""Calibration end to end against servos rcbf does not know (slow: each fit takes a minute or more)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.builder import RunSpec, build
+from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
+from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
+from rcbf.calibration.measured import read_measured, write_measured
+from rcbf.calibration.params import lumped_plant, write_model
+from rcbf.calibration.truth import write_truth
+from rcbf.cli.main import main
+from rcbf.core.config import PAPER_K, Scenario
+
+pytestmark = pytest.mark.slow
+ENC = {"encoder_cpr": 4096}
+# docs/calibration.md states these: the fitted value within 3 % of the truth (0.25 ms for the delay)
+TOLERANCE_REL, DELAY_TOLERANCE_S = 0.03, 2.5e-4
+
+
+def _experiment(tmp_path, truth, duration, extra=None, name="exp"):
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=duration))
+    traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENC, **(extra or {})})
+    write_measured(tmp_path / f"{name}.csv", **measured_columns(traj, 4096))
+    return read_measured(tmp_path / f"{name}.csv")
+
+
+def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
+    truth = write_truth(tmp_path, backlash=False)
+    run = _experiment(tmp_path, truth, 20)
+    fit = ("K_scale", "damping", "coulomb", "delay")
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    for n in fit:
+        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
+        assert abs(v - tv) <= h, (n, v, h, tv)
+        tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * abs(tv)
+        assert abs(v - tv) <= tol, (n, v, tv)
+    assert not res.structured and res.converged and not res.at_bound
+    held = build(RunSpec(controller="pd-cbf", backend="mujoco", model_path=truth.model_path,
+                         effects={**truth.effects, **ENC}, scenario=Scenario(duration_s=6))).simulate()
+    write_measured(tmp_path / "held.csv", **measured_columns(held, 4096))
+    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"J_load": truth.values["J_load"],
+                                                         **{n: res.values[n] for n in fit}})
+    val = [read_measured(tmp_path / "held.csv")]
+    rms_cal, a = replay_rms(val, str(cal))
+    rms_ship, b = replay_rms(val, str(MODEL_PATH))
+    a.close()
+    b.close()
+    assert rms_ship >= 5 * rms_cal
+
+
+def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
+    # Cogging torque (position-periodic, 4 cycles per motor turn) at 5x rcbf's estimate: no --fit parameter
+    # can express it, so the residual must be flagged as structured, not noise.
+    truth = write_truth(tmp_path, backlash=False)
+    run = _experiment(tmp_path, truth, 12, extra={"cogging_Nm": 5 * 1.77e-4})
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("K_scale", "damping", "coulomb"),
+                                                             fixed={"J_load": truth.values["J_load"],
+                                                                    "delay": truth.values["delay"]}))
+    rp.close()
+    assert res.structured
+    assert any("structured" in w for w in res.warnings())
+
+
+# Stribeck friction of the true servo: friction at low speed above the Coulomb level, falling to it over
+# STRIBECK_SPEED (rad/s). The static level is twice the Coulomb one (public SRV02 data show break-away above the
+# sliding friction); the dwell's 0.2 and 0.6 rad/s sit on the curve.
+STRIBECK_EXCESS_NM, STRIBECK_SPEED, SIGN_SMOOTHING = 0.025, 0.3, 0.005
+
+
+class _StribeckMujoco:
+    """The ``mujoco`` module as the MuJoCo backend sees it, with mj_step adding the Stribeck excess over Coulomb
+    friction (frictionloss, in the model) on the load shaft, held over each physics step (0.1 ms: 1/270 of tau)."""
+
+    def __init__(self, module):
+        self._module = module
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+    def mj_step(self, model, data, nstep=1):
+        dof = int(model.joint("load_shaft").dofadr[0])
+        for _ in range(nstep):
+            w = float(data.qvel[dof])
+            data.qfrc_applied[dof] = -STRIBECK_EXCESS_NM * math.exp(-(w / STRIBECK_SPEED) ** 2) * math.tanh(
+                w / SIGN_SMOOTHING)
+            self._module.mj_step(model, data)
+
+
+def test_stribeck_friction_servo_leaves_a_structured_residual(tmp_path, monkeypatch):
+    # A velocity-dependent friction no --fit parameter can express (the model has viscous + Coulomb only): the
+    # fit must say the residual is structured, not noise. The true servo is the backend's with a Python-side
+    # torque each physics step; the fit's replay is rcbf's own, without it.
+    import mujoco
+
+    import rcbf.backends.mujoco.backend as backend_module
+
+    truth = write_truth(tmp_path, backlash=False)
+    with monkeypatch.context() as patch:
+        patch.setattr(backend_module, "mujoco", _StribeckMujoco(mujoco))
+        run = _experiment(tmp_path, truth, 12)
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("K_scale", "damping", "coulomb"),
+                                                             fixed={"J_load": truth.values["J_load"],
+                                                                    "delay": truth.values["delay"]}))
+    rp.close()
+    assert res.structured, (res.rms_rad, res.noise_floor_rad, res.whiteness_p)
+    assert any("structured, not noise" in w for w in res.warnings())
+
+
+def test_load_and_gain_cannot_be_told_apart(tmp_path):
+    # J theta'' = k Am u - Bv theta' - Fc: scaling J, k, Bv and Fc together changes nothing that voltage and
+    # angle show, so with damping and friction fitted too (as a user must: they are the least known), J_load and
+    # K_scale are flagged. (With damping and friction fixed the scaling is broken and both are identifiable.)
+    truth = write_truth(tmp_path, backlash=False)
+    run = _experiment(tmp_path, truth, 10)
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("J_load", "K_scale", "damping", "coulomb"),
+                                                             max_iters=8, fixed={"delay": truth.values["delay"]}))
+    rp.close()
+    assert any({a, b} == {"J_load", "K_scale"} for a, b, _ in res.indistinct)
+    assert any("cannot tell" in w for w in res.warnings())
+
+
+def test_calibrated_model_runs_everywhere(tmp_path, capsys):
+    # A written model with K_scale 0.9 (no delay: it would bias identify's first-order fit): run, identify,
+    # design-model, Gymnasium and the Python API take it.
+    cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"K_scale": 0.9})
+    assert main(["run", "--backend", "mujoco", "--model", str(cal), "--duration", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["settings"]["model_path"] == str(cal)
+    assert main(["run", "--backend", "mujoco", "--model", str(cal), "--design-model", "model",
+                 "--controller", "pd-cbf", "--duration", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["settings"]["plant"]["K"] == pytest.approx(0.9 * PAPER_K, rel=1e-5)
+    assert main(["identify", "--model", str(cal), "--json", "--plot", ""]) == 0
+    ident = json.loads(capsys.readouterr().out)
+    assert ident["frequency"]["K"] == pytest.approx(0.9 * PAPER_K, rel=0.02)  # the method's own error
+    import gymnasium as gym
+
+    import rcbf.gym  # noqa: F401
+
+    env = gym.make("rcbf/SRV02-v0", backend="mujoco", run_spec=RunSpec(backend="mujoco", model_path=str(cal)))
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(np.array([1.0]))
+    assert np.all(np.isfinite(obs))
+    traj = build(RunSpec(controller="pd", backend="mujoco", model_path=str(cal),
+                         scenario=Scenario(duration_s=0.2))).simulate()
+    assert traj.t.size == 40 and math.isfinite(float(traj.theta[-1]))
