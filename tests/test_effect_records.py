@@ -72,11 +72,11 @@ def test_direction_comes_from_the_record():
     assert effect_size("encoder_cpr", 4096) == pytest.approx(1 / 4096)
 
 
-def test_the_readme_effect_example_runs_as_written():
+def test_the_documented_effect_example_runs_as_written():
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    block = text.split("An effect of your\nown, whole", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+    text = (Path(__file__).resolve().parents[1] / "docs" / "extending.md").read_text()
+    block = text.split("## An effect of your own", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
     scope: dict = {}
     try:
         exec(block, scope)  # noqa: S102 - the README's own example
