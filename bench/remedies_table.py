@@ -9,7 +9,7 @@ import csv
 import math
 import sys
 
-from rcbf.robustness.effects import EFFECTS, parse_effect
+from rcbf.parts.effects import EFFECTS, parse_effect
 
 COLUMNS = ("none", "predictive", "rc-freeze", "margin", "predictive+margin", "predictive+delay-rc+margin",
            "sampled-cbf", "sampled-cbf D", "sampled-cbf D+predictive+delay-rc", "sampled-cbf D+margin")

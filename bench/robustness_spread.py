@@ -18,7 +18,7 @@ import sys
 from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import Scenario
 from rcbf.core.metrics import compute_metrics
-from rcbf.robustness.remedies import paper_disturbance_peak_V
+from rcbf.parts.remedies import paper_disturbance_peak_V
 
 DTS = (1e-4, 5e-5, 2.5e-5)  # s: the sweep's physics step, half and a quarter of it
 CONVERGED = 0.10  # a range within 10 % of its largest value counts as converged

@@ -14,7 +14,7 @@ import math
 from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import Scenario
 from rcbf.core.metrics import compute_metrics
-from rcbf.robustness.remedies import paper_disturbance_peak_V
+from rcbf.parts.remedies import paper_disturbance_peak_V
 
 
 def fmt(x: float | None, spec: str) -> str:

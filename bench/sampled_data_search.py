@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from rcbf.builder import simulate
 from rcbf.core.metrics import compute_metrics
-from rcbf.robustness.remedies import paper_disturbance_peak_V
+from rcbf.parts.remedies import paper_disturbance_peak_V
 
 LINEAR_TOL_RAD = 1e-9
 

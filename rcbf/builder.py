@@ -20,6 +20,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+import rcbf.flex  # noqa: F401 - registers rc-flex and flex-cbf
 from rcbf.backends import BACKENDS, BackendRequest, make_backend
 from rcbf.backends.mujoco.srv02 import INTEGRATOR, PHYSICS_DT_S
 from rcbf.core.barriers import AffineBarrier
@@ -31,9 +32,9 @@ from rcbf.core.loop import Actuator, ChunkFn, ProgressFn, Sensor, run
 from rcbf.core.protocols import Backend, Controller, SafetyFilter
 from rcbf.core.references import make_disturbance, make_reference
 from rcbf.core.trajectory import Trajectory
+from rcbf.parts.effects import EffectSet, build_effects, parse_effects
+from rcbf.parts.remedies import parse_remedy
 from rcbf.plugins import instantiate, is_reference, load_reference
-from rcbf.robustness.effects import EffectSet, build_effects, parse_effects
-from rcbf.robustness.remedies import parse_remedy
 
 # Runs longer than this many control steps are refused: their arrays would not fit in memory (about 250 bytes
 # a step in lists and arrays; 5e7 steps, 69 hours at 5 ms, is about 12 GB).

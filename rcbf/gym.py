@@ -15,7 +15,7 @@ from rcbf.core.loop import DIVERGED_RAD
 from rcbf.core.protocols import STATUS_NONE, FilterResult, Observation, UnstableError
 from rcbf.core.references import make_disturbance, make_reference
 from rcbf.core.stepper import StepError, Stepper
-from rcbf.robustness.effects import DAQ_LIMIT_V
+from rcbf.parts.effects import DAQ_LIMIT_V
 
 ENV_ID = "rcbf/SRV02-v0"
 OBSERVATION_NAMES = ("y_rad", "omega_rad_s", "r_rad", "e_rad", "r_next_rad", "phase_sin", "phase_cos")

@@ -12,8 +12,8 @@ import rcbf
 from rcbf.backends.mujoco.config import EFFECT_NEUTRAL
 from rcbf.core.config import ConfigError
 from rcbf.core.stepper import Actuator
+from rcbf.parts.effects import EFFECTS, EffectSpec, parse_effect, register_effect
 from rcbf.robustness.axes import effect_size, smaller_is_larger, two_sided
-from rcbf.robustness.effects import EFFECTS, EffectSpec, parse_effect, register_effect
 
 
 class AmplifierGain(Actuator):

@@ -9,8 +9,8 @@ import pytest
 from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import PAPER_TS, CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
 from rcbf.core.design import design_rc, plant_with_delay, q_response
+from rcbf.parts.effects import EFFECTS, parse_effect
 from rcbf.robustness.cases import run_case
-from rcbf.robustness.effects import EFFECTS, parse_effect
 from rcbf.robustness.prediction import rc_margin
 
 PLANT, CTRL, TS = PlantParams(), ControllerParams(), PAPER_TS

@@ -74,7 +74,7 @@ demo_effect = rcbf_demo_plugin.effect:SPEC
 """
 
 EFFECT = '''
-from rcbf.robustness.effects import EffectSpec
+from rcbf.parts.effects import EffectSpec
 
 SPEC = EffectSpec("demo_effect", "V", 0.0, 0.1, "actuator", "a test's effect record")
 '''
@@ -191,7 +191,7 @@ def test_a_scenario_file_takes_an_installed_packages_names(installed, tmp_path):
 
 
 def test_the_effects_group_loads_an_effect_record(site, monkeypatch):
-    # The hook for the effect registry (rcbf.robustness.effects.EFFECTS is built with group=EFFECT_GROUP once an
+    # The hook for the effect registry (rcbf.parts.effects.EFFECTS is built with group=EFFECT_GROUP once an
     # effect record carries its stage): an entry point there loads the record, registered under its name.
     monkeypatch.syspath_prepend(str(site))
     effects: Registry = Registry("effect", "--effect", group=EFFECT_GROUP)

@@ -380,7 +380,7 @@ def test_the_largest_input_bound_taken_solves_promptly(capsys):
 
 
 def test_a_long_delay_is_a_queue_not_a_list():
-    from rcbf.robustness.effects import Delay
+    from rcbf.parts.effects import Delay
 
     d = Delay(3)
     out = [d.apply(float(u)) for u in range(1, 8)]

@@ -10,11 +10,11 @@ import pytest
 import rcbf
 from rcbf.core.config import PAPER_TS
 from rcbf.core.context import Context
-from rcbf.core.flex_design import LoopGains, closed_loop, frequency_response, norm_grid, rc_norm, spectral_radius
-from rcbf.core.flex_rc import MESH_NOISE_RAD_S, design_flex
-from rcbf.core.observer import TwoMassObserver
 from rcbf.core.references import paper_disturbance
-from rcbf.core.two_mass import srv02_two_mass, two_mass_zoh
+from rcbf.flex.flex_design import LoopGains, closed_loop, frequency_response, norm_grid, rc_norm, spectral_radius
+from rcbf.flex.flex_rc import MESH_NOISE_RAD_S, design_flex
+from rcbf.flex.observer import TwoMassObserver
+from rcbf.flex.two_mass import srv02_two_mass, two_mass_zoh
 
 
 def test_observer_error_within_its_worst_case_bound() -> None:

@@ -174,3 +174,40 @@ def test_a_registered_controller_filter_and_backend_run_by_name(capsys):
     assert set(FILTERS) == {"none", "cbf", "sampled-cbf", "viable-cbf", "flex-cbf"}
     assert [(r.plant.K, r.plant.tau, r.ts) for r in requests] == [
         (PlantParams().K, PlantParams().tau, 0.005), (3.0, PlantParams().tau, 0.01)]
+
+
+# The layers, lowest first: a module may import its own layer and those below, never one above (lazy imports
+# inside functions included), so no arrow runs back up.
+LAYERS = (
+    ("rcbf.core",),
+    ("rcbf.backends",),
+    ("rcbf.parts", "rcbf.flex"),
+    ("rcbf.builder", "rcbf.plugins"),
+    ("rcbf.robustness", "rcbf.paper", "rcbf.calibration", "rcbf.views", "rcbf.gym"),
+    ("rcbf.cli", "rcbf.__main__"),
+)
+
+
+def _layer(module: str) -> int | None:
+    for i, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return i
+    return None
+
+
+def test_no_import_runs_back_up_the_layers():
+    assert _layer("rcbf.parts.effects") == 2 and _layer("rcbf.builder") == 3 and _layer("rcbf") is None
+    up = []
+    for module in MODULES:
+        here = _layer(module)
+        if here is None:
+            continue
+        for node in ast.walk(ast.parse(_module_path(module).read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            up += [(module, n) for n in names if (_layer(n) or 0) > here]
+    assert not up, up

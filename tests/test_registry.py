@@ -12,7 +12,7 @@ from rcbf.core.config import ConfigError
 from rcbf.core.controllers import CONTROLLERS
 from rcbf.core.filters import FILTERS
 from rcbf.core.registry import Registry
-from rcbf.robustness.remedies import REMEDIES
+from rcbf.parts.remedies import REMEDIES
 
 
 def fruit() -> Registry:

@@ -19,7 +19,7 @@ import pytest
 from sweep_files import read_rows, write
 
 from rcbf.cli.main import main
-from rcbf.robustness.effects import EFFECTS
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.scenarios import case_id, expand
 from rcbf.robustness.sweep import ResultsFile, _safe_run, result_columns
 

@@ -1,4 +1,4 @@
-"""The two-mass design model (rcbf.core.two_mass) against the MuJoCo backend with a compliant gear mesh."""
+"""The two-mass design model (rcbf.flex.two_mass) against the MuJoCo backend with a compliant gear mesh."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from rcbf.backends.mujoco.backend import MujocoBackend
 from rcbf.backends.mujoco.config import MujocoConfig
 from rcbf.core.config import PAPER_K, PAPER_TAU, PAPER_TS, ConfigError, PlantParams
 from rcbf.core.plant import continuous_model, discretize_zoh
-from rcbf.core.two_mass import TwoMassParams, continuous_two_mass, srv02_two_mass, two_mass_zoh
+from rcbf.flex.two_mass import TwoMassParams, continuous_two_mass, srv02_two_mass, two_mass_zoh
 
 # The brief's agreement target for the exact ZOH of the 4-state model against MuJoCo's RK4 at its default step.
 AGREEMENT_RAD = 1e-8

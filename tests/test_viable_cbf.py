@@ -305,7 +305,7 @@ def test_adversaries_on_mujoco_at_the_physics_step(kind, bound, dfrac, lam):
 
     D = dfrac * bound
     t = np.arange(400) * 0.005
-    from rcbf.robustness.remedies import paper_disturbance_peak_V
+    from rcbf.parts.remedies import paper_disturbance_peak_V
 
     gain = D / paper_disturbance_peak_V()  # the paper's d(t) scaled to peak D; the filter is told D
     m = compute_metrics(simulate(controller=adversary(kind, 1.14), filter="viable-cbf", backend="mujoco",

@@ -40,7 +40,7 @@ from rcbf.backends.mujoco.config import (
     MESH_JOINT,
 )
 from rcbf.core.config import PAPER_TS, ConfigError
-from rcbf.robustness.effects import EFFECTS
+from rcbf.parts.effects import EFFECTS
 
 # Bounds, as multiples of the start value (inertias, damping, stiffness) or absolute (the rest). They are wide:
 # the datasheet quotes +-10 % on the inertias and +-12 % on the motor constants; a bolted-on load can be many

@@ -29,7 +29,7 @@ from rcbf.core.config import (
 )
 from rcbf.core.controllers import CONTROLLER_ALIASES, CONTROLLERS
 from rcbf.core.filters import FILTERS
-from rcbf.robustness.remedies import REMEDIES
+from rcbf.parts.remedies import REMEDIES
 
 
 def controller_names() -> list[str]:
@@ -148,6 +148,6 @@ def _design_plant(args: argparse.Namespace) -> PlantParams:
 
 
 def _effects(specs: list[str]) -> dict[str, object]:
-    from rcbf.robustness.effects import parse_effects
+    from rcbf.parts.effects import parse_effects
 
     return parse_effects(specs)

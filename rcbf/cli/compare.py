@@ -28,7 +28,7 @@ def add_parser(sub) -> None:
 def cmd_compare(args: argparse.Namespace) -> int:
     from rcbf.paper.compare import DT_SWEEP_S, TARGET_RAD, compare_backends
     from rcbf.paper.tables import ORDER
-    from rcbf.robustness.effects import build_effects, parse_effects
+    from rcbf.parts.effects import build_effects, parse_effects
 
     base = cli_args.spec_from_args(args, controller="rc", backend="mujoco")
     effects = parse_effects(args.effect)

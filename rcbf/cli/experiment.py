@@ -44,7 +44,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     )
     from rcbf.calibration.measured import write_measured
     from rcbf.calibration.params import lumped_plant
-    from rcbf.robustness.effects import parse_effects
+    from rcbf.parts.effects import parse_effects
 
     prepare_output("--plan", args.plan)
     prepare_output("--out", args.out)

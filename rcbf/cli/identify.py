@@ -31,7 +31,7 @@ def add_parser(sub) -> None:
 def cmd_identify(args: argparse.Namespace) -> int:
     from rcbf.builder import RunSpec
     from rcbf.paper.identify import FIT_WARN_REL, identify_backend, plot_bode
-    from rcbf.robustness.effects import parse_effects
+    from rcbf.parts.effects import parse_effects
 
     spec = RunSpec(controller="pd", backend=args.backend, effects=parse_effects(args.effect),
                    physics_dt_s=args.physics_dt, model_path=args.model)

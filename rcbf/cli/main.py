@@ -63,7 +63,7 @@ def build_parser() -> Parser:
 
 
 def cmd_effects(args) -> int:
-    from rcbf.robustness.effects import describe_all
+    from rcbf.parts.effects import describe_all
 
     print(describe_all())
     return 0

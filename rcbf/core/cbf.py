@@ -170,11 +170,17 @@ class CBFFilter:
     def reset(self) -> None:
         """Nothing to forget: the filter is memoryless (the QP is solved cold)."""
 
-    def bounds(self, theta: float, omega: float) -> tuple[float, float]:
-        """The CBF interval [lo, hi] for u at the state (theta, omega)."""
+    def bounds(self, theta: float, omega: float, rows: list[float] | None = None) -> tuple[float, float]:
+        """The interval [lo, hi] of inputs every barrier row admits at the state (theta, omega), in V.
+
+        The one evaluation of the rows, shared by this filter's QP and by the filters built on it (``sampled-cbf``,
+        ``viable-cbf``); ``rows`` (given) receives each row's bound, in the QP's sign convention.
+        """
         lo, hi = -math.inf, math.inf
-        for m0, m1, c, g_abs, lower in self._coef:
+        for i, (m0, m1, c, g_abs, lower) in enumerate(self._coef):
             v = -(m0 * theta + m1 * omega + c) / g_abs
+            if rows is not None:
+                rows[i] = v
             if lower:
                 lo = max(lo, v)
             else:
@@ -187,14 +193,6 @@ class CBFFilter:
 
     def filter_state(self, u_nom: float, theta: float, omega: float) -> FilterResult:
         """Solve the QP at the state (theta, omega) (used by filters that predict the state, e.g. under delay)."""
-        rows = self._rows
-        lo, hi = -math.inf, math.inf
-        for i, (m0, m1, c, g_abs, lower) in enumerate(self._coef):
-            v = -(m0 * theta + m1 * omega + c) / g_abs
-            rows[i] = v
-            if lower:
-                lo = max(lo, v)
-            else:
-                hi = min(hi, -v)
-        u, status, dt = self._qp.solve(u_nom, rows, lo, hi)
+        lo, hi = self.bounds(theta, omega, self._rows)
+        u, status, dt = self._qp.solve(u_nom, self._rows, lo, hi)
         return _result(u, u_nom, lo, hi, status, dt)

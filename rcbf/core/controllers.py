@@ -173,12 +173,3 @@ def register_controller(name: str, factory: Callable[[Context], Controller], hel
     """Make ``factory`` (called with the run's :class:`~rcbf.core.context.Context`) available by ``name``."""
     CONTROLLERS.register(name, factory, help)
 
-
-def _rc_flex(ctx: Context) -> Controller:
-    from rcbf.core.flex_rc import FlexRCController  # imported on use: it designs on the two-mass model
-
-    return FlexRCController(ctx)
-
-
-CONTROLLERS.register("rc-flex", _rc_flex,
-                     "PD + deflection feedback + RC designed on the two-mass servo (5 N m/rad), on an observer")

@@ -55,12 +55,3 @@ def register_filter(name: str, factory: Callable[[Context], SafetyFilter | None]
     """Make a filter factory (called with the run's Context) available by ``name``."""
     FILTERS.register(name, factory, help)
 
-
-def _flex_cbf(ctx: Context) -> SafetyFilter:
-    from rcbf.core.flex_cbf import FlexCBFFilter  # imported on use: it designs on the two-mass model
-
-    return FlexCBFFilter.from_context(ctx)
-
-
-FILTERS.register("flex-cbf", _flex_cbf,
-                 "load-angle CBF on the two-mass servo (5 N m/rad) at an observer's estimate, with its error bound")

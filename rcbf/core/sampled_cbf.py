@@ -118,13 +118,7 @@ class SampledCBFFilter:
     def filter(self, u_nom: float, obs: Observation) -> FilterResult:
         """Solve the QP at the measured state (obs.y, obs.omega) for the nominal input u_nom (V)."""
         theta, omega = obs.y, obs.omega
-        lo, hi = -math.inf, math.inf
-        for m0, m1, c, g_abs, lower in self._ecbf._coef if self._ecbf else ():
-            v = -(m0 * theta + m1 * omega + c) / g_abs
-            if lower:
-                lo = max(lo, v)
-            else:
-                hi = min(hi, -v)
+        lo, hi = self._ecbf.bounds(theta, omega) if self._ecbf else (-math.inf, math.inf)
         reachable = True
         for k, b in enumerate(self._bounds(theta, omega)):
             if not math.isfinite(b):  # no input keeps this side inside over the hold: drop the row, say so

@@ -284,12 +284,9 @@ class ViableCBFFilter:
             sw = self._e * omega
             hi = min(hi, (self._omega_limit - sw) / self._c_wu - D)
             lo = max(lo, (-self._omega_limit - sw) / self._c_wu + D)
-        for m0_, m1_, c_, g_abs, lower in self._ecbf._coef if self._ecbf else ():
-            v = -(m0_ * theta + m1_ * omega + c_) / g_abs
-            if lower:
-                lo = max(lo, v)
-            else:
-                hi = min(hi, -v)
+        if self._ecbf is not None:  # the extra barriers' rows, evaluated where the paper's filter evaluates them
+            e_lo, e_hi = self._ecbf.bounds(theta, omega)
+            lo, hi = max(lo, e_lo), min(hi, e_hi)
         return lo, hi
 
     def _viable_at(self, tu: float, wu: float, tl: float, wl: float, u_hi: float, u_lo: float) -> bool:

@@ -6,8 +6,8 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.cases import PARAMETERS
-from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.results import active_effects
 
 

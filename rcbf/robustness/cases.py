@@ -11,7 +11,7 @@ from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import Scenario
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
-from rcbf.robustness.effects import EFFECTS
+from rcbf.parts.effects import EFFECTS
 
 # RC divergence: the error or the RC correction in the last period exceeds this multiple of its value in the
 # second period (the first period in which the RC acts), or the run produced non-finite values.

@@ -6,8 +6,8 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.axes import _side, effect_size, split_rows
-from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
 
 # Two thresholds on the violation: any excursion at all (> 0; it also catches sub-microradian numerical

@@ -19,7 +19,7 @@ from rcbf.builder import RunSpec, build
 from rcbf.core.config import PAPER_PERIOD, PAPER_TS, ControllerParams, PlantParams, Scenario
 from rcbf.core.design import design_rc, q_response
 from rcbf.core.loop import run
-from rcbf.robustness.effects import EFFECTS
+from rcbf.parts.effects import EFFECTS
 
 # Stepped-sine grid: f = m / WINDOW_S Hz, whole cycles in the 2 s window; geometric-ish spacing to 95 Hz
 # (Nyquist is 100 Hz at Ts = 5 ms).

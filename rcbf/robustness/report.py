@@ -21,6 +21,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.axes import (
     Axis,
     axis_value,
@@ -34,7 +35,6 @@ from rcbf.robustness.axes import (
     split_rows,
 )
 from rcbf.robustness.cases import PARAMETERS
-from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.findings import (
     PRACTICAL_RAD,
     STRICT_RAD,

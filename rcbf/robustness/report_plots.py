@@ -7,8 +7,8 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.axes import Axis, _axis_values, axis_value, off_baseline, smaller_is_larger
-from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.findings import PRACTICAL_RAD, _max
 from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
 from rcbf.robustness.tables import _parameter_nominal, format_value

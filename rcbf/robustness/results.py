@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 from rcbf.core.config import ConfigError
 from rcbf.core.controllers import CONTROLLER_ALIASES
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.cases import PARAMETERS, ROW_METRICS
-from rcbf.robustness.effects import EFFECTS
 
 CONTINUOUS = "max_violation_rad"
 SAMPLED = "max_violation_sampled_rad"

@@ -27,8 +27,8 @@ Scenario format (TOML, read with :mod:`tomllib`; the README's "Scenario files" h
     seed = 1
     effects = { noise_rad = [0.0, 0.002], K_scale = [0.8, 1.2], velocity = ["diff", "observer"] }
 
-Effect values are checked with :func:`rcbf.robustness.effects.parse_effect`. In a grid, each listed value is
-one level; the string ``"default"`` stands for the effect's default in :data:`rcbf.robustness.effects.EFFECTS`.
+Effect values are checked with :func:`rcbf.parts.effects.parse_effect`. In a grid, each listed value is
+one level; the string ``"default"`` stands for the effect's default in :data:`rcbf.parts.effects.EFFECTS`.
 In a random block a numeric ``[lo, hi]`` is drawn uniformly (whole numbers for integer effects, both ends
 included) and a list of strings is a uniform choice. Effects set to their neutral value are dropped, so e.g.
 ``velocity = "true"`` is the nominal case. The nominal case (no effects, no grid parameters) is always included
@@ -61,10 +61,10 @@ from rcbf.backends import BACKENDS
 from rcbf.core.config import DISTURBANCES, REFERENCES, ConfigError
 from rcbf.core.controllers import CONTROLLER_ALIASES, CONTROLLERS
 from rcbf.core.filters import FILTERS
+from rcbf.parts.effects import EFFECTS, parse_effect
+from rcbf.parts.remedies import parse_remedy
 from rcbf.plugins import is_reference
 from rcbf.robustness.cases import PARAMETERS
-from rcbf.robustness.effects import EFFECTS, parse_effect
-from rcbf.robustness.remedies import parse_remedy
 
 SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "model", "controllers",
               "filters", "remedies", "seeds", "params")
@@ -453,8 +453,8 @@ def validate_cases(path: Path, cases: list[dict], progress: Progress | None = No
         progress("checking", 0, len(cases))
     from rcbf.backends.mujoco.config import MujocoConfig
     from rcbf.builder import build_parts
+    from rcbf.parts.effects import build_effects
     from rcbf.robustness.cases import case_spec
-    from rcbf.robustness.effects import build_effects
 
     built: set[str] = set()
     for i, case in enumerate(cases):

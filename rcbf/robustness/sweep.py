@@ -35,8 +35,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from rcbf.core.config import ConfigError, describe, one_line
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.cases import PARAMETERS, ROW_METRICS, case_row_head
-from rcbf.robustness.effects import EFFECTS
 
 DASK_CONNECT_TIMEOUT = "10s"  # how long to wait for a Dask scheduler before a one-line error
 PARENT_POLL_S = 0.5  # how often a local worker checks that the sweep's process is still there

@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.axes import Axis, _axis_values, axis_value, off_baseline, smaller_is_larger
 from rcbf.robustness.cases import PARAMETERS
-from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.findings import Finding, _max
 from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
 

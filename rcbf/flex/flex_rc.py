@@ -1,6 +1,6 @@
 """``rc-flex``: the PD with deflection feedback and a plug-in RC designed on the two-mass servo, on an observer.
 
-u = C(z)[e + u_rc] + k_phi phi_hat + k_dphi phi_hat'; phi_hat from :class:`~rcbf.core.observer.TwoMassObserver`
+u = C(z)[e + u_rc] + k_phi phi_hat + k_dphi phi_hat'; phi_hat from :class:`~rcbf.flex.observer.TwoMassObserver`
 (the load encoder and the applied voltage). The RC is eq. 14 with L = 1/Ps of that loop (:mod:`.flex_design`):
 a two-sided FIR whose look-ahead comes out of the N-sample memory, so
 
@@ -20,7 +20,8 @@ import numpy as np
 
 from rcbf.core.config import ConfigError
 from rcbf.core.context import Context
-from rcbf.core.flex_design import (
+from rcbf.core.protocols import FilterResult, Observation
+from rcbf.flex.flex_design import (
     LoopGains,
     closed_loop,
     frequency_response,
@@ -30,9 +31,8 @@ from rcbf.core.flex_design import (
     rc_norm,
     spectral_radius,
 )
-from rcbf.core.observer import TwoMassObserver
-from rcbf.core.protocols import FilterResult, Observation
-from rcbf.core.two_mass import TwoMassParams, srv02_two_mass
+from rcbf.flex.observer import TwoMassObserver
+from rcbf.flex.two_mass import TwoMassParams, srv02_two_mass
 
 DESIGN_STIFFNESS_NM_PER_RAD = 5.0  # the issue's design point (disc resonance near 51 Hz)
 # Observer robustness: noise of phi' per step (rad/s) standing for the stiffness error (a stated choice). Measured

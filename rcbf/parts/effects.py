@@ -21,10 +21,10 @@ from rcbf.backends.mujoco.srv02 import (
     torque_per_volt,
 )
 from rcbf.core.config import ConfigError, PlantParams
-from rcbf.core.loop import Actuator, Actuators, Sensor, Sensors
 from rcbf.core.plant import continuous_model, discretize_zoh
 from rcbf.core.protocols import Measurement
 from rcbf.core.registry import Registry
+from rcbf.core.stepper import Actuator, Actuators, Sensor, Sensors
 
 # --- datasheet values used to size the defaults (SRV02 user manual, Tables 3.1 and 3.3; rcbf.backends.mujoco.srv02) ---
 ENCODER_CPR_SRV02 = ENCODER_CPR  # counts/rev in quadrature (manual Table 3.3)

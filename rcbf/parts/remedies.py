@@ -35,7 +35,7 @@ from rcbf.core.plant import continuous_model, discretize_zoh
 from rcbf.core.protocols import Controller, FilterResult, Observation, SafetyFilter
 from rcbf.core.references import paper_disturbance
 from rcbf.core.registry import Registry
-from rcbf.robustness.effects import Delay, EffectSet, Saturation
+from rcbf.parts.effects import Delay, EffectSet, Saturation
 
 
 def disturbance_margin_rad(plant: PlantParams, cbf: CBFParams, d_peak_V: float) -> float:

@@ -1,7 +1,7 @@
 """Design on the two-mass servo: the PD with deflection feedback, its closed loop Ps, L = 1/Ps as a two-sided FIR,
 Q for a declared mismatch and the RC stability norm on a dense grid (pure functions).
 
-The loop at step k (observer of :mod:`rcbf.core.observer`, z^- its a priori estimate):
+The loop at step k (observer of :mod:`rcbf.flex.observer`, z^- its a priori estimate):
 
     z_hat = (I - Kf H) z^- + Kf y,   u = C(z)[r' - y] + k_phi phi_hat + k_dphi phi_hat',
     x+ = Ad x + Bd u,   z^-+ = F z_hat + G u,   r' = r + u_rc,
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rcbf.core.config import PAPER_KD, PAPER_KP, PAPER_TS
-from rcbf.core.observer import TwoMassObserver
-from rcbf.core.two_mass import TwoMassParams, two_mass_zoh
+from rcbf.flex.observer import TwoMassObserver
+from rcbf.flex.two_mass import TwoMassParams, two_mass_zoh
 
 # Deflection feedback u += K_PHI phi + K_DPHI phi' (V/rad, V s/rad): a stated choice (the gains of a prototype
 # found by hand, not searched here); the tests check the property they are for (the PD + deflection loop stable

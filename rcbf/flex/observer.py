@@ -1,6 +1,6 @@
 """A steady-state Kalman filter of the two-mass servo from the load encoder, with a worst-case error bound.
 
-The design model is the 4-state servo of :mod:`rcbf.core.two_mass` plus an input disturbance d (volts,
+The design model is the 4-state servo of :mod:`rcbf.flex.two_mass` plus an input disturbance d (volts,
 added to the applied voltage, a random walk): z = [theta_L, omega_L, phi, phi', d],
 
     z[k+1] = F z[k] + G u[k] + E w[k],   y[k] = H z[k] + v[k],
@@ -25,7 +25,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from rcbf.core.config import PAPER_TS, ConfigError
-from rcbf.core.two_mass import TwoMassParams, two_mass_zoh
+from rcbf.flex.two_mass import TwoMassParams, two_mass_zoh
 
 DEFAULT_CPR = 4096  # SRV02 encoder, counts per revolution in quadrature (srv02.ENCODER_CPR)
 # Peak rate of the paper's d(t) = 0.25 sin(pi t) + 0.25 sin(2 pi t): 0.25 pi + 0.25 (2 pi) V/s (both cosines are

@@ -4,7 +4,7 @@ theta_L has relative degree 3 (4 without mesh damping) from the voltage, and its
 torque (k phi + c phi')/JL, which the voltage reaches only through the lightly damped mode: a barrier on theta_L
 with the rigid servo's velocity term (the paper's) feeds the load's velocity back through the mode, which
 diverged at 5 N m/rad. Here the velocity and acceleration of the barrier are those of the rigid coordinate
-theta_c = theta_L - (J1/Jt) phi (:func:`~rcbf.core.two_mass.rigid_coordinate`), for which the spring is
+theta_c = theta_L - (J1/Jt) phi (:func:`~rcbf.flex.two_mass.rigid_coordinate`), for which the spring is
 internal: Jt theta_c'' = Am (V + d) - B (omega_L - phi'), relative degree 2, the paper's exponential CBF:
 
     h = theta_max - margin - theta_L_hat,   h' ~ -theta_c',   h'' = -theta_c'',
@@ -24,10 +24,10 @@ import numpy as np
 from rcbf.core.cbf import ScalarQP, _result
 from rcbf.core.config import CBFParams
 from rcbf.core.context import Context
-from rcbf.core.flex_rc import DESIGN_STIFFNESS_NM_PER_RAD, MESH_NOISE_RAD_S
-from rcbf.core.observer import TwoMassObserver
 from rcbf.core.protocols import FilterResult, Observation
-from rcbf.core.two_mass import TwoMassParams, rigid_coordinate, srv02_two_mass
+from rcbf.flex.flex_rc import DESIGN_STIFFNESS_NM_PER_RAD, MESH_NOISE_RAD_S
+from rcbf.flex.observer import TwoMassObserver
+from rcbf.flex.two_mass import TwoMassParams, rigid_coordinate, srv02_two_mass
 
 
 class FlexCBFFilter:
