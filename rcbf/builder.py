@@ -123,7 +123,10 @@ class RunSpec:
                 f"--duration {self.scenario.duration_s:g} s is {self.scenario.n_steps:.3g} control steps; at most "
                 f"{MAX_STEPS:.0e} are allowed ({MAX_STEPS * self.scenario.ts:.3g} s at this --ts)"
             )
-        parse_remedy(self.remedy)
+        idle = [r.name for r in parse_remedy(self.remedy) if r.acts_on_filter]
+        if idle and self.filter_name == "none":
+            raise ConfigError(f"--remedy {'+'.join(idle)} changes the safety filter, and this run has none "
+                              "(--filter none): it would change nothing; give a --filter or drop the remedy")
         delay = parse_effects(self.effects).get("delay_samples", 0)
         if delay and delay >= self.scenario.n_steps:
             raise ConfigError(f"--effect delay_samples={delay} is not shorter than the run "

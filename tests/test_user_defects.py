@@ -64,3 +64,16 @@ def test_the_env_reads_a_csv_reference_once(tmp_path, monkeypatch):
     for _ in range(3):
         obs, *_ = env.step(np.array([0.0], dtype=np.float32))
     assert obs[2] == pytest.approx(0.5 * math.sin(2 * math.pi * 3 / 400), abs=1e-6)
+
+
+@pytest.mark.parametrize("remedy", ["margin", "predictive", "predictive+margin"])
+def test_a_remedy_of_the_filter_without_a_filter_is_refused(remedy, capsys):
+    # Before: `--remedy margin --filter none` ran as if no remedy had been asked for.
+    assert main(["run", "--duration", "0.1", "--controller", "rc", "--remedy", remedy]) == 2
+    err = capsys.readouterr().err
+    assert f"--remedy {remedy.replace('predictive+margin', 'predictive+margin')}" in err and "--filter" in err
+
+
+def test_a_remedy_of_the_controller_needs_no_filter():
+    traj = rcbf.simulate(controller="rc", remedy="delay-rc", duration_s=0.1, effects={"delay_samples": 1})
+    assert traj.n_steps == 20

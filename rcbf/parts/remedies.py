@@ -103,6 +103,7 @@ class Remedy:
     """A fix beyond the paper. Each stage returns its input unchanged unless the remedy acts there."""
 
     name = ""
+    acts_on_filter = False  # True: it changes only the safety filter, so without one it would do nothing
 
     def cbf(self, cbf: CBFParams, ctx: Context, fx: EffectSet) -> CBFParams:
         return cbf
@@ -121,6 +122,7 @@ class Margin(Remedy):
     """Tighten theta_max by K D/(tau lambda^2), D = the paper's disturbance peak (see the module docstring)."""
 
     name = "margin"
+    acts_on_filter = True
 
     def cbf(self, cbf: CBFParams, ctx: Context, fx: EffectSet) -> CBFParams:
         return replace(cbf, margin_rad=disturbance_margin_rad(ctx.plant, cbf, paper_disturbance_peak_V()))
@@ -150,6 +152,7 @@ class Predictive(Remedy):
     """Certify each command at the state predicted through the loop's known delay."""
 
     name = "predictive"
+    acts_on_filter = True
 
     def filter(self, flt: SafetyFilter | None, ctx: Context, fx: EffectSet) -> SafetyFilter | None:
         delay = fx.actuator.find(Delay) if fx.actuator is not None else None
