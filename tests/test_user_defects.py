@@ -77,3 +77,18 @@ def test_a_remedy_of_the_filter_without_a_filter_is_refused(remedy, capsys):
 def test_a_remedy_of_the_controller_needs_no_filter():
     traj = rcbf.simulate(controller="rc", remedy="delay-rc", duration_s=0.1, effects={"delay_samples": 1})
     assert traj.n_steps == 20
+
+
+def test_report_labels_user_code_by_file_name_not_path():
+    from rcbf.robustness.results import controller_label
+
+    assert controller_label("/home/me/work/ctl.py:MyPD", "cbf") == "ctl.py:MyPD+cbf"
+    assert controller_label("/home/me/work/ctl.py:MyPD", "") == "ctl.py:MyPD"
+    assert controller_label("rc", "") == "rc" and controller_label("rc", "sampled-cbf") == "rc+sampled-cbf"
+    assert controller_label("mypkg.ctl:MyPD", "") == "mypkg.ctl:MyPD"
+
+
+def test_the_sweep_csv_has_the_signed_max_error():
+    from rcbf.robustness.sweep import result_columns
+
+    assert "max_error_signed_deg" in result_columns()

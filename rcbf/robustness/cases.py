@@ -18,8 +18,8 @@ from rcbf.parts.effects import EFFECTS
 RC_GROWTH_LIMIT = 2.0
 
 ROW_METRICS = ("max_violation_rad", "max_violation_sampled_rad", "rms_ess_deg", "rms_ess_window_s",
-               "max_error_deg", "overshoot_pct", "qp_infeasible", "qp_fallback", "steps_outside", "peak_u_V",
-               "cbf_active_fraction", "t_ss_s")
+               "max_error_deg", "max_error_signed_deg", "overshoot_pct", "qp_infeasible", "qp_fallback",
+               "steps_outside", "peak_u_V", "cbf_active_fraction", "t_ss_s")
 
 # Controller and filter parameters a case (a sweep axis) may set: the name in a scenario file -> the RunSpec
 # field, with its unit.

@@ -84,6 +84,14 @@ def split_controller(controller: str, filter_name: str = "") -> tuple[str, str]:
     return controller, filter_name or "none"
 
 
+def _short(name: str) -> str:
+    """User code by its file's name and the object (``ctl.py:X``), not the absolute path the CSV keeps."""
+    where, sep, obj = name.rpartition(":")
+    if not sep or not where.endswith(".py"):
+        return name
+    return f"{where.replace(chr(92), '/').rsplit('/', 1)[-1]}:{obj}"
+
+
 def controller_label(controller: str, filter_name: str = "") -> str:
     """The name of a row's controller and filter: ``rc-cbf``, ``rc``, ``rc+sampled-cbf``, ``ctl.py:X+cbf``.
 
@@ -95,6 +103,7 @@ def controller_label(controller: str, filter_name: str = "") -> str:
         The CSV's ``filter``: empty (the controller's own), ``none``, ``cbf``, ``sampled-cbf`` or user code.
     """
     base, flt = split_controller(controller, filter_name)
+    base, flt = _short(base), _short(flt)
     if flt == "none":
         return base
     if flt == "cbf" and f"{base}-cbf" in CONTROLLER_ALIASES:
@@ -119,7 +128,7 @@ def _typed_row(r: dict) -> dict:
         row["rc_diverged"] = None  # a run shorter than three periods: the growth test was not made
     stop = row["stop_reason"]
     diverged = _flag(r.get("diverged"))
-    row["diverged"] = bool(diverged or stop == "diverged" or stop.startswith("unstable"))
+    row["diverged"] = bool(diverged or stop == "diverged" or stop.startswith(("unstable", "non-finite")))
     row["early"] = bool(stop) or row["diverged"]
     return row
 
