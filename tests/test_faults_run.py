@@ -160,7 +160,9 @@ def test_sigterm_before_the_run_starts_exits_143_with_nothing_left(tmp_path):
     time.sleep(0.3)  # still importing
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode in (143, -15) or proc.returncode == 0  # -15 only if it came before Python set handlers
+    # -15 only if it came before Python set its handlers; 143 wherever it lands (also inside MuJoCo's import,
+    # where a signal surfaces as "ImportError: initialization failed")
+    assert proc.returncode in (143, -15), (proc.returncode, err)
     assert "Traceback" not in err
     assert _no_part_files(tmp_path)
 

@@ -30,9 +30,12 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
+
+if TYPE_CHECKING:
+    import mujoco
 
 from rcbf.backends.mujoco.config import (
     MESH_CONTACT_TIMECONST_S,
@@ -80,6 +83,8 @@ class CalibParam:
 
 def load_inertia_about_shaft(model: mujoco.MjModel) -> float:
     """The ``load`` body's moment of inertia about the shaft axis (the body frame's z through its origin)."""
+    import mujoco
+
     b = model.body("load")
     mass = float(b.mass[0])
     if mass == 0:
@@ -100,6 +105,8 @@ def _mesh(spec: mujoco.MjSpec):
 
 
 def _read_backlash(spec: mujoco.MjSpec, model: mujoco.MjModel) -> float:
+    import mujoco
+
     mesh = _mesh(spec)
     if mesh is None or mesh.limited == mujoco.mjtLimited.mjLIMITED_FALSE or mesh.range[1] <= mesh.range[0]:
         return 0.0
@@ -170,6 +177,7 @@ def check_names(names: list[str]) -> list[str]:
 
 def load_spec(path: str) -> mujoco.MjSpec:
     """The MJCF at ``path`` as a spec, with one-line errors."""
+
     from rcbf.backends.mujoco.backend import _load_spec  # the one home of the model's error messages
 
     return _load_spec(Path(path))
@@ -246,6 +254,8 @@ def apply_values(spec: mujoco.MjSpec, values: Mapping[str, float], start: Mappin
 
 def _set_mesh(spec: mujoco.MjSpec, backlash: float, stiffness: float) -> None:
     """Add (or update) the ``gear_mesh`` hinge as rcbf.backends.mujoco.edits does for the effects."""
+    import mujoco
+
     mesh = _mesh(spec)
     if mesh is None:
         mesh = spec.body("load").add_joint()
@@ -290,6 +300,8 @@ def write_model(path: str | Path, model_path: str | Path, values: Mapping[str, f
 
 def lumped_plant(model_path: str | Path):
     """K = Am/Bv and tau = Jeq/Bv of an MJCF's rigid drive (Coulomb friction, play and delay left out)."""
+    import mujoco
+
     from rcbf.core.config import PlantParams
 
     spec = load_spec(str(model_path))

@@ -303,6 +303,11 @@ def exit_status_of(interrupt: BaseException | None = None) -> int:
     return 128 + signum if signum else EXIT_INTERRUPTED
 
 
+def stop_signal_received() -> bool:
+    """Whether SIGTERM or SIGHUP has arrived in this process."""
+    return bool(_last_signal)
+
+
 def interrupted_by() -> str:
     """The name of the stopping signal received last (``SIGINT`` when none of the others came)."""
     import signal

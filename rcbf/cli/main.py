@@ -15,6 +15,7 @@ from rcbf.cli.common import (
     exit_status_of,
     handle_stop_signals,
     interrupted_by,
+    stop_signal_received,
 )
 from rcbf.core.config import ConfigError
 
@@ -105,6 +106,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("rcbf: interrupted" if not isinstance(ex, Terminated) else f"rcbf: stopped by {interrupted_by()}",
               file=sys.stderr)
         return exit_status_of(ex)
+    except ImportError:
+        # A stop signal during a C extension's initialisation (MuJoCo's, numpy's) surfaces as "ImportError:
+        # initialization failed", not as the signal's exception: it is still the signal.
+        if stop_signal_received():
+            print(f"rcbf: stopped by {interrupted_by()}", file=sys.stderr)
+            return exit_status_of()
+        raise
     except OSError as ex:  # a file could not be read or written mid-run (the inputs were checked up front)
         print(f"rcbf: error: {ex}", file=sys.stderr)
         return 1
