@@ -9,7 +9,7 @@ The public surface (everything else may move):
 - the built-ins: :class:`PDController`, :class:`RCController`, :class:`CBFFilter`, :class:`SampledCBFFilter`,
   :class:`ViableCBFFilter`, :class:`AffineBarrier`, :class:`LinearBackend`, :class:`MujocoBackend`;
 - results and views: :class:`Trajectory`, :func:`compute_metrics`, :func:`save_recording`,
-  :func:`write_trace_csv`.
+  :func:`read_recording` (a recording's signals back as arrays), :func:`write_trace_csv`.
 
 Modules that import MuJoCo or Rerun are loaded on first use of their names.
 """
@@ -22,10 +22,10 @@ __version__ = "0.2.0"
 
 # name -> module that defines it (imported on first access, PEP 562).
 _EXPORTS = {
-    "RunSpec": "rcbf.build",
-    "Run": "rcbf.build",
-    "build": "rcbf.build",
-    "simulate": "rcbf.build",
+    "RunSpec": "rcbf.builder",
+    "Run": "rcbf.builder",
+    "build": "rcbf.builder",
+    "simulate": "rcbf.builder",
     "Scenario": "rcbf.core.config",
     "PlantParams": "rcbf.core.config",
     "ControllerParams": "rcbf.core.config",
@@ -47,8 +47,8 @@ _EXPORTS = {
     "ViableCBFFilter": "rcbf.core.viable_cbf",
     "register_filter": "rcbf.core.filters",
     "AffineBarrier": "rcbf.core.barriers",
-    "EffectSpec": "rcbf.robustness.effects",
-    "register_effect": "rcbf.robustness.effects",
+    "EffectSpec": "rcbf.parts.effects",
+    "register_effect": "rcbf.parts.effects",
     "Stepper": "rcbf.core.stepper",
     "LinearBackend": "rcbf.backends.linear",
     "MujocoBackend": "rcbf.backends.mujoco.backend",
@@ -57,6 +57,7 @@ _EXPORTS = {
     "Trajectory": "rcbf.core.trajectory",
     "compute_metrics": "rcbf.core.metrics",
     "save_recording": "rcbf.views.recording",
+    "read_recording": "rcbf.views.readback",
     "write_trace_csv": "rcbf.views.trace",
 }
 

@@ -10,12 +10,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from rcbf.build import Run, RunSpec, build
+from rcbf.builder import Run, RunSpec, build
 from rcbf.core.loop import DIVERGED_RAD
 from rcbf.core.protocols import STATUS_NONE, FilterResult, Observation, UnstableError
 from rcbf.core.references import make_disturbance, make_reference
 from rcbf.core.stepper import StepError, Stepper
-from rcbf.robustness.effects import DAQ_LIMIT_V
+from rcbf.parts.effects import DAQ_LIMIT_V
 
 ENV_ID = "rcbf/SRV02-v0"
 OBSERVATION_NAMES = ("y_rad", "omega_rad_s", "r_rad", "e_rad", "r_next_rad", "phase_sin", "phase_cos")
@@ -80,7 +80,7 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
     physics_dt_s : MuJoCo physics timestep (s); remedy : ``rcbf`` remedies joined by ``+``.
     action_limit_V : bound of the action box (V). Default 10 V, the SRV02 DAQ's +/-10 V output; the paper's
         PD and RC ask for far more at the reference's start, so pass e.g. 1e6 to reproduce them.
-    run_spec : a base :class:`~rcbf.build.RunSpec` for anything else (the arguments above override it).
+    run_spec : a base :class:`~rcbf.builder.RunSpec` for anything else (the arguments above override it).
     render_mode : only None (no rendering).
     """
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rcbf.build import RunSpec
+from rcbf.builder import RunSpec
 from rcbf.core.config import PAPER_PERIOD, PAPER_TS, ControllerParams, PlantParams
 from rcbf.core.design import design_rc, q_response
 from rcbf.robustness.cases import run_case

@@ -160,7 +160,9 @@ def test_sigterm_before_the_run_starts_exits_143_with_nothing_left(tmp_path):
     time.sleep(0.3)  # still importing
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode in (143, -15) or proc.returncode == 0  # -15 only if it came before Python set handlers
+    # -15 only if it came before Python set its handlers; 143 wherever it lands (also inside MuJoCo's import,
+    # where a signal surfaces as "ImportError: initialization failed")
+    assert proc.returncode in (143, -15), (proc.returncode, err)
     assert "Traceback" not in err
     assert _no_part_files(tmp_path)
 
@@ -380,7 +382,7 @@ def test_the_largest_input_bound_taken_solves_promptly(capsys):
 
 
 def test_a_long_delay_is_a_queue_not_a_list():
-    from rcbf.robustness.effects import Delay
+    from rcbf.parts.effects import Delay
 
     d = Delay(3)
     out = [d.apply(float(u)) for u in range(1, 8)]

@@ -16,6 +16,7 @@ import rcbf
 from rcbf.backends import BACKENDS, BackendRequest, register_backend
 from rcbf.backends.linear import LinearBackend
 from rcbf.cli.main import main
+from rcbf.core.config import PlantParams
 from rcbf.core.controllers import CONTROLLERS, PDController, register_controller
 from rcbf.core.filters import FILTERS
 
@@ -30,6 +31,63 @@ EXITS_ALLOWED = {
 }
 
 
+def _module_path(module: str) -> Path:
+    base = PACKAGE.parent / module.replace(".", "/")
+    return base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
+
+
+def _imports_at_import_time(tree: ast.Module) -> set[str]:
+    """The rcbf modules a module's body imports when it runs (function bodies and TYPE_CHECKING blocks left out)."""
+    found: set[str] = set()
+
+    def visit(body: list[ast.stmt]) -> None:
+        for node in body:
+            if isinstance(node, ast.If):
+                if "TYPE_CHECKING" in ast.unparse(node.test):
+                    visit(node.orelse)
+                else:
+                    visit(node.body)
+                    visit(node.orelse)
+            elif isinstance(node, ast.Try):
+                for block in (node.body, *(h.body for h in node.handlers), node.orelse, node.finalbody):
+                    visit(block)
+            elif isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module)
+                found.update(f"{node.module}.{a.name}" for a in node.names)  # a name may be a submodule
+
+    visit(tree.body)
+    return found & set(MODULES)
+
+
+def test_no_import_cycle_between_modules():
+    # The fast check of what the fresh-interpreter test below shows (that one is slow: an interpreter a module).
+    graph = {m: _imports_at_import_time(ast.parse(_module_path(m).read_text())) - {m} for m in MODULES}
+    assert "rcbf.core.config" in graph["rcbf.core.barriers"]  # the walk sees imports
+    done: set[str] = set()
+
+    def walk(module: str, path: list[str]) -> None:
+        if module in path:
+            raise AssertionError("import cycle: " + " -> ".join([*path[path.index(module):], module]))
+        if module not in done:
+            for dep in sorted(graph[module]):
+                walk(dep, [*path, module])
+            done.add(module)
+
+    for module in MODULES:
+        walk(module, [])
+
+
+def test_every_module_imports():
+    # In this process (modules imported before may hide an order dependence; the slow test below does not).
+    import importlib
+
+    for module in MODULES:
+        importlib.import_module(module)
+
+
+@pytest.mark.slow
 def test_every_module_imports_on_its_own_in_a_fresh_interpreter():
     # One interpreter per module, so an import cycle cannot hide behind a module imported earlier.
     def load(module: str) -> tuple[str, int, str]:
@@ -91,8 +149,14 @@ def test_backend_choices_come_from_the_registry(capsys):
 
 
 def test_a_registered_controller_filter_and_backend_run_by_name(capsys):
+    requests: list[BackendRequest] = []
+
+    def linear_again(req: BackendRequest) -> LinearBackend:
+        requests.append(req)
+        return LinearBackend(req.plant, req.ts)
+
     register_controller("pd-again", PDController.from_context, "the paper's PD under another name")
-    register_backend("linear-again", lambda req: LinearBackend(req.plant, req.ts))
+    register_backend("linear-again", linear_again)
     try:
         assert main(["run", "--controller", "pd-again", "--backend", "linear-again", "--duration", "0.5",
                      "--json"]) == 0
@@ -100,8 +164,50 @@ def test_a_registered_controller_filter_and_backend_run_by_name(capsys):
         assert main(["run", "--controller", "pd", "--duration", "0.5", "--json"]) == 0
         paper = json.loads(capsys.readouterr().out)
         assert mine["max_error_deg"] == paper["max_error_deg"] and mine["settings"]["backend"] == "linear-again"
+        # The factory is given the run's plant and control period, the plant scaled by a K_scale effect.
+        assert main(["run", "--backend", "linear-again", "--duration", "0.1", "--ts", "0.01", "--K", "2.0",
+                     "--effect", "K_scale=1.5", "--json"]) == 0
+        capsys.readouterr()
     finally:
         CONTROLLERS._entries.pop("pd-again")
         BACKENDS._entries.pop("linear-again")
-    assert set(FILTERS) == {"none", "cbf", "sampled-cbf", "viable-cbf"}
-    assert isinstance(BackendRequest(), BackendRequest)
+    assert set(FILTERS) == {"none", "cbf", "sampled-cbf", "viable-cbf", "flex-cbf"}
+    assert [(r.plant.K, r.plant.tau, r.ts) for r in requests] == [
+        (PlantParams().K, PlantParams().tau, 0.005), (3.0, PlantParams().tau, 0.01)]
+
+
+# The layers, lowest first: a module may import its own layer and those below, never one above (lazy imports
+# inside functions included), so no arrow runs back up.
+LAYERS = (
+    ("rcbf.core",),
+    ("rcbf.backends",),
+    ("rcbf.parts", "rcbf.flex"),
+    ("rcbf.builder", "rcbf.plugins"),
+    ("rcbf.robustness", "rcbf.paper", "rcbf.calibration", "rcbf.views", "rcbf.gym"),
+    ("rcbf.cli", "rcbf.__main__"),
+)
+
+
+def _layer(module: str) -> int | None:
+    for i, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return i
+    return None
+
+
+def test_no_import_runs_back_up_the_layers():
+    assert _layer("rcbf.parts.effects") == 2 and _layer("rcbf.builder") == 3 and _layer("rcbf") is None
+    up = []
+    for module in MODULES:
+        here = _layer(module)
+        if here is None:
+            continue
+        for node in ast.walk(ast.parse(_module_path(module).read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            up += [(module, n) for n in names if (_layer(n) or 0) > here]
+    assert not up, up

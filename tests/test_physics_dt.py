@@ -23,7 +23,7 @@ from rcbf.backends.mujoco.timestep import (
     mechanical_tau,
     mesh_omega,
 )
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.cli.main import main
 from rcbf.core.config import PAPER_TS, Scenario
 from rcbf.robustness.spread import compare, half_step

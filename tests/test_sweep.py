@@ -19,7 +19,7 @@ import pytest
 from sweep_files import read_rows, write
 
 from rcbf.cli.main import main
-from rcbf.robustness.effects import EFFECTS
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.scenarios import case_id, expand
 from rcbf.robustness.sweep import ResultsFile, _safe_run, result_columns
 
@@ -446,3 +446,162 @@ def test_a_missing_user_controller_is_refused_up_front(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing.py" in err[0] and "not found" in err[0], err
     assert not out.exists()
+
+
+def _row(cols, case_id, error="", fp="f" * 12):
+    values = {c: "1" for c in cols} | {"case_id": case_id, "error": error, "fingerprint": fp}
+    return ",".join(values[c] for c in cols)
+
+
+def test_resume_drops_crash_rows_to_run_them_again_unless_told_to_keep_them(tmp_path):
+    cols = result_columns()
+    out = tmp_path / "out.csv"
+    lines = [",".join(cols), _row(cols, "ok1"), _row(cols, "dead", "crashed: the process running this case was "
+             "killed by SIGKILL"), _row(cols, "raised", "ValueError: crashed: no"), _row(cols, "ok2")]
+    out.write_text("\r\n".join(lines) + "\r\n")
+    before = out.read_bytes()
+    kept = ResultsFile(out, cols, "f" * 12, resume=True, retry_crashed=False)
+    kept.close()
+    assert kept.done == {"ok1", "dead", "raised", "ok2"} and not kept.retried and out.read_bytes() == before
+    results = ResultsFile(out, cols, "f" * 12, resume=True)
+    # a case's own exception is done (whatever its message says); only the crash row is dropped, to run again
+    assert results.done == {"ok1", "raised", "ok2"} and results.retried == {"dead"}
+    results.write({"case_id": "dead", "error": ""})
+    results.close()
+    text = out.read_text().splitlines()
+    assert len(text) == 5 and text[:4] == [lines[0], lines[1], lines[3], lines[4]]  # the others kept as written
+    assert [r["case_id"] for r in read_rows(out)] == ["ok1", "raised", "ok2", "dead"]
+    assert not [p for p in tmp_path.iterdir() if p.name != "out.csv"]  # no .part left
+
+
+def test_a_signal_between_a_row_and_its_count_changes_neither(tmp_path, capsys, monkeypatch):
+    # Issue 17: SIGTERM arriving right after a row was made durable, before it was counted, ended the sweep
+    # with "0 of 6 cases run" beside a CSV of 1 row. The signal is sent here at exactly that point.
+    scen, out = write(tmp_path, '[sweep]\nbackend = "linear"\nduration_s = 0.2\ncontrollers = ["pd", "rc"]\n'), \
+        tmp_path / "out.csv"
+    real_write = ResultsFile.write
+
+    def write_then_signal(self, row):
+        real_write(self, row)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(ResultsFile, "write", write_then_signal)
+    assert main(["sweep", str(scen), "--workers", "1", "--out", str(out)]) == 143
+    summary = capsys.readouterr().out
+    assert len(read_rows(out)) == 1 and "1 of 2 cases" in summary and "terminated" in summary, summary
+
+
+GAIN_CONTROLLER = "class Gain:\n    def step(self, obs):\n        return {gain} * obs.e\n"
+
+
+def test_resume_after_editing_the_user_controller_is_refused(tmp_path, capsys):
+    # Before: the fingerprint covered the controller's path only; an edited ctl.py resumed into the same CSV
+    # (two controllers under one name).
+    ctl = tmp_path / "ctl.py"
+    ctl.write_text(GAIN_CONTROLLER.format(gain=5.0))
+    scen = write(tmp_path, '[sweep]\nbackend = "linear"\nduration_s = 0.2\ncontrollers = ["ctl.py:Gain"]\n'
+                 '[[grid]]\nparams = { theta_max = [1.0, 1.1] }\n')
+    out = tmp_path / "out.csv"
+    assert main(["sweep", str(scen), "--workers", "1", "--out", str(out)]) == 0
+    capsys.readouterr()
+    before = out.read_bytes()
+    ctl.write_text(GAIN_CONTROLLER.format(gain=7.0))  # same path, same class name, another controller
+    assert main(["sweep", str(scen), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and "user code" in err[0], err
+    assert out.read_bytes() == before
+    ctl.write_text(GAIN_CONTROLLER.format(gain=5.0))  # the same contents again: the same sweep
+    assert main(["sweep", str(scen), "--out", str(out), "--resume"]) == 0
+    assert "0 of 0 cases" in capsys.readouterr().out and out.read_bytes() == before
+
+
+def test_fingerprint_follows_the_source_of_a_module_controller(tmp_path, monkeypatch):
+    from rcbf.robustness.scenarios import fingerprint, user_files
+
+    (tmp_path / "mypkg").mkdir()
+    (tmp_path / "mypkg" / "__init__.py").write_text("")
+    source = tmp_path / "mypkg" / "ctl.py"
+    source.write_text(GAIN_CONTROLLER.format(gain=5.0))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cases = [{"case_id": "a", "controller": "mypkg.ctl:Gain"}, {"case_id": "b", "controller": "pd",
+                                                                  "filter": "mypkg.ctl:Gain"}]
+    assert user_files(cases) == [str(source)]
+    first = fingerprint(cases)
+    source.write_text(GAIN_CONTROLLER.format(gain=7.0))
+    assert fingerprint(cases) != first
+    source.write_text(GAIN_CONTROLLER.format(gain=5.0))
+    assert fingerprint(cases) == first
+
+
+def _grid_of(n_lambda: int, n_theta: int) -> str:
+    lambdas = ", ".join(f"{30.0 + i}" for i in range(n_lambda))
+    thetas = ", ".join(f"{1.0 + 0.001 * i}" for i in range(n_theta))
+    return (f'[sweep]\nbackend = "linear"\nduration_s = 0.5\ncontrollers = ["rc-cbf"]\n'
+            f"[[grid]]\nparams = {{ lambda = [{lambdas}], theta_max = [{thetas}] }}\n")
+
+
+@pytest.mark.parametrize("n", [10, pytest.param(100, marks=pytest.mark.slow)])
+def test_checking_a_filter_grid_designs_the_rc_once_and_reports_progress(tmp_path, monkeypatch, n):
+    # Before: each case of an n x n grid of (lambda, theta_max) redid the RC design (about 30 ms), though
+    # neither value enters it: 100 x 100 sat silent for 153 s before its first line.
+    import rcbf.core.context as context
+    import rcbf.core.design as design
+
+    context._design.cache_clear()
+    calls = []
+    real = design.design_rc
+    monkeypatch.setattr(design, "design_rc", lambda *a, **k: calls.append(1) or real(*a, **k))
+    seen = []
+    settings, cases = __import__("rcbf.robustness.scenarios", fromlist=["x"]).expand_settings(
+        write(tmp_path, _grid_of(n, n)), progress=lambda *a: seen.append(a))
+    assert len(cases) == 1 + n * n
+    assert len(calls) == 1  # one plant, one set of gains, one period: one design
+    for stage in ("expanding", "checking"):
+        counts = [done for s, done, total in seen if s == stage]
+        totals = {total for s, _, total in seen if s == stage}
+        assert counts == sorted(counts) and counts[-1] == totals.pop() and not totals
+    assert [done for s, done, _ in seen if s == "checking"][-1] == 1 + n * n
+
+
+def test_preparation_progress_is_quiet_for_a_second_then_a_line_every_two(capsys):
+    from rcbf.cli.sweep import _Preparing
+
+    now = [0.0]
+    prep = _Preparing("big.toml", clock=lambda: now[0])
+    for t, done in ((0.0, 0), (0.5, 500), (1.2, 1000), (1.5, 1500), (3.3, 2000), (3.4, 2500)):
+        now[0] = t
+        prep("checking", done, 2500)
+    now[0] = 0.0
+    quick = _Preparing("small.toml", clock=lambda: now[0])
+    quick("checking", 0, 4)
+    now[0] = 0.1
+    quick("checking", 4, 4)
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["rcbf: sweep big.toml: checking cases: 0 of 2500 (0 s)",  # 1000 cases or more: at once
+                   "rcbf: sweep big.toml: checking cases: 1000 of 2500 (1 s)",
+                   "rcbf: sweep big.toml: checking cases: 2000 of 2500 (3 s)",
+                   "rcbf: sweep big.toml: checking cases: 2500 of 2500 (3 s)"]
+
+
+def test_a_unicode_sweep_name_on_an_ascii_terminal_is_escaped_not_a_traceback(tmp_path, monkeypatch):
+    # Before: PYTHONIOENCODING=ascii rcbf sweep with name "wärme ✓" ended in UnicodeEncodeError at the summary.
+    import io
+
+    from rcbf.robustness.scenarios import fingerprint
+
+    scen = write(tmp_path, '[sweep]\nname = "wärme ✓"\nbackend = "linear"\ncontrollers = ["pd"]\n')
+    out = tmp_path / "out.csv"
+    cases = expand(scen)
+    results = ResultsFile(out, result_columns(), fingerprint(cases), resume=False)
+    for c in cases:  # a finished sweep: resuming it runs nothing, and prints the name
+        results.write({"case_id": c["case_id"], "controller": c["controller"]})
+    results.close()
+    streams = {name: io.TextIOWrapper(io.BytesIO(), encoding="ascii") for name in ("stdout", "stderr")}
+    for name, stream in streams.items():
+        monkeypatch.setattr(sys, name, stream)
+    assert main(["sweep", str(scen), "--out", str(out), "--resume"]) == 0
+    for stream in streams.values():
+        stream.flush()
+    text = {name: s.buffer.getvalue().decode("ascii") for name, s in streams.items()}
+    assert text["stdout"].startswith("rcbf sweep w\\xe4rme \\u2713: 0 of 0 cases"), text
+    assert "w\\xe4rme \\u2713: 1 cases" in text["stderr"], text

@@ -9,7 +9,7 @@ from rcbf.backends import BACKENDS
 from rcbf.backends.mujoco.config import INTEGRATORS
 from rcbf.backends.mujoco.srv02 import INTEGRATOR
 from rcbf.backends.mujoco.timestep import AUTO
-from rcbf.build import RunSpec
+from rcbf.builder import RunSpec
 from rcbf.cli.common import finite_float, whole_number
 from rcbf.core.config import (
     DISTURBANCES,
@@ -30,7 +30,7 @@ from rcbf.core.config import (
 )
 from rcbf.core.controllers import CONTROLLER_ALIASES, CONTROLLERS
 from rcbf.core.filters import FILTERS
-from rcbf.robustness.remedies import REMEDIES
+from rcbf.parts.remedies import REMEDIES
 
 
 def controller_names() -> list[str]:
@@ -60,6 +60,9 @@ def add_plant_and_gains(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("design model and the paper's gains")
     g.add_argument("--K", type=finite_float("--K"), default=PlantParams().K, help="plant gain, rad/(V s)")
     g.add_argument("--tau", type=finite_float("--tau"), default=PlantParams().tau, help="time constant, s")
+    g.add_argument("--design-model", default="paper", choices=("paper", "model"),
+                   help="design the RC and CBF on --K/--tau (paper) or on the K and tau of --model's MJCF (model: "
+                        "its lumped Am/Bv and Jeq/Bv, e.g. a calibrated twin)")
     g.add_argument("--kp", type=finite_float("--kp"), default=PAPER_KP, help="PD proportional gain, V/rad")
     g.add_argument("--kd", type=finite_float("--kd"), default=PAPER_KD, help="PD derivative gain, V s/rad")
     g.add_argument("--pd-filter", type=finite_float("--pd-filter"), default=0.0,
@@ -114,7 +117,8 @@ def add_run_choice(p: argparse.ArgumentParser, controller_default: str | None = 
                        help=f"{names}, or your own as FILE.py:NAME or package.module:NAME (a class or factory "
                             "whose object has step(obs) -> volts)")
         g.add_argument("--filter", default=None,
-                       help=f"{', '.join(FILTERS)}, or FILE.py:NAME (default: cbf for the -cbf names, else none)")
+                       help=f"{', '.join(FILTERS)}, or your own as FILE.py:NAME or package.module:NAME (a class or "
+                            "factory whose object has filter(u_nom, obs)) (default: cbf for the -cbf names, else none)")
     g.add_argument("--backend", default="linear", choices=tuple(BACKENDS), help="the plant")
     g.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
                    help="an unmodelled effect (repeatable); see `rcbf effects`")
@@ -133,7 +137,7 @@ def spec_from_args(args: argparse.Namespace, **overrides) -> RunSpec:
                     disturbance_bound_V=args.disturbance_bound)
     fields = dict(
         scenario=scen,
-        plant=PlantParams(K=args.K, tau=args.tau),
+        plant=_design_plant(args),
         gains=ControllerParams(kp=args.kp, kd=args.kd, pd_filter_s=args.pd_filter),
         cbf=cbf,
         backend=getattr(args, "backend", "linear"),
@@ -150,7 +154,16 @@ def spec_from_args(args: argparse.Namespace, **overrides) -> RunSpec:
     return RunSpec(**fields)
 
 
+def _design_plant(args: argparse.Namespace) -> PlantParams:
+    if getattr(args, "design_model", "paper") == "model":
+        from rcbf.backends.mujoco.srv02 import MODEL_PATH
+        from rcbf.calibration.params import lumped_plant
+
+        return lumped_plant(args.model or MODEL_PATH)
+    return PlantParams(K=args.K, tau=args.tau)
+
+
 def _effects(specs: list[str]) -> dict[str, object]:
-    from rcbf.robustness.effects import parse_effects
+    from rcbf.parts.effects import parse_effects
 
     return parse_effects(specs)

@@ -11,6 +11,8 @@ import sys
 import tempfile
 from collections.abc import Callable
 
+from rcbf.cli.helpformat import DefaultsHelpFormatter
+
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_TERMINATED = 143  # 128 + SIGTERM
@@ -29,7 +31,7 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage dump), exit status 2, and defaults shown in every help."""
 
     def __init__(self, *args, **kwargs) -> None:
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", DefaultsHelpFormatter)
         super().__init__(*args, **kwargs)
         # argparse takes "-1e9" for a flag (its own pattern knows only "-1" and "-1.5"): every negative number,
         # exponent form and -inf included, is a value. No flag of rcbf starts with a digit, so none is shadowed.
@@ -299,6 +301,11 @@ def exit_status_of(interrupt: BaseException | None = None) -> int:
     if signum is None and interrupt is None and _last_signal:
         signum = _last_signal[0]
     return 128 + signum if signum else EXIT_INTERRUPTED
+
+
+def stop_signal_received() -> bool:
+    """Whether SIGTERM or SIGHUP has arrived in this process."""
+    return bool(_last_signal)
 
 
 def interrupted_by() -> str:

@@ -15,6 +15,7 @@ from rcbf.cli.common import (
     exit_status_of,
     handle_stop_signals,
     interrupted_by,
+    stop_signal_received,
 )
 from rcbf.core.config import ConfigError
 
@@ -35,12 +36,14 @@ COMMANDS = {
     "sweep": "rcbf.cli.sweep:cmd_sweep",
     "report": "rcbf.cli.report:cmd_report",
     "effects": "rcbf.cli.main:cmd_effects",
+    "experiment": "rcbf.cli.experiment:cmd_experiment",
+    "calibrate": "rcbf.cli.calibrate:cmd_calibrate",
 }
 
 
 def build_parser() -> Parser:
     from rcbf import __version__
-    from rcbf.cli import compare, figures, identify, paper, report, run, sweep
+    from rcbf.cli import calibrate, compare, experiment, figures, identify, paper, report, run, sweep
 
     parser = Parser(prog="rcbf", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"rcbf {__version__}")
@@ -52,6 +55,8 @@ def build_parser() -> Parser:
     figures.add_parsers(sub)
     sweep.add_parser(sub)
     report.add_parser(sub)
+    experiment.add_parser(sub)
+    calibrate.add_parser(sub)
     sub.add_parser("effects", help="list the unmodelled effects: units, neutral and default values, sources",
                    description="Every effect --effect NAME=VALUE takes, with its unit, the value that changes "
                    "nothing, a realistic default and where that default comes from.")
@@ -59,7 +64,7 @@ def build_parser() -> Parser:
 
 
 def cmd_effects(args) -> int:
-    from rcbf.robustness.effects import describe_all
+    from rcbf.parts.effects import describe_all
 
     print(describe_all())
     return 0
@@ -72,8 +77,21 @@ def _dispatch(args) -> int:
     return getattr(importlib.import_module(module), func)(args)
 
 
+def _tolerant_output() -> None:
+    """Text the terminal's encoding cannot show (a case named in Unicode under PYTHONIOENCODING=ascii or a C
+    locale) is written as backslash escapes instead of ending the command with UnicodeEncodeError."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            try:
+                reconfigure(errors="backslashreplace")
+            except (ValueError, OSError):  # a closed or detached stream: nothing to print to anyway
+                pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rcbf`` console script; returns the exit status."""
+    _tolerant_output()
     # Rerun's own log lines (its write errors, for one) would interleave with rcbf's one-line reports; rcbf
     # checks every recording it writes and says what failed. RUST_LOG set by the user is kept.
     os.environ.setdefault("RUST_LOG", "off")
@@ -88,6 +106,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("rcbf: interrupted" if not isinstance(ex, Terminated) else f"rcbf: stopped by {interrupted_by()}",
               file=sys.stderr)
         return exit_status_of(ex)
+    except ImportError:
+        # A stop signal during a C extension's initialisation (MuJoCo's, numpy's) surfaces as "ImportError:
+        # initialization failed", not as the signal's exception: it is still the signal.
+        if stop_signal_received():
+            print(f"rcbf: stopped by {interrupted_by()}", file=sys.stderr)
+            return exit_status_of()
+        raise
     except OSError as ex:  # a file could not be read or written mid-run (the inputs were checked up front)
         print(f"rcbf: error: {ex}", file=sys.stderr)
         return 1

@@ -273,11 +273,11 @@ class _Driven:
 
 
 def identify_backend(spec, methods: Sequence[str] = METHODS) -> dict[str, IdentifyResult]:
-    """Identify K and tau of the backend of the run ``spec`` (a :class:`rcbf.build.RunSpec`), effects on.
+    """Identify K and tau of the backend of the run ``spec`` (a :class:`rcbf.builder.RunSpec`), effects on.
 
     Loop-level actuator effects (delay, saturation) are applied in front of the plant, so what is identified is
     what the controller drives. The controller and filter of ``spec`` are not used. Returns a result per method.
     """
-    from rcbf.build import build
+    from rcbf.builder import build
 
     return {m: identify(_Driven(build(spec)), method=m) for m in methods}

@@ -6,8 +6,8 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.cases import PARAMETERS
-from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.results import active_effects
 
 
@@ -55,7 +55,7 @@ def effect_axis(name: str) -> Axis:
 def parameter_default(name: str) -> object:
     """The value a run uses for parameter ``name`` when its column is empty (None if unknown)."""
     try:
-        from rcbf.build import RunSpec
+        from rcbf.builder import RunSpec
 
         spec = RunSpec()
     except Exception:  # the report does not need it: the default is then named "default"

@@ -7,19 +7,19 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from rcbf.build import RunSpec, simulate
+from rcbf.builder import RunSpec, simulate
 from rcbf.core.config import Scenario
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
-from rcbf.robustness.effects import EFFECTS
+from rcbf.parts.effects import EFFECTS
 
 # RC divergence: the error or the RC correction in the last period exceeds this multiple of its value in the
 # second period (the first period in which the RC acts), or the run produced non-finite values.
 RC_GROWTH_LIMIT = 2.0
 
 ROW_METRICS = ("max_violation_rad", "max_violation_sampled_rad", "rms_ess_deg", "rms_ess_window_s",
-               "max_error_deg", "overshoot_pct", "qp_infeasible", "qp_fallback", "steps_outside", "peak_u_V",
-               "cbf_active_fraction", "t_ss_s")
+               "max_error_deg", "max_error_signed_deg", "overshoot_pct", "qp_infeasible", "qp_fallback",
+               "steps_outside", "peak_u_V", "cbf_active_fraction", "t_ss_s")
 
 # Controller and filter parameters a case (a sweep axis) may set: the name in a scenario file -> the RunSpec
 # field, with its unit.
@@ -75,7 +75,8 @@ def case_spec(case: Mapping) -> RunSpec:
     case : dict with ``controller`` (a registered name or user code ``FILE.py:NAME``), and optionally
         ``filter``, ``effects`` (name -> value), ``params`` (see PARAMETERS), ``backend`` (default mujoco),
         ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``physics_dt_s`` (a number or ``auto``),
-        ``remedy``, ``dt_check`` (default true: the half-step check and, where it fails, the ensemble).
+        ``model_path`` (an MJCF), ``remedy``, ``dt_check`` (default true: the half-step check and, where it fails,
+        the ensemble).
     """
     scen = Scenario(reference=case.get("reference", "paper"), disturbance=case.get("disturbance", "paper"),
                     duration_s=float(case.get("duration_s", 20.0)))
@@ -86,6 +87,8 @@ def case_spec(case: Mapping) -> RunSpec:
     if "physics_dt_s" in case:
         dt = case["physics_dt_s"]
         spec = spec.replace(physics_dt_s=dt if isinstance(dt, str) else float(dt))
+    if "model_path" in case:
+        spec = spec.replace(model_path=str(case["model_path"]))
     params = {PARAMETERS[k][0]: v for k, v in dict(case.get("params", {})).items()}
     return spec.replace(**params) if params else spec
 

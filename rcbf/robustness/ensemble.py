@@ -80,7 +80,7 @@ def summarize(metrics: list[Mapping[str, object]]) -> dict:
 
 def run_ensemble(spec, known: Mapping[int, Trajectory] | None = None) -> dict:
     """Run the ensemble of ``spec`` (members already run given by index in ``known``) and summarise it."""
-    from rcbf.build import simulate
+    from rcbf.builder import simulate
 
     known = dict(known or {})
     metrics = []
@@ -109,7 +109,7 @@ NUMERICS_COLUMNS = ("physics_dt_s", "numerical_spread", "spread_tolerance", "con
 def numerics_columns(spec, traj: Trajectory, dt_check: bool = True) -> dict:
     """A sweep row's numerics: the step used and, with ``dt_check``, the half-step spread (``numerical_spread``,
     the largest difference in rad; ``converged``) and, for a case that does not converge, its ensemble."""
-    from rcbf.build import simulate
+    from rcbf.builder import simulate
     from rcbf.robustness.spread import compare, half_step
 
     if spec.backend != "mujoco":

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from rcbf.build import RunSpec, build
+from rcbf.builder import RunSpec, build
 from rcbf.core.config import PAPER_TS, ControllerParams, Scenario
 from rcbf.core.loop import run
 

@@ -7,8 +7,8 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.axes import Axis, _axis_values, axis_value, off_baseline, smaller_is_larger
-from rcbf.robustness.effects import EFFECTS
 from rcbf.robustness.findings import PRACTICAL_RAD, _max
 from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
 from rcbf.robustness.tables import _parameter_nominal, format_value
@@ -50,8 +50,20 @@ def _figure(width: float, height: float, ncols: int = 1):
 
 
 def save_figure(fig, path: str | os.PathLike) -> Path:
-    """Write ``fig`` as a PNG."""
-    fig.savefig(path, dpi=110)
+    """Write ``fig`` as a PNG, whole or not at all (a temporary name renamed onto ``path``).
+
+    Raises
+    ------
+    OSError
+        When it cannot be written; its ``filename`` is ``path``.
+    """
+    from rcbf.views.files import atomic_path
+
+    try:
+        with atomic_path(path, suffix=".png.part") as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+    except OSError as ex:
+        raise OSError(ex.errno, ex.strerror or str(ex), str(path)) from None
     return Path(path)
 
 

@@ -10,6 +10,7 @@ Scenario format (TOML, read with :mod:`tomllib`; the README's "Scenario files" h
     duration_s = 20.0                # simulated time of each case, s (default 20)
     physics_dt_s = "auto"            # optional MuJoCo timestep, s, or auto (default: per case, see --physics-dt)
     dt_check = true                  # optional: each MuJoCo case checked at half its step (default true)
+    model = "my-srv02.xml"           # optional MJCF (e.g. from rcbf calibrate), relative to this file; mujoco only
     controllers = ["pd", "pd-cbf", "rc", "rc-cbf"]   # default: all four; user code as "file.py:Name"
     filters = ["cbf"]                # optional: none, cbf, sampled-cbf or "file.py:Name"; default: as named
     remedies = ["none"]              # optional; every case is run with every remedy ("a+b" combines)
@@ -27,13 +28,14 @@ Scenario format (TOML, read with :mod:`tomllib`; the README's "Scenario files" h
     seed = 1
     effects = { noise_rad = [0.0, 0.002], K_scale = [0.8, 1.2], velocity = ["diff", "observer"] }
 
-Effect values are checked with :func:`rcbf.robustness.effects.parse_effect`. In a grid, each listed value is
-one level; the string ``"default"`` stands for the effect's default in :data:`rcbf.robustness.effects.EFFECTS`.
+Effect values are checked with :func:`rcbf.parts.effects.parse_effect`. In a grid, each listed value is
+one level; the string ``"default"`` stands for the effect's default in :data:`rcbf.parts.effects.EFFECTS`.
 In a random block a numeric ``[lo, hi]`` is drawn uniformly (whole numbers for integer effects, both ends
 included) and a list of strings is a uniform choice. Effects set to their neutral value are dropped, so e.g.
 ``velocity = "true"`` is the nominal case. The nominal case (no effects, no grid parameters) is always included
 once per controller x filter x remedy (with the first seed). Each effect set is crossed with every controller,
-filter, remedy and seed of its block. A user controller or filter path is relative to the scenario file.
+filter, remedy and seed of its block. A user controller or filter path, and the model, are relative to the
+scenario file. The fingerprint hashes the model file's contents (the shipped MJCF's when none is given).
 Every case gets a ``case_id``: the first 12 hex digits of a SHA-1 of its content, so the same case has the same
 id in every expansion; duplicate cases are removed.
 
@@ -60,13 +62,13 @@ from rcbf.backends import BACKENDS
 from rcbf.core.config import DISTURBANCES, REFERENCES, ConfigError
 from rcbf.core.controllers import CONTROLLER_ALIASES, CONTROLLERS
 from rcbf.core.filters import FILTERS
+from rcbf.parts.effects import EFFECTS, parse_effect
+from rcbf.parts.remedies import parse_remedy
 from rcbf.plugins import is_reference
 from rcbf.robustness.cases import PARAMETERS
-from rcbf.robustness.effects import EFFECTS, parse_effect
-from rcbf.robustness.remedies import parse_remedy
 
-SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "dt_check", "controllers",
-              "filters", "remedies", "seeds", "params")
+SWEEP_KEYS = ("name", "backend", "reference", "disturbance", "duration_s", "physics_dt_s", "dt_check", "model",
+              "controllers", "filters", "remedies", "seeds", "params")
 BLOCK_OVERRIDES = ("controllers", "filters", "remedies", "seeds")
 GRID_KEYS = ("effects", "params", *BLOCK_OVERRIDES)
 RANDOM_KEYS = ("n", "seed", "effects", *BLOCK_OVERRIDES)
@@ -268,6 +270,24 @@ def _check_size(path: Path, where: str, n_cases: int) -> None:
 Block = tuple[dict, dict, list, list, list, list]  # effects, params, controllers, filters, remedies, seeds
 
 
+def _model_path(path: Path, value: object, backend: str) -> str:
+    """``[sweep].model``: an MJCF file relative to the scenario file, that loads; only for the mujoco backend."""
+    from rcbf.backends.mujoco.backend import _load_spec  # the one home of the model's error messages
+
+    if not isinstance(value, str) or not value:
+        raise _fail(path, "[sweep].model", f"must be the path of an MJCF file (got {value!r})")
+    if backend != "mujoco":
+        raise _fail(path, "[sweep].model", "is a MuJoCo model; it needs backend = \"mujoco\"")
+    model = Path(value) if os.path.isabs(value) else (path.parent / value).resolve()
+    if not model.is_file():
+        raise _fail(path, "[sweep].model", f"no such file {str(model)!r}")
+    try:
+        _load_spec(model)
+    except ConfigError as ex:
+        raise _fail(path, "[sweep].model", str(ex)) from None
+    return str(model)
+
+
 def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
     """Parse and validate a scenario file.
 
@@ -308,6 +328,8 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
                 allowed = "auto or a finite number > 0 s" if key == "physics_dt_s" else "a finite number > 0 s"
                 raise _fail(path, f"[sweep].{key}", f"must be {allowed} (got {v!r})")
             settings[key] = float(v)
+    if "model" in sw:
+        settings["model_path"] = _model_path(path, sw["model"], settings["backend"])
     fixed = {}
     if "params" in sw:
         fixed = {name: _param_value(path, f"[sweep].params.{name}", name, v)
@@ -389,14 +411,29 @@ def expand(path: str | os.PathLike) -> list[dict]:
     return expand_settings(path)[1]
 
 
-def expand_settings(path: str | os.PathLike) -> tuple[dict, list[dict]]:
-    """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`), each validated."""
+Progress = Callable[[str, int, int], None]  # (what is being done, how many done, of how many)
+PROGRESS_EVERY = 100  # cases between two calls of a progress callback (checking one takes about 1 ms)
+
+
+def expand_settings(path: str | os.PathLike, progress: Progress | None = None) -> tuple[dict, list[dict]]:
+    """The checked ``[sweep]`` settings and the cases of a scenario file (see :func:`expand`), each validated.
+
+    ``progress("expanding" or "checking", done, total)`` is called every PROGRESS_EVERY cases (and at the end
+    of each stage), for a sweep of many cases.
+    """
     settings, blocks = load_scenario(path)
     common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s",
-                                       "dt_check") if k in settings}
+                                       "model_path", "dt_check") if k in settings}
     cases: dict[str, dict] = {}
+    total = sum(len(b[2]) * len(b[3]) * len(b[4]) * len(b[5]) for b in blocks)
+    done = 0
+    if progress is not None:
+        progress("expanding", 0, total)
     for effects, params, ctrls, filters, rems, seeds in blocks:
         for controller, flt, remedy, seed in itertools.product(ctrls, filters, rems, seeds):
+            done += 1
+            if progress is not None and done % PROGRESS_EVERY == 0:
+                progress("expanding", done, total)
             case = {"controller": controller, "effects": dict(sorted(effects.items())), "remedy": remedy,
                     "seed": seed, **common}
             if flt is not None:
@@ -406,23 +443,31 @@ def expand_settings(path: str | os.PathLike) -> tuple[dict, list[dict]]:
                 case["params"] = dict(sorted(merged.items()))
             cid = case_id(case)
             cases.setdefault(cid, {"case_id": cid, **case})
-    validate_cases(Path(path), list(cases.values()))
+    if progress is not None:
+        progress("expanding", total, total)
+    validate_cases(Path(path), list(cases.values()), progress)
     return settings, list(cases.values())
 
 
-def validate_cases(path: Path, cases: list[dict]) -> None:
+def validate_cases(path: Path, cases: list[dict], progress: Progress | None = None) -> None:
     """Check every case as its run would, before any runs: a bad case is a one-line ConfigError naming it.
 
     Each case's run description and MuJoCo settings are checked; each distinct controller, filter and
-    parameter combination is built once (user code imported, the filter's constraints derived).
+    parameter combination is built once (user code imported, the filter's constraints derived; the RC design,
+    the slow part, is shared by every case with the same plant, gains and period). ``progress("checking",
+    done, total)`` is called every PROGRESS_EVERY cases and at the end.
     """
+    if progress is not None:  # before the imports below (seconds, the first time): a big sweep says so at once
+        progress("checking", 0, len(cases))
     from rcbf.backends.mujoco.config import MujocoConfig
-    from rcbf.build import build_parts
+    from rcbf.builder import build_parts
+    from rcbf.parts.effects import build_effects
     from rcbf.robustness.cases import case_spec
-    from rcbf.robustness.effects import build_effects
 
     built: set[str] = set()
-    for case in cases:
+    for i, case in enumerate(cases):
+        if progress is not None and i and i % PROGRESS_EVERY == 0:
+            progress("checking", i, len(cases))
         try:
             spec = case_spec(case)
             if spec.backend == "mujoco":
@@ -435,6 +480,8 @@ def validate_cases(path: Path, cases: list[dict]) -> None:
                 built.add(key)
         except ConfigError as ex:
             raise ConfigError(f"{path}: case {case['case_id']} ({_describe(case)}): {ex}") from None
+    if progress is not None:
+        progress("checking", len(cases), len(cases))
 
 
 def _describe(case: dict) -> str:
@@ -447,8 +494,33 @@ def _describe(case: dict) -> str:
     return ", ".join(parts)
 
 
+def user_files(cases: list[dict]) -> list[str]:
+    """The files of the user code the cases name (controllers and filters), each once, in a stable order.
+
+    ``FILE.py:NAME`` gives the file; ``package.module:NAME`` the module's source as Python finds it (nothing
+    when it has none, e.g. a compiled extension or a namespace package).
+    """
+    import importlib.util
+
+    files: dict[str, None] = {}
+    refs = {ref for c in cases for ref in (c["controller"], c.get("filter")) if is_reference(ref)}
+    for ref in sorted(refs):
+        where = ref.rpartition(":")[0]
+        if where.endswith(".py") or os.sep in where or "/" in where:
+            files[os.path.abspath(where)] = None
+            continue
+        try:
+            origin = getattr(importlib.util.find_spec(where), "origin", None)
+        except (ImportError, ValueError):
+            origin = None
+        if origin and os.path.isfile(origin):
+            files[origin] = None
+    return list(files)
+
+
 def fingerprint(cases: list[dict]) -> str:
-    """What a results file was computed from: the set of case ids, rcbf's version and the shipped MJCF.
+    """What a results file was computed from: the set of case ids, rcbf's version, each MJCF's contents and the
+    contents of the user code the cases name (:func:`user_files`: editing a controller makes it another sweep).
 
     A results file is resumed only by a sweep of the same fingerprint (see :mod:`rcbf.robustness.sweep`).
     """
@@ -459,8 +531,16 @@ def fingerprint(cases: list[dict]) -> str:
     for cid in sorted(c["case_id"] for c in cases):
         h.update(cid.encode())
     h.update(__version__.encode())
-    try:
-        h.update(MODEL_PATH.read_bytes())
-    except OSError:
-        h.update(b"no model")
+    for model in sorted({str(c.get("model_path", MODEL_PATH)) for c in cases} or {str(MODEL_PATH)}):
+        try:
+            h.update(Path(model).read_bytes())
+        except OSError:
+            h.update(b"no model")
+    for path in user_files(cases):
+        h.update(path.encode("utf-8", "surrogateescape"))
+        try:
+            with open(path, "rb") as f:
+                h.update(hashlib.sha1(f.read()).digest())
+        except OSError as ex:
+            raise ConfigError(f"{path}: cannot read the user code a case names ({ex.strerror})") from None
     return h.hexdigest()[:CASE_ID_DIGITS]

@@ -77,7 +77,7 @@ def compare(traj: Trajectory, check: Trajectory, physics_dt_s: float) -> dict:
 
 def numerical_spread(spec, traj: Trajectory) -> dict | None:
     """Run ``spec`` again at half its physics step and compare with ``traj`` (None off MuJoCo)."""
-    from rcbf.build import simulate
+    from rcbf.builder import simulate
 
     if spec.backend != "mujoco":
         return None

@@ -20,6 +20,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+import rcbf.flex  # noqa: F401 - registers rc-flex and flex-cbf
 from rcbf.backends import BACKENDS, BackendRequest, make_backend
 from rcbf.backends.mujoco.srv02 import INTEGRATOR
 from rcbf.backends.mujoco.timestep import AUTO
@@ -32,9 +33,9 @@ from rcbf.core.loop import Actuator, ChunkFn, ProgressFn, Sensor, run
 from rcbf.core.protocols import Backend, Controller, SafetyFilter
 from rcbf.core.references import make_disturbance, make_reference
 from rcbf.core.trajectory import Trajectory
+from rcbf.parts.effects import EffectSet, build_effects, parse_effects
+from rcbf.parts.remedies import parse_remedy
 from rcbf.plugins import instantiate, is_reference, load_reference
-from rcbf.robustness.effects import EffectSet, build_effects, parse_effects
-from rcbf.robustness.remedies import parse_remedy
 
 # Runs longer than this many control steps are refused: their arrays would not fit in memory (about 250 bytes
 # a step in lists and arrays; 5e7 steps, 69 hours at 5 ms, is about 12 GB).
@@ -107,6 +108,8 @@ class RunSpec:
         object.__setattr__(self, "effects", MappingProxyType(dict(self.effects)))
         object.__setattr__(self, "barriers", tuple(self.barriers))
         name, flt = self.controller, self.filter
+        if isinstance(flt, str) and not is_reference(flt):  # first: the advice below repeats the filter's name
+            FILTERS.lookup(flt)
         if isinstance(name, str) and name in CONTROLLER_ALIASES:
             base, implied = CONTROLLER_ALIASES[name]
             if flt is not None and flt != implied:
@@ -114,8 +117,6 @@ class RunSpec:
                                   f"use --controller {base} with --filter {flt}")
         elif isinstance(name, str) and not is_reference(name):
             CONTROLLERS.lookup(name)
-        if isinstance(flt, str) and not is_reference(flt):
-            FILTERS.lookup(flt)
         BACKENDS.lookup(self.backend)
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
             raise ConfigError(f"--seed must be a whole number >= 0 (got {self.seed!r})")
@@ -124,7 +125,10 @@ class RunSpec:
                 f"--duration {self.scenario.duration_s:g} s is {self.scenario.n_steps:.3g} control steps; at most "
                 f"{MAX_STEPS:.0e} are allowed ({MAX_STEPS * self.scenario.ts:.3g} s at this --ts)"
             )
-        parse_remedy(self.remedy)
+        idle = [r.name for r in parse_remedy(self.remedy) if r.acts_on_filter]
+        if idle and self.filter_name == "none":
+            raise ConfigError(f"--remedy {'+'.join(idle)} changes the safety filter, and this run has none "
+                              "(--filter none): it would change nothing; give a --filter or drop the remedy")
         delay = parse_effects(self.effects).get("delay_samples", 0)
         if delay and delay >= self.scenario.n_steps:
             raise ConfigError(f"--effect delay_samples={delay} is not shorter than the run "
