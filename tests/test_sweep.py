@@ -182,6 +182,7 @@ effects = { noise_rad = [1e-4, 2e-4, 4e-4] }
 """
 
 
+@pytest.mark.slow  # 11 s: in CI's second command
 def test_resume_after_hard_kill(tmp_path):
     scen, out = write(tmp_path, KILL), tmp_path / "out.csv"
     expected = sorted(c["case_id"] for c in expand(scen))

@@ -150,6 +150,7 @@ effects = { noise_rad = [1e-4, 2e-4, 3e-4, 4e-4, 5e-4, 6e-4, 7e-4] }
 N_LOCKED = 1 + 7
 
 
+@pytest.mark.slow  # 10-16 s of process start-ups: in CI's second command
 def test_a_second_sweep_on_the_same_out_is_refused_while_the_first_runs(tmp_path):
     scen, out = write(tmp_path, LOCKED), tmp_path / "out.csv"
     expected = sorted(c["case_id"] for c in expand(scen))
@@ -211,6 +212,7 @@ def test_a_huge_sweep_is_refused_before_it_is_expanded(tmp_path, kind):
     assert not out.exists()
 
 
+@pytest.mark.slow  # 10-16 s of process start-ups: in CI's second command
 def test_more_workers_than_cases_and_cores(tmp_path):
     scen = write(tmp_path, '[sweep]\nbackend = "linear"\nduration_s = 2.0\n')  # the nominal case of 4 controllers
     out = tmp_path / "out.csv"
@@ -250,6 +252,7 @@ N_DASK = 1 + 5
 
 # allowed-failures 3 is Dask's default: the scheduler reschedules the lost task. With 0 it marks the task failed
 # (KilledWorker) at the first death, and the sweep must submit the case again itself.
+@pytest.mark.slow  # 25-45 s each (a local Dask cluster): in CI's second command
 @pytest.mark.parametrize("allowed_failures", [3, 0])
 def test_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path, allowed_failures):
     distributed = pytest.importorskip("distributed")
