@@ -90,8 +90,9 @@ def test_a_run_that_diverges_says_so_in_json_and_on_stderr(capsys):
 
 def test_unstable_mujoco_is_flagged_and_leaves_no_log_in_the_working_folder(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    code = main(["run", "--backend", "mujoco", "--effect", "gear_stiffness_Nm_per_rad=1e9", "--duration", "0.5",
-                 "--json"])
+    # A fixed step far too long for the mesh (auto would pick 13 ns and refuse it as too many substeps).
+    code = main(["run", "--backend", "mujoco", "--physics-dt", "1e-4", "--effect", "gear_stiffness_Nm_per_rad=1e9",
+                 "--duration", "0.5", "--json"])
     out, err = capsys.readouterr()
     result = json.loads(out)
     assert code == 1 and result["diverged"] is True and result["stop_reason"].startswith("unstable: MuJoCo warned")
