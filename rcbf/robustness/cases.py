@@ -75,8 +75,8 @@ def case_spec(case: Mapping) -> RunSpec:
     case : dict with ``controller`` (a registered name or user code ``FILE.py:NAME``), and optionally
         ``filter``, ``effects`` (name -> value), ``params`` (see PARAMETERS), ``backend`` (default mujoco),
         ``seed``, ``reference``, ``disturbance``, ``duration_s``, ``physics_dt_s`` (a number or ``auto``),
-        ``model_path`` (an MJCF), ``remedy``, ``dt_check`` (default true: the half-step check and, where it fails,
-        the ensemble).
+        ``model_path`` (an MJCF), ``remedy``, ``dt_check`` (default true: the half-step check and, where it
+        fails, the ensemble).
     """
     scen = Scenario(reference=case.get("reference", "paper"), disturbance=case.get("disturbance", "paper"),
                     duration_s=float(case.get("duration_s", 20.0)))

@@ -423,7 +423,7 @@ def expand_settings(path: str | os.PathLike, progress: Progress | None = None) -
     """
     settings, blocks = load_scenario(path)
     common = {k: settings[k] for k in ("backend", "reference", "disturbance", "duration_s", "physics_dt_s",
-                                       "model_path", "dt_check") if k in settings}
+                                       "dt_check", "model_path") if k in settings}
     cases: dict[str, dict] = {}
     total = sum(len(b[2]) * len(b[3]) * len(b[4]) * len(b[5]) for b in blocks)
     done = 0
