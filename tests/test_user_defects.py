@@ -31,13 +31,14 @@ def test_rms_ess_note_blames_the_error_not_the_window_when_the_run_was_long_enou
     assert traj.n_steps - n_period <= last_out < traj.n_steps - 1
     m = compute_metrics(traj)
     assert m["rms_ess_deg"] is None
+    assert "in each of the last three reference periods" in m["rms_ess_note"]
     assert "does not settle into the band" in m["rms_ess_note"]
     assert f"{last_out * traj.ts:.4g} s" in m["rms_ess_note"]
 
 
 def test_rms_ess_note_of_a_short_run_says_the_run_is_short():
     m = compute_metrics(rcbf.simulate(controller="rc", duration_s=1.0))
-    assert m["rms_ess_deg"] is None and "is too short" in m["rms_ess_note"]
+    assert m["rms_ess_deg"] is None and "is too short to tell" in m["rms_ess_note"]
 
 
 def test_paper_warns_of_voltages_beyond_the_amplifier(capsys):

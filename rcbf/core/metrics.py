@@ -80,14 +80,17 @@ def compute_metrics(traj: Trajectory) -> dict[str, float | int | bool | str | No
         rms_note = "the error never settled within 5 % of the reference peak"
     elif traj.period_s and window_s < traj.period_s - 0.5 * traj.ts:
         band = f"5 % of the reference peak ({math.degrees(SETTLE_FRACTION * r_peak):.3g} deg)"
-        if n * traj.ts >= 2 * traj.period_s:
-            # The run had time to settle: the error itself leaves the band within the last period.
-            rms_note = (f"|e| is still above {band} at t = {(k_ss - 1) * traj.ts:.4g} s, within the last reference "
-                        f"period ({traj.period_s:g} s): the error does not settle into the band, so there is no "
-                        "steady-state window")
+        n_period = round(traj.period_s / traj.ts)
+        outside = np.abs(traj.e) > SETTLE_FRACTION * r_peak
+        periodic = n >= 3 * n_period and all(outside[n - (j + 1) * n_period:n - j * n_period].any() for j in range(3))
+        if periodic:  # the error leaves the band in every one of the last three periods: it does not settle
+            rms_note = (f"|e| leaves {band} in each of the last three reference periods (last at "
+                        f"t = {(k_ss - 1) * traj.ts:.4g} s): the error does not settle into the band, so there is "
+                        "no steady-state window")
         else:
-            rms_note = (f"the run ({n * traj.ts:.3g} s) is too short: the error settled within {band} only "
-                        f"{window_s:.3g} s before the end, less than one reference period ({traj.period_s:g} s)")
+            rms_note = (f"|e| was above {band} at t = {(k_ss - 1) * traj.ts:.4g} s, less than one reference period "
+                        f"({traj.period_s:g} s) before the end: the run ({n * traj.ts:.3g} s) is too short to tell "
+                        "whether it settles")
         rms = math.nan
     sampled = _unknown_is_outside(np.abs(traj.theta) - theta_max)
     excess = hold_excess(traj)
