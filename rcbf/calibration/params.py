@@ -298,20 +298,24 @@ def write_model(path: str | Path, model_path: str | Path, values: Mapping[str, f
     return Path(path)
 
 
-def lumped_plant(model_path: str | Path):
-    """K = Am/Bv and tau = Jeq/Bv of an MJCF's rigid drive (Coulomb friction, play and delay left out)."""
+def lumped_of_model(model) -> tuple[float, float]:
+    """(K, tau) = (Am/Bv, Jeq/Bv) of a compiled MJCF's rigid drive: Jeq the inertia of the whole drive turning
+    together (the mass matrix summed), Bv the shaft's damping plus the back-EMF's Kg^2 km^2 / R'."""
     import mujoco
 
-    from rcbf.core.config import PlantParams
-
-    spec = load_spec(str(model_path))
-    model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     full = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, data, full)
     act = model.actuator("motor")
     resistance, km, gear = float(act.gainprm[0]), float(act.gainprm[1]), float(act.gear[0])
-    am = gear * km / resistance
     b_v = float(model.joint("load_shaft").damping[0]) + gear**2 * km**2 / resistance
-    return PlantParams(K=am / b_v, tau=float(full.sum()) / b_v)
+    return gear * km / resistance / b_v, float(full.sum()) / b_v
+
+
+def lumped_plant(model_path: str | Path):
+    """K = Am/Bv and tau = Jeq/Bv of an MJCF's rigid drive (Coulomb friction, play and delay left out)."""
+    from rcbf.core.config import PlantParams
+
+    K, tau = lumped_of_model(load_spec(str(model_path)).compile())
+    return PlantParams(K=K, tau=tau)

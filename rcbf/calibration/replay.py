@@ -181,14 +181,9 @@ class Replay:
     @staticmethod
     def _time_constant(model: mujoco.MjModel) -> float:
         """Jeq / Bv of a model: its inertia for the whole drive turning together over the viscous damping."""
-        data = mujoco.MjData(model)
-        mujoco.mj_forward(model, data)
-        full = np.zeros((model.nv, model.nv))
-        mujoco.mj_fullM(model, data, full)
-        act = model.actuator("motor")
-        resistance, km, gear = float(act.gainprm[0]), float(act.gainprm[1]), float(act.gear[0])
-        b_v = float(model.joint("load_shaft").damping[0]) + gear**2 * km**2 / resistance
-        return float(full.sum()) / b_v
+        from rcbf.calibration.params import lumped_of_model
+
+        return lumped_of_model(model)[1]
 
     def _nuisance_basis(self, t_rel: np.ndarray) -> np.ndarray:
         """Orthonormal basis of the segment's nuisances (offset; initial-velocity response), shape (m, 2)."""
