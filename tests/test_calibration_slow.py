@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.backends.mujoco.srv02 import MODEL_PATH, PHYSICS_DT_S
 from rcbf.builder import RunSpec, build
 from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
 from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
@@ -24,7 +24,10 @@ TOLERANCE_REL, DELAY_TOLERANCE_S = 0.03, 2.5e-4
 
 def _experiment(tmp_path, truth, duration, extra=None, name="exp"):
     plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=duration))
-    traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENC, **(extra or {})})
+    # The "real" servo simulated at the fine 0.1 ms step (the default before --physics-dt auto): at the auto
+    # step, Coulomb friction's soft constraint behaves differently enough to bias K_scale by 0.5 %.
+    traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENC, **(extra or {})},
+                    physics_dt_s=PHYSICS_DT_S)
     write_measured(tmp_path / f"{name}.csv", **measured_columns(traj, 4096))
     return read_measured(tmp_path / f"{name}.csv")
 
