@@ -20,6 +20,7 @@ that is not a number of volts, a non-finite voltage, an exception (``SystemExit`
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -139,6 +140,7 @@ class BadValue(TypeError):
 
 _NUMBER_TYPES = (int, float, np.floating, np.integer)
 _INF = math.inf
+_new_tuple = tuple.__new__
 
 
 def as_volts(value: object, what: str = "step") -> float:
@@ -245,6 +247,19 @@ class Stepper:
         self.meas = self.backend.reset()
         if self.controller is not None:
             self.signal_names = _signal_names(self.controller)
+            controller, names = self.controller, self.signal_names
+            read = operator.attrgetter(*names) if names else None
+
+            def read_signals() -> tuple:
+                if len(names) == 1:  # the paper's RC: one signal, u_rc
+                    v = read(controller)
+                    return (v,) if type(v) is float else (_signal_value(controller, names[0]),)
+                values = read(controller)
+                if all(type(v) is float for v in values):
+                    return values
+                return tuple(_signal_value(controller, n) for n in names)
+
+            self._read_signals = read_signals
         _call_reset(self.controller, "controller")
         _call_reset(self.safety, "filter")
         self.sensor.reset()
@@ -296,8 +311,7 @@ class Stepper:
             part = "controller"
             if self._after_filter is not None:
                 self._after_filter(res if res is not None else FilterResult(u_nom, status=STATUS_NONE))
-            signals = tuple(_signal_value(self.controller, name) for name in self.signal_names) \
-                if self.signal_names else ()
+            signals = self._read_signals() if self.signal_names else ()
         except StepError:
             raise
         except (Exception, SystemExit) as ex:
@@ -311,7 +325,7 @@ class Stepper:
             self.meas = meas = self._step_backend(u if self.output_injection else u + d_k)
         except ArithmeticError as ex:  # e.g. OverflowError: the plant's state left double precision
             raise StepError(f"state overflowed ({describe(ex)}) under {u!r} V", obs.k, "plant", "non-finite") from None
-        return StepRecord(u_nom, res, u, signals, meas)
+        return _new_tuple(StepRecord, (u_nom, res, u, signals, meas))  # StepRecord(...) without its Python __new__
 
 
 __all__ = ["Actuator", "Actuators", "BadValue", "Sensor", "Sensors", "StepError", "StepRecord", "Stepper", "as_result",
