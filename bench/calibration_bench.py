@@ -44,7 +44,7 @@ def main() -> int:
     plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=args.duration))
     traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENCODER})
     write_measured(f"{folder}/exp.csv", **measured_columns(traj, 4096))
-    held = build(RunSpec(controller="pd-cbf", backend="mujoco", model_path=truth.model_path,
+    held = build(RunSpec(controller="pd-cbf", backend="mujoco", backend_options={"model_path": truth.model_path},
                          effects={**truth.effects, **ENCODER}, scenario=Scenario(duration_s=10))).simulate()
     write_measured(f"{folder}/held.csv", **measured_columns(held, 4096))
     runs, val = [read_measured(f"{folder}/exp.csv")], [read_measured(f"{folder}/held.csv")]

@@ -62,7 +62,7 @@ def main() -> int:
         for dt in DTS:
             print(f"rcbf: {label} at {dt * 1e3:g} ms", file=sys.stderr, flush=True)
             traj = simulate(RunSpec(controller=ctrl, filter=flt.removesuffix(" D"), backend="mujoco", scenario=scen,
-                                    effects=fx, remedy=remedy, physics_dt_s=dt).replace(disturbance_bound_V=bound))
+                                    effects=fx, remedy=remedy).replace(physics_dt_s=dt, disturbance_bound_V=bound))
             m = compute_metrics(traj)
             values.append(m["max_violation_rad"] if not traj.diverged else math.inf)
         finite = [v for v in values if math.isfinite(v)]

@@ -33,7 +33,7 @@ def bare_physics(duration_s: float, physics_dt_s: float) -> float:
 
 
 def closed_loop(duration_s: float, physics_dt_s: float) -> float:
-    run = build(RunSpec(controller="rc-cbf", backend="mujoco", physics_dt_s=physics_dt_s,
+    run = build(RunSpec(controller="rc-cbf", backend="mujoco", backend_options={"physics_dt_s": physics_dt_s},
                         scenario=Scenario(reference="cosine", disturbance="paper", duration_s=duration_s)))
     t0 = time.perf_counter()
     run.simulate()

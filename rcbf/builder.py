@@ -21,9 +21,7 @@ from types import MappingProxyType
 import numpy as np
 
 import rcbf.flex  # noqa: F401 - registers rc-flex and flex-cbf
-from rcbf.backends import BACKENDS, BackendRequest, make_backend
-from rcbf.backends.mujoco.srv02 import INTEGRATOR
-from rcbf.backends.mujoco.timestep import AUTO
+from rcbf.backends import BACKENDS, BackendRequest, backend_type
 from rcbf.core.barriers import AffineBarrier
 from rcbf.core.config import CBFParams, ConfigError, ControllerParams, PlantParams, Scenario
 from rcbf.core.context import Context
@@ -40,6 +38,11 @@ from rcbf.plugins import instantiate, is_reference, load_reference
 # Runs longer than this many control steps are refused: their arrays would not fit in memory (about 250 bytes
 # a step in lists and arrays; 5e7 steps, 69 hours at 5 ms, is about 12 GB).
 MAX_STEPS = 50_000_000
+
+
+def _plain(value: object) -> object:
+    """A backend option as a JSON value (paths as text)."""
+    return value if isinstance(value, (str, int, float, bool, type(None))) else str(value)
 
 
 def _label(obj: object) -> str:
@@ -76,8 +79,11 @@ class RunSpec:
         ``none`` or remedies joined by ``+`` (``predictive``, ``rc-freeze``, ``margin``, ``delay-rc``).
     seed : int
         Seed of random effects (noise).
-    physics_dt_s, integrator, model_path : MuJoCo physics timestep (s; ``auto``, the default: the largest that
-        divides Ts and resolves the model, see rcbf.backends.mujoco.timestep), integrator and MJCF (None: shipped).
+    backend_options : mapping
+        The backend's own options, checked by the backend (``rcbf.backends``): MuJoCo takes ``physics_dt_s`` (s,
+        or ``auto``, the default: the largest step that divides Ts and resolves the model), ``integrator`` and
+        ``model_path`` (an MJCF; None: the shipped SRV02); the linear backend takes none. :meth:`replace` and
+        :func:`simulate` take them by name (``simulate(backend="mujoco", physics_dt_s=1e-4)``).
     plant : PlantParams
         The design model of the controllers and filters; the linear backend simulates it (scaled by the
         ``K_scale``/``tau_scale`` effects).
@@ -96,9 +102,7 @@ class RunSpec:
     effects: Mapping[str, object] = field(default_factory=dict)
     remedy: str = "none"
     seed: int = 0
-    physics_dt_s: float | str = AUTO
-    integrator: str = INTEGRATOR
-    model_path: str | None = None
+    backend_options: Mapping[str, object] = field(default_factory=dict)
     plant: PlantParams = field(default_factory=PlantParams)
     gains: ControllerParams = field(default_factory=ControllerParams)
     cbf: CBFParams = field(default_factory=CBFParams)
@@ -117,7 +121,8 @@ class RunSpec:
                                   f"use --controller {base} with --filter {flt}")
         elif isinstance(name, str) and not is_reference(name):
             CONTROLLERS.lookup(name)
-        BACKENDS.lookup(self.backend)
+        object.__setattr__(self, "backend_options",
+                           backend_type(self.backend).check_options(self.backend, self.backend_options))
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
             raise ConfigError(f"--seed must be a whole number >= 0 (got {self.seed!r})")
         if self.scenario.n_steps > MAX_STEPS:
@@ -177,27 +182,44 @@ class RunSpec:
             "gains": {**asdict(self.gains), "q": list(self.gains.q)},
             "cbf": asdict(self.cbf),
             "barriers": [asdict(b) for b in self.barriers],
-            "physics_dt_s": self.physics_dt_used() if self.backend == "mujoco" else None,
-            "physics_dt_rule": str(self.physics_dt_s) if self.backend == "mujoco" else None,
-            "integrator": self.integrator if self.backend == "mujoco" else None,
-            "model_path": self.model_path,
+            "backend_options": {k: _plain(v) for k, v in self.backend_options.items()},
+            **self.backend_settings(),
             "rcbf_version": __version__,
         }
 
-    def physics_dt_used(self) -> float:
-        """The MuJoCo physics step in s this run takes (``auto`` resolved for its effects)."""
-        from rcbf.backends.mujoco.timestep import resolve_physics_dt
+    def backend_request(self) -> BackendRequest:
+        """What the backend is built from: the simulated plant, Ts, the model effects and the options."""
+        fx = build_effects(self.effects, self.backend, seed=self.seed, plant=self.plant, ts=self.scenario.ts)
+        return BackendRequest(plant=fx.plant, ts=self.scenario.ts, effects=fx.model, options=self.backend_options)
 
-        if not isinstance(self.physics_dt_s, str):
-            return float(self.physics_dt_s)
-        fx = build_effects(self.effects, "mujoco", seed=self.seed, plant=self.plant, ts=self.scenario.ts)
-        return resolve_physics_dt(self.physics_dt_s, fx.mujoco, self.scenario.ts, self.integrator)
+    def backend_settings(self) -> dict:
+        """What the backend reports of its options for this run (MuJoCo: the physics step ``auto`` resolved to,
+        the rule, integrator, model file); empty for the linear backend."""
+        return backend_type(self.backend).describe(self.backend_request())
+
+    def backend_option(self, name: str) -> object:
+        """The backend option ``name`` this run has (given, or the backend's default)."""
+        return backend_type(self.backend).with_defaults(self.backend_options).get(name)
+
+    def finer(self, factor: int) -> RunSpec | None:
+        """The same run at a numerical step ``factor`` times finer (the half-step check), or None when the backend
+        has no numerical step (the linear backend is exact)."""
+        finer = backend_type(self.backend).finer
+        return None if finer is None else replace(self, backend_options=finer(dict(self.backend_options), factor))
 
     def replace(self, **changes) -> RunSpec:
         """A copy with ``changes`` (``scenario``, ``cbf``, ``gains``, ... or their fields by name)."""
         groups = {"scenario": Scenario, "cbf": CBFParams, "gains": ControllerParams, "plant": PlantParams}
         direct = {k: v for k, v in changes.items() if k in {f for f in self.__dataclass_fields__}}
         rest = {k: v for k, v in changes.items() if k not in direct}
+        backend = backend_type(direct.get("backend", self.backend))
+        if "backend_options" not in direct and direct.get("backend", self.backend) != self.backend:
+            # another backend: the options it takes carry over (MuJoCo's step to another model backend), not others
+            direct["backend_options"] = {k: v for k, v in self.backend_options.items() if backend.option(k)}
+        takes = {o.name for b in BACKENDS.names() for o in BACKENDS[b].options}  # another's: its one-line error
+        options = {k: rest.pop(k) for k in list(rest) if k in takes}
+        if options:
+            direct["backend_options"] = {**direct.get("backend_options", self.backend_options), **options}
         spec = replace(self, **direct)
         for group, cls in groups.items():
             fields_ = {k: rest.pop(k) for k in list(rest) if k in cls.__dataclass_fields__}
@@ -301,9 +323,8 @@ def build(spec: RunSpec, samples: tuple[np.ndarray, np.ndarray] | None = None) -
     scen = spec.scenario
     parts = build_parts(spec)
     fx = parts.effects
-    backend = make_backend(spec.backend, BackendRequest(
-        plant=fx.plant, ts=scen.ts, physics_dt_s=spec.physics_dt_s, integrator=spec.integrator,
-        model_path=spec.model_path, effects=fx.mujoco))
+    backend = backend_type(spec.backend).factory(BackendRequest(
+        plant=fx.plant, ts=scen.ts, effects=fx.model, options=spec.backend_options))
     if abs(backend.ts - scen.ts) > 1e-15:
         raise ConfigError(f"backend control period {backend.ts} s differs from --ts {scen.ts} s")
     if samples is not None:

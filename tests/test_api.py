@@ -122,7 +122,8 @@ def test_the_readme_scenario_example_is_valid_and_runs(tmp_path, capsys):
     block = re.search(r"```toml\n(.*?)```", text[text.index("## Scenario files"):], re.S).group(1)
     path = tmp_path / "example.toml"
     path.write_text(block.replace('backend = "mujoco"', 'backend = "linear"').replace("backlash_rad = ", "_b = ")
-                    .replace(', _b = ["default", 0.0087]', ""))
+                    .replace(', _b = ["default", 0.0087]', "")
+                    .replace('physics_dt_s = "auto"', ""))  # a MuJoCo option
     cases = expand(path)
     # 2 controllers x 2 remedies, nominal + 2 delays; 3 lambdas x 2 filters x 2 remedies; 4 random x 2 x 2;
     # the first seed only for the nominal block

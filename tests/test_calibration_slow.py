@@ -44,7 +44,7 @@ def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
         tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * abs(tv)
         assert abs(v - tv) <= tol, (n, v, tv)
     assert not res.structured and res.converged and not res.at_bound
-    held = build(RunSpec(controller="pd-cbf", backend="mujoco", model_path=truth.model_path,
+    held = build(RunSpec(controller="pd-cbf", backend="mujoco", backend_options={"model_path": truth.model_path},
                          effects={**truth.effects, **ENC}, scenario=Scenario(duration_s=6))).simulate()
     write_measured(tmp_path / "held.csv", **measured_columns(held, 4096))
     cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"J_load": truth.values["J_load"],
@@ -146,10 +146,11 @@ def test_calibrated_model_runs_everywhere(tmp_path, capsys):
 
     import rcbf.gym  # noqa: F401
 
-    env = gym.make("rcbf/SRV02-v0", backend="mujoco", run_spec=RunSpec(backend="mujoco", model_path=str(cal)))
+    env = gym.make("rcbf/SRV02-v0", backend="mujoco", run_spec=RunSpec(
+        backend="mujoco", backend_options={"model_path": str(cal)}))
     obs, _ = env.reset(seed=0)
     obs, *_ = env.step(np.array([1.0]))
     assert np.all(np.isfinite(obs))
-    traj = build(RunSpec(controller="pd", backend="mujoco", model_path=str(cal),
+    traj = build(RunSpec(controller="pd", backend="mujoco", backend_options={"model_path": str(cal)},
                          scenario=Scenario(duration_s=0.2))).simulate()
     assert traj.t.size == 40 and math.isfinite(float(traj.theta[-1]))

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 import rcbf
-from rcbf.backends.mujoco.config import EFFECT_NEUTRAL
-from rcbf.core.config import ConfigError
+from rcbf.backends.mujoco.config import MujocoConfig
+from rcbf.backends.mujoco.effects import EDITS, EFFECT_NEUTRAL
+from rcbf.core.config import ConfigError, PlantParams
 from rcbf.core.stepper import Actuator
-from rcbf.parts.effects import EFFECTS, EffectSpec, parse_effect, register_effect
+from rcbf.parts.effects import EFFECTS, EffectSpec, build_effects, parse_effect, register_effect
 from rcbf.robustness.axes import effect_size, smaller_is_larger, two_sided
 
 
@@ -50,10 +51,27 @@ def test_an_actuator_effect_without_a_stage_is_refused():
         register_effect(EffectSpec("no_stage_test", "-", 0.0, 1.0, "actuator", "x"))
 
 
-def test_every_model_effect_has_the_same_neutral_in_the_mujoco_backend():
-    for spec in EFFECTS.values():
-        if spec.where in ("mujoco", "plant"):
-            assert EFFECT_NEUTRAL[spec.name] == spec.neutral, spec.name
+def test_a_model_effect_is_one_record_shared_by_the_registry_and_the_backend():
+    # The MuJoCo backend validates its effects with the records the registry holds (not a copy of their ranges):
+    # the same object, and a value the record refuses is refused by the backend's configuration with its words.
+    model = [s for s in EFFECTS.values() if s.where == "model"]
+    assert {s.name for s in model} == {"inductance_H", "coulomb_Nm", "backlash_rad", "gear_stiffness_Nm_per_rad",
+                                       "cogging_Nm", "load"}
+    for spec in (*model, EFFECTS["K_scale"], EFFECTS["tau_scale"]):
+        assert EDITS[spec.name] is spec
+        assert EFFECT_NEUTRAL[spec.name] == spec.neutral
+    too_much = EFFECTS["coulomb_Nm"].high * 1.01
+    with pytest.raises(ConfigError) as from_record:
+        EFFECTS["coulomb_Nm"].check(too_much)
+    with pytest.raises(ConfigError) as from_backend:
+        MujocoConfig(effects={"coulomb_Nm": too_much})
+    assert str(from_backend.value) == str(from_record.value) and "stall torque" in str(from_record.value)
+
+
+def test_a_model_effect_on_a_backend_without_that_edit_names_the_backends_that_have_it():
+    with pytest.raises(ConfigError, match=r"--effect backlash_rad acts on the multibody model; it needs --backend "
+                                          r"mujoco \(got --backend linear\)"):
+        build_effects({"backlash_rad": 0.01}, "linear", 0, PlantParams(), 0.005)
 
 
 def test_every_effect_takes_its_neutral_and_default_and_refuses_beyond_its_bounds():

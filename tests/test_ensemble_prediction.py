@@ -47,8 +47,8 @@ def test_members_differ_by_step_and_far_below_a_count():
     members = member_specs(spec)
     assert len(members) == len(ENSEMBLE_STEPS) * ENSEMBLE_PERTURBATIONS
     assert members[0] == spec  # member 0 is the case itself
-    steps = {m.physics_dt_used() for m in members}
-    assert steps == {spec.physics_dt_used() / d for d in ENSEMBLE_STEPS}
+    steps = {m.backend_settings()["physics_dt_s"] for m in members}
+    assert steps == {spec.backend_settings()["physics_dt_s"] / d for d in ENSEMBLE_STEPS}
     amp = spec.scenario.amplitude_rad
     shifts = [abs(m.scenario.amplitude_rad - amp) for m in members]
     assert len(set(shifts)) > len(ENSEMBLE_STEPS)  # seeded perturbations, distinct

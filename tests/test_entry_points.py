@@ -20,7 +20,7 @@ import pytest
 from rcbf.core.config import ConfigError
 from rcbf.core.controllers import CONTROLLERS
 from rcbf.core.filters import FILTERS
-from rcbf.core.registry import EFFECT_GROUP, Registry
+
 from rcbf.views.trace import read_trace_csv
 
 PLUGIN = '''
@@ -70,13 +70,27 @@ notone = rcbf_demo_plugin:NotAController
 halve = rcbf_demo_plugin:make_halve
 
 [rcbf.effects]
-demo_effect = rcbf_demo_plugin.effect:SPEC
+demo_gain = rcbf_demo_plugin.effect:SPEC
+other_name = rcbf_demo_plugin.effect:MISNAMED
 """
 
 EFFECT = '''
+from rcbf.core.stepper import Actuator
 from rcbf.parts.effects import EffectSpec
 
-SPEC = EffectSpec("demo_effect", "V", 0.0, 0.1, "actuator", "a test's effect record")
+
+class Gain(Actuator):
+    def __init__(self, gain):
+        self.gain = gain
+
+    def apply(self, u):
+        return self.gain * u
+
+
+SPEC = EffectSpec("demo_gain", "-", 1.0, 0.9, "actuator", "a test's effect: the amplifier's gain off",
+                  low=0.0, low_inclusive=False, high=10.0, high_reason="a test's bound", label="gain",
+                  grows="both", stage=lambda value, inputs: Gain(float(value)))
+MISNAMED = SPEC
 '''
 
 
@@ -190,13 +204,30 @@ def test_a_scenario_file_takes_an_installed_packages_names(installed, tmp_path):
     assert [(c["controller"], c["filter"]) for c in cases] == [("myp", "halve")]
 
 
-def test_the_effects_group_loads_an_effect_record(site, monkeypatch):
-    # The hook for the effect registry (rcbf.parts.effects.EFFECTS is built with group=EFFECT_GROUP once an
-    # effect record carries its stage): an entry point there loads the record, registered under its name.
-    monkeypatch.syspath_prepend(str(site))
-    effects: Registry = Registry("effect", "--effect", group=EFFECT_GROUP)
-    assert list(effects) == ["demo_effect"]
-    spec = effects.lookup("demo_effect")
-    assert (spec.name, spec.unit, spec.neutral) == ("demo_effect", "V", 0.0)
-    assert effects.lookup("demo_effect") is spec  # loaded once
-    sys.modules.pop("rcbf_demo_plugin.effect", None)
+def test_an_installed_packages_effect_acts_from_the_cli_and_is_listed(site, tmp_path):
+    trace = tmp_path / "t.csv"
+    res = _cli(site, "run", "--controller", "pd", "--effect", "demo_gain=0.5", "--reference", "sine",
+               "--duration", "0.3", "--trace", str(trace), "--json")
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["settings"]["effects"] == {"demo_gain": 0.5}
+    tr = read_trace_csv(trace)
+    assert np.ptp(tr["u"]) > 0.1
+    # The package's stage halved every command on its way to the plant (u is what the plant received) ...
+    np.testing.assert_array_equal(tr["u"], 0.5 * tr["u_nom"])
+    # ... and the plant moved under u: the linear ZOH model driven by u reproduces theta.
+    from rcbf.core.config import PlantParams
+    from rcbf.core.plant import continuous_model, discretize_zoh
+
+    d = discretize_zoh(continuous_model(PlantParams()), 0.005)
+    x, theta = np.zeros(2), []
+    for u in tr["u"]:
+        theta.append(float(d.C[0] @ x))
+        x = d.A @ x + d.B[:, 0] * u
+    np.testing.assert_allclose(tr["y"], theta, atol=1e-12)
+    listed = _cli(site, "effects")
+    assert listed.returncode == 0 and "demo_gain" in listed.stdout, listed.stderr
+    bad = _cli(site, "run", "--effect", "demo_gain=20", "--duration", "0.1")
+    assert bad.returncode == 2 and "--effect demo_gain must be > 0 and <= 10 (a test's bound)" in bad.stderr
+    misnamed = _cli(site, "run", "--effect", "other_name=2", "--duration", "0.1")
+    assert misnamed.returncode == 2 and "other_name" in misnamed.stderr and "'demo_gain'" in misnamed.stderr
+    assert len(misnamed.stderr.strip().splitlines()) == 1 and "Traceback" not in misnamed.stderr

@@ -26,7 +26,7 @@ from rcbf.backends.mujoco.timestep import (
 from rcbf.builder import RunSpec, simulate
 from rcbf.cli.main import main
 from rcbf.core.config import PAPER_TS, Scenario
-from rcbf.robustness.spread import compare, half_step
+from rcbf.robustness.spread import compare
 
 
 def rk4_factor(z: complex) -> complex:
@@ -162,7 +162,11 @@ def test_explicit_step_keeps_the_sampled_extremes():
     assert not MujocoConfig(physics_dt_s=1e-4).refine_extremes
     assert MujocoConfig().physics_dt_s == 1e-4 and not MujocoConfig().refine_extremes
     assert MujocoConfig(physics_dt_s="auto").refine_extremes
-    assert half_step("auto") == "auto/2" and half_step(1e-4) == 5e-5
+    auto, fixed = RunSpec(backend="mujoco"), RunSpec(backend="mujoco").replace(physics_dt_s=1e-4)
+    assert auto.finer(2).backend_options["physics_dt_s"] == "auto/2"
+    assert fixed.finer(2).backend_options["physics_dt_s"] == 5e-5
+    assert auto.finer(2).finer(2).backend_options["physics_dt_s"] == "auto/4"
+    assert RunSpec().finer(2) is None  # the linear backend is exact: no finer step
 
 
 @pytest.mark.slow
@@ -178,7 +182,7 @@ def test_auto_is_within_its_tolerance_of_a_four_times_finer_step(stiffness, dela
                    scenario=Scenario(disturbance="paper", duration_s=1.5))
     auto = simulate(spec)
     fine = simulate(spec.replace(physics_dt_s="auto/4"))
-    spread = compare(auto, fine, spec.physics_dt_used())
+    spread = compare(auto, fine, spec.backend_settings()["physics_dt_s"])
     assert spread["within_tolerance"], spread
 
 

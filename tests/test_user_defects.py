@@ -11,6 +11,7 @@ import pytest
 import rcbf
 import rcbf.gym  # noqa: F401
 from rcbf.cli.main import main
+from rcbf.core.config import ConfigError
 from rcbf.core.metrics import SETTLE_FRACTION, compute_metrics
 
 
@@ -93,3 +94,56 @@ def test_the_sweep_csv_has_the_signed_max_error():
     from rcbf.robustness.sweep import result_columns
 
     assert "max_error_signed_deg" in result_columns()
+
+
+USER_CONTROLLERS = '''
+class FixedPD:
+    """A PD with its own gains: made with no argument, it never sees the context."""
+
+    def step(self, obs):
+        return 10.0 * obs.e
+
+
+class ContextPD:
+    """A PD with the run's gains (ctx.gains)."""
+
+    def __init__(self, ctx):
+        self.kp = ctx.gains.kp
+
+    def step(self, obs):
+        return self.kp * obs.e
+'''
+
+
+def _sweep_file(tmp_path, controller: str, axis: str = "kp = [20.0, 30.0]", filters: str = "") -> "Path":
+    (tmp_path / "my_ctrl.py").write_text(USER_CONTROLLERS)
+    path = tmp_path / "s.toml"
+    path.write_text(f'[sweep]\nbackend = "linear"\nduration_s = 0.5\ncontrollers = ["{controller}"]\n{filters}'
+                    f'\n[[grid]]\nparams = {{ {axis} }}\n')
+    return path
+
+
+def test_a_gain_axis_over_user_code_without_the_context_is_refused(tmp_path):
+    from rcbf.robustness.scenarios import expand
+
+    with pytest.raises(ConfigError, match=r"FixedPD, kp=20.0\): params kp would not reach the controller: it is made without the "
+                                          r"context"):
+        expand(_sweep_file(tmp_path, "my_ctrl.py:FixedPD"))
+
+
+def test_a_gain_axis_reaches_user_code_that_takes_the_context(tmp_path):
+    from rcbf.robustness.cases import run_case
+    from rcbf.robustness.scenarios import expand
+
+    cases = expand(_sweep_file(tmp_path, "my_ctrl.py:ContextPD"))
+    rows = {c.get("params", {}).get("kp"): run_case(c) for c in cases}
+    assert set(rows) == {None, 20.0, 30.0}
+    # u = kp e: the larger gain commands the larger peak voltage (were kp lost, the rows would be identical).
+    assert rows[30.0]["peak_u_V"] > rows[20.0]["peak_u_V"] > 0
+
+
+def test_a_barrier_axis_without_a_filter_is_refused(tmp_path):
+    from rcbf.robustness.scenarios import expand
+
+    with pytest.raises(ConfigError, match=r"params lambda set the safety filter, and this case has none"):
+        expand(_sweep_file(tmp_path, "pd", axis="lambda = [30.0, 60.0]", filters='filters = ["none"]\n'))

@@ -214,10 +214,9 @@ def run_plan(plan: Plan, backend: str = "mujoco", model_path: str | None = None,
                     period_s=plan.t.size * s.ts, duration_s=plan.t.size * s.ts, ts=s.ts)
     cbf = CBFParams(lambda_=s.lambda_, theta_max_rad=s.theta_max_rad, u_min_V=-s.u_limit_V, u_max_V=s.u_limit_V)
     fields = dict(controller=ExcitationController(plan), filter="cbf", backend=backend, scenario=scen, cbf=cbf,
-                  effects=dict(effects or {}), seed=seed, model_path=model_path, plant=plan.design_plant)
-    if physics_dt_s is not None:
-        fields["physics_dt_s"] = physics_dt_s
-    return build(RunSpec(**fields)).simulate()
+                  effects=dict(effects or {}), seed=seed, plant=plan.design_plant)
+    options = {k: v for k, v in (("model_path", model_path), ("physics_dt_s", physics_dt_s)) if v is not None}
+    return build(RunSpec(**fields).replace(**options)).simulate()
 
 
 def measured_columns(traj, counts_per_rev: int | None) -> dict:

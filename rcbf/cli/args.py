@@ -6,9 +6,6 @@ import argparse
 import math
 
 from rcbf.backends import BACKENDS
-from rcbf.backends.mujoco.config import INTEGRATORS
-from rcbf.backends.mujoco.srv02 import INTEGRATOR
-from rcbf.backends.mujoco.timestep import AUTO
 from rcbf.builder import RunSpec
 from rcbf.cli.common import finite_float, whole_number
 from rcbf.core.config import (
@@ -85,27 +82,37 @@ def add_safety(p: argparse.ArgumentParser) -> None:
                    help="peak input disturbance D that sampled-cbf is made robust to, V")
 
 
-def add_physics(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("MuJoCo")
-    g.add_argument("--physics-dt", type=_physics_dt, default=AUTO,
-                   help="MuJoCo physics timestep, s (the control period must be a whole number of them); auto "
-                        "(default): the largest that divides the control period and resolves the model")
-    g.add_argument("--no-dt-check", dest="dt_check", action="store_false",
-                   help="skip the check of the physics step (the same run at half the step, compared)")
-    g.add_argument("--integrator", default=INTEGRATOR, choices=INTEGRATORS, help="MuJoCo integrator")
-    g.add_argument("--model", default=None, help="MJCF file for the MuJoCo backend (default: the shipped SRV02)")
+def add_physics(p: argparse.ArgumentParser, dt_check: bool = True) -> None:
+    """The backends' own options (from their registry entries: MuJoCo's physics step, integrator, model file),
+    and --no-dt-check."""
+    g = p.add_argument_group("backend options")
+    seen: set[str] = set()
+    for name in BACKENDS.names():
+        for opt in BACKENDS[name].options:
+            if opt.flag not in seen:
+                seen.add(opt.flag)
+                default = "" if opt.default is None else f"; default {opt.default}"
+                g.add_argument(opt.flag, dest=_dest(opt.flag), default=None,
+                               help=f"{opt.help} (--backend {name}{default})")
+    if dt_check:
+        g.add_argument("--no-dt-check", dest="dt_check", action="store_false",
+                       help="skip the check of the physics step (the same run at half the step, compared)")
 
 
-def _physics_dt(text: str) -> float | str:
-    if text == AUTO:
-        return AUTO
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"--physics-dt must be auto or a finite number > 0 s (got {text!r})")
-    return value
+def _dest(flag: str) -> str:
+    return flag.lstrip("-").replace("-", "_")
+
+
+def backend_options(args: argparse.Namespace, backend: str | None = None) -> dict[str, object]:
+    """The backend options given on the command line (a flag left out takes the backend's default)."""
+    backend = backend or getattr(args, "backend", "linear")
+    given = {}
+    for name in BACKENDS.names():
+        for opt in BACKENDS[name].options:
+            value = getattr(args, _dest(opt.flag), None)
+            if value is not None:
+                given[opt.name] = value
+    return given
 
 
 def add_run_choice(p: argparse.ArgumentParser, controller_default: str | None = "rc-cbf") -> None:
@@ -144,9 +151,7 @@ def spec_from_args(args: argparse.Namespace, **overrides) -> RunSpec:
         effects=_effects(getattr(args, "effect", [])),
         remedy=getattr(args, "remedy", "none"),
         seed=getattr(args, "seed", 0),
-        physics_dt_s=args.physics_dt,
-        integrator=args.integrator,
-        model_path=args.model,
+        backend_options=backend_options(args, overrides.get("backend")),
     )
     if hasattr(args, "controller"):
         fields.update(controller=args.controller, filter=args.filter)

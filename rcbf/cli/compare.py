@@ -50,7 +50,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         runs = [(f"/{be}/{case}/{c}", tr) for (be, case, c), tr in trajs.items()]
         recording.save_recording(args.rerun, runs)
     worst = max(v for case in diffs.values() for v in case.values())
-    out = {"physics_dt_s": args.physics_dt, "duration_s": args.duration, "effects": effects,
+    dt = base.backend_option("physics_dt_s")
+    out = {"physics_dt_s": dt, "duration_s": args.duration, "effects": effects,
            "max_abs_theta_diff_rad": diffs, "worst_rad": worst, "target_rad": TARGET_RAD,
            "within_target": worst <= TARGET_RAD, "dt_sweep": sweep or None}
     if args.json:
@@ -58,7 +59,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 0
     what = f"MuJoCo with {', '.join(f'{k}={v}' for k, v in effects.items())}" if effects else "MuJoCo"
     print(f"max |theta_mujoco - theta_linear| over {args.duration:g} s, {what} against the ideal linear model, "
-          f"physics dt {args.physics_dt} s (rad)")
+          f"physics dt {dt} s (rad)")
     print(f"{'controller':<10}{'no disturbance':>16}{'disturbance':>14}")
     for c in ORDER:
         print(f"{c:<10}{diffs['no_disturbance'][c]:>16.3e}{diffs['disturbance'][c]:>14.3e}")

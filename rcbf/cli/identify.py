@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 
-from rcbf.cli.common import finite_float, prepare_output, warn
+from rcbf.cli import args as cli_args
+from rcbf.cli.common import prepare_output, warn
 from rcbf.core.config import ConfigError
 
 
 def add_parser(sub) -> None:
     from rcbf.backends import BACKENDS
-    from rcbf.backends.mujoco.srv02 import PHYSICS_DT_S
 
     ident = sub.add_parser(
         "identify", help="identify K and tau from a backend",
@@ -23,18 +23,22 @@ def add_parser(sub) -> None:
     ident.add_argument("--plot", default="out/identify-bode.png", help="Bode plot PNG ('' for none)")
     ident.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
                        help="an unmodelled effect (repeatable); see `rcbf effects`")
-    ident.add_argument("--physics-dt", type=finite_float("--physics-dt"), default=PHYSICS_DT_S,
-                       help="MuJoCo physics timestep, s")
-    ident.add_argument("--model", default=None, help="MJCF file (default: the shipped SRV02)")
+    cli_args.add_physics(ident, dt_check=False)
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    from rcbf.backends import backend_type
     from rcbf.builder import RunSpec
+    from rcbf.cli.args import backend_options
     from rcbf.paper.identify import FIT_WARN_REL, identify_backend, plot_bode
     from rcbf.parts.effects import parse_effects
 
-    spec = RunSpec(controller="pd", backend=args.backend, effects=parse_effects(args.effect),
-                   physics_dt_s=args.physics_dt, model_path=args.model)
+    options = backend_options(args)
+    if backend_type(args.backend).option("physics_dt_s"):  # identified at the reference step unless told
+        from rcbf.backends.mujoco.srv02 import PHYSICS_DT_S  # 0.1 ms: RK4 within 1e-11 rad of the exact ZOH
+
+        options.setdefault("physics_dt_s", PHYSICS_DT_S)
+    spec = RunSpec(controller="pd", backend=args.backend, effects=parse_effects(args.effect), backend_options=options)
     plot = args.plot or None
     prepare_output("--plot", plot)
     try:

@@ -33,7 +33,7 @@ def compare_backends(
     diffs: dict = {}
     trajs: dict = {}
     total, done = len(CASES) * len(ORDER), 0
-    dt = base.physics_dt_s if physics_dt_s is None else physics_dt_s
+    dt = base.replace(backend="mujoco").backend_option("physics_dt_s") if physics_dt_s is None else physics_dt_s
     if isinstance(dt, str):  # auto: the backends are compared at the reference step, where RK4 is exact to 1e-11
         dt = PHYSICS_DT_S
     for case, dist in CASES:

@@ -21,7 +21,6 @@ from collections.abc import Mapping
 import numpy as np
 
 from rcbf.backends.mujoco.srv02 import ENCODER_CPR
-from rcbf.backends.mujoco.timestep import AUTO, parse_physics_dt
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
 
@@ -42,19 +41,12 @@ def is_non_smooth(effects: Mapping[str, object]) -> bool:
     return any(float(effects.get(name, 0.0) or 0.0) > 0 for name in NON_SMOOTH_EFFECTS)
 
 
-def _step(physics_dt_s: object, divisor: int) -> object:
-    if divisor == 1:
-        return physics_dt_s
-    base, div = parse_physics_dt(physics_dt_s)
-    return f"{AUTO}/{div * divisor}" if base == AUTO else float(base) / divisor
-
-
 def member_specs(spec) -> list:
     """The ensemble's run descriptions: every step divisor x every perturbation, member 0 the case itself."""
     members = []
     for divisor in ENSEMBLE_STEPS:
         for k in range(ENSEMBLE_PERTURBATIONS):
-            s = spec.replace(physics_dt_s=_step(spec.physics_dt_s, divisor))
+            s = spec.finer(divisor) if divisor > 1 else spec
             if k:
                 rng = np.random.default_rng([spec.seed, divisor, k])
                 scale = 1 + PERTURBATION_REL * rng.standard_normal()
@@ -110,15 +102,15 @@ def numerics_columns(spec, traj: Trajectory, dt_check: bool = True) -> dict:
     """A sweep row's numerics: the step used and, with ``dt_check``, the half-step spread (``numerical_spread``,
     the largest difference in rad; ``converged``) and, for a case that does not converge, its ensemble."""
     from rcbf.builder import simulate
-    from rcbf.robustness.spread import compare, half_step
+    from rcbf.robustness.spread import compare
 
     if spec.backend != "mujoco":
         return {}
-    dt = spec.physics_dt_used()
+    dt = spec.backend_settings()["physics_dt_s"]
     row: dict[str, object] = {"physics_dt_s": dt}
     if not dt_check:
         return row
-    check = simulate(spec.replace(physics_dt_s=half_step(spec.physics_dt_s)))
+    check = simulate(spec.finer(2))
     spread = compare(traj, check, dt)
     row.update(numerical_spread=spread["max_rad"], spread_tolerance=spread["tolerance_rad"],
                converged=spread["within_tolerance"])

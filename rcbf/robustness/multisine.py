@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from rcbf.backends import backend_type
 from rcbf.builder import RunSpec, build
 from rcbf.core.config import PAPER_TS, ControllerParams, Scenario
 from rcbf.core.loop import run
@@ -52,8 +53,9 @@ def measure_stabilized_plant_dense(
     period = schroeder_multisine(n, bins, PEAK_RAD)
     n_total = (N_SETTLE_PERIODS + N_MEASURE_PERIODS) * n
     r = np.tile(period, N_SETTLE_PERIODS + N_MEASURE_PERIODS)
+    options = {"physics_dt_s": physics_dt_s} if backend_type(backend).option("physics_dt_s") else {}
     spec = RunSpec(controller="pd", backend=backend, effects=effects, seed=seed, gains=ctrl,
-                   scenario=Scenario(duration_s=n_total * ts), physics_dt_s=physics_dt_s)
+                   scenario=Scenario(duration_s=n_total * ts), backend_options=options)
     parts = build(spec)
     traj = run(parts.backend, parts.controller, None, r, np.zeros_like(r), theta_max_rad=math.inf,
                sensor=parts.sensor, actuator=parts.actuator)

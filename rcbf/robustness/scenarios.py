@@ -315,6 +315,8 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
         if settings[key] not in allowed:
             raise _fail(path, f"[sweep].{key}",
                         f"must be one of {', '.join(allowed)} (got {settings[key]!r})")
+    if "physics_dt_s" in sw and not BACKENDS[settings["backend"]].option("physics_dt_s"):
+        raise _fail(path, "[sweep].physics_dt_s", f"is an option of backend mujoco, not of {settings['backend']!r}")
     if sw.get("physics_dt_s") == "auto":
         settings["physics_dt_s"] = "auto"
     if "dt_check" in sw:
@@ -381,11 +383,12 @@ def load_scenario(path: str | os.PathLike) -> tuple[dict, list[Block]]:
                 sets = [(e, {}) for e in _random_sets(path, where, block)]
             for effects, params in sets:
                 effects = _drop_neutral(effects)
-                if settings["backend"] != "mujoco":
-                    for name in effects:
-                        if EFFECTS[name].where == "mujoco":
-                            raise _fail(path, f"{where}.effects.{name}",
-                                        "acts on the multibody model; it needs backend = \"mujoco\"")
+                edits = BACKENDS[settings["backend"]].effects
+                for name in effects:
+                    if EFFECTS[name].where == "model" and name not in edits:
+                        takers = " or ".join(f'"{b}"' for b in BACKENDS.names() if name in BACKENDS[b].effects)
+                        raise _fail(path, f"{where}.effects.{name}",
+                                    f"acts on the multibody model; it needs backend = {takers}")
                 blocks.append((effects, params, ctrls, filters, rems, seeds))
     return settings, blocks
 
@@ -459,9 +462,8 @@ def validate_cases(path: Path, cases: list[dict], progress: Progress | None = No
     """
     if progress is not None:  # before the imports below (seconds, the first time): a big sweep says so at once
         progress("checking", 0, len(cases))
-    from rcbf.backends.mujoco.config import MujocoConfig
+    from rcbf.backends import backend_type
     from rcbf.builder import build_parts
-    from rcbf.parts.effects import build_effects
     from rcbf.robustness.cases import case_spec
 
     built: set[str] = set()
@@ -470,18 +472,56 @@ def validate_cases(path: Path, cases: list[dict], progress: Progress | None = No
             progress("checking", i, len(cases))
         try:
             spec = case_spec(case)
-            if spec.backend == "mujoco":
-                fx = build_effects(spec.effects, "mujoco", spec.seed, spec.plant, spec.scenario.ts)
-                MujocoConfig(ts=spec.scenario.ts, physics_dt_s=spec.physics_dt_s, effects=fx.mujoco)
+            backend_type(spec.backend).check_request(spec.backend_request())  # e.g. MuJoCo's step against the effects
             key = json.dumps([case["controller"], case.get("filter"), case.get("params", {}), case["remedy"],
                               case.get("effects", {}).get("delay_samples", 0)], sort_keys=True, default=str)
             if key not in built:
                 build_parts(spec)
+                _check_params_reach(case, spec)
                 built.add(key)
         except ConfigError as ex:
             raise ConfigError(f"{path}: case {case['case_id']} ({_describe(case)}): {ex}") from None
     if progress is not None:
         progress("checking", len(cases), len(cases))
+
+
+# The parameters a run's parts read from the context (rcbf.core.context.Context): the controller's gains, the
+# filter's barrier settings. theta_max is left out: it is the safe set every case's metrics measure.
+CONTROLLER_PARAMS = ("kp", "kd")
+FILTER_PARAMS = ("lambda", "omega_max", "lambda_omega", "u_min", "u_max", "disturbance_bound")
+
+
+def _check_params_reach(case: dict, spec) -> None:
+    """Refuse a parameter that the case's controller or filter would never see (rows identical, no warning):
+    a gain for user code that does not take the context, a barrier setting for a run without a filter or with user
+    code that does not take it."""
+    from rcbf.core.factories import _takes_context
+    from rcbf.plugins import is_reference, load_reference
+
+    def reads_context(ref: object, flag: str) -> bool:
+        if not (isinstance(ref, str) and is_reference(ref)):
+            return True  # rcbf's own and registered parts are built from the context
+        obj = load_reference(ref, flag)
+        method = "step" if flag == "--controller" else "filter"
+        if not isinstance(obj, type) and callable(getattr(obj, method, None)):
+            return False  # an instance: made before, without this case's context
+        try:
+            return _takes_context(obj)
+        except TypeError:  # a factory that cannot be called: building it has said so already
+            return True
+
+    params = case.get("params", {})
+    ctrl = [p for p in CONTROLLER_PARAMS if p in params]
+    if ctrl and not reads_context(case["controller"], "--controller"):
+        raise ConfigError(f"params {', '.join(ctrl)} would not reach the controller: it is made without the "
+                          "context; take it in the constructor (ctx.gains.kp, ctx.gains.kd) or drop the parameter")
+    flt = [p for p in FILTER_PARAMS if p in params]
+    if flt and spec.filter_name == "none":
+        raise ConfigError(f"params {', '.join(flt)} set the safety filter, and this case has none; give a filter "
+                          "or drop the parameter")
+    if flt and not reads_context(spec.filter if spec.filter is not None else spec.filter_name, "--filter"):
+        raise ConfigError(f"params {', '.join(flt)} would not reach the filter: it is made without the context; "
+                          "take it in the constructor (ctx.cbf) or drop the parameter")
 
 
 def _describe(case: dict) -> str:

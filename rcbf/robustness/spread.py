@@ -14,18 +14,12 @@ import math
 
 import numpy as np
 
-from rcbf.backends.mujoco.timestep import AUTO, NUMERICAL_TOLERANCE_RAD, parse_physics_dt
+from rcbf.backends.mujoco.timestep import NUMERICAL_TOLERANCE_RAD
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
 
 SAFETY_METRICS_RAD = ("max_violation_rad", "max_violation_sampled_rad")
 SAFETY_COUNTS = ("steps_outside", "qp_infeasible")
-
-
-def half_step(physics_dt_s: object) -> object:
-    """The physics step of the check: half of ``physics_dt_s`` (``auto/N`` -> ``auto/2N``)."""
-    base, divisor = parse_physics_dt(physics_dt_s)
-    return f"{AUTO}/{2 * divisor}" if base == AUTO else float(base) / 2
 
 
 def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
@@ -81,8 +75,8 @@ def numerical_spread(spec, traj: Trajectory) -> dict | None:
 
     if spec.backend != "mujoco":
         return None
-    check = simulate(spec.replace(physics_dt_s=half_step(spec.physics_dt_s)))
-    return compare(traj, check, spec.physics_dt_used())
+    check = simulate(spec.finer(2))
+    return compare(traj, check, spec.backend_settings()["physics_dt_s"])
 
 
 def describe_spread(spread: dict) -> str:
@@ -95,4 +89,4 @@ def describe_spread(spread: dict) -> str:
             "the step (an ensemble over steps is the honest answer, see rcbf sweep)")
 
 
-__all__ = ["compare", "describe_spread", "half_step", "numerical_spread"]
+__all__ = ["compare", "describe_spread", "numerical_spread"]

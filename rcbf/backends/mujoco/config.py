@@ -8,25 +8,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
-from rcbf.backends.mujoco.srv02 import INTEGRATOR, LOADS, MODEL_PATH, PHYSICS_DT_S, RM_OHM
+from rcbf.backends.mujoco.effects import EDITS, EFFECT_NEUTRAL, LOAD_CHOICES  # noqa: F401 - re-exported
+from rcbf.backends.mujoco.srv02 import INTEGRATOR, MODEL_PATH, PHYSICS_DT_S, RM_OHM
 from rcbf.core.config import PAPER_TS, ConfigError
 
 DEFAULT_MODEL_PATH = MODEL_PATH
 INTEGRATORS = ("RK4", "Euler", "implicit", "implicitfast")
-LOAD_CHOICES = ("nominal", *LOADS)  # "nominal": the load the MJCF has
-# Each effect's neutral value: at it the model is left exactly as the XML has it (bit-for-bit identical runs).
-EFFECT_NEUTRAL: Mapping[str, object] = MappingProxyType(
-    {
-        "inductance_H": 0.0,
-        "coulomb_Nm": 0.0,
-        "cogging_Nm": 0.0,
-        "backlash_rad": 0.0,
-        "gear_stiffness_Nm_per_rad": math.inf,
-        "K_scale": 1.0,
-        "tau_scale": 1.0,
-        "load": "nominal",
-    }
-)
 EFFECT_OPTIONS = ("cogging_poles",)  # settings of an effect, not effects themselves
 # Largest dt/T for which an integrator is stable on x' = -x/T (real-axis limit of its stability region).
 EXPLICIT_STABILITY = {"RK4": 2.785, "Euler": 2.0}
@@ -106,23 +93,15 @@ class MujocoConfig:
             raise ConfigError(
                 f"--integrator must be one of {', '.join(INTEGRATORS)} (got {self.integrator!r})"
             )
-        allowed = (*EFFECT_NEUTRAL, *EFFECT_OPTIONS)
+        allowed = (*EDITS, *EFFECT_OPTIONS)
         for name, value in self.effects.items():
-            if name not in allowed:
-                raise ConfigError(f"--effect must be one of {', '.join(allowed)} (got {name!r})")
-            if name == "load":
-                if value not in LOAD_CHOICES:
-                    raise ConfigError(f"--effect load must be one of {', '.join(LOAD_CHOICES)} (got {value!r})")
-                continue
-            ok = isinstance(value, (int, float)) and not math.isnan(value)
-            if name == "gear_stiffness_Nm_per_rad":
-                ok, allowed_range = ok and value > 0, "> 0 (inf: rigid)"
-            elif name in ("K_scale", "tau_scale", "cogging_poles"):
-                ok, allowed_range = ok and math.isfinite(value) and value > 0, "a finite number > 0"
+            if name in EDITS:  # its record (rcbf.backends.mujoco.effects) says what values it takes
+                EDITS[name].check(value)
+            elif name in EFFECT_OPTIONS:
+                if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                    raise ConfigError(f"--effect {name} must be a finite number > 0 (got {value!r})")
             else:
-                ok, allowed_range = ok and math.isfinite(value) and value >= 0, "a finite number >= 0"
-            if not ok:
-                raise ConfigError(f"--effect {name} must be {allowed_range} (got {value!r})")
+                raise ConfigError(f"--effect must be one of {', '.join(allowed)} (got {name!r})")
         inductance = self.effect("inductance_H")
         bound = EXPLICIT_STABILITY.get(self.integrator)
         if inductance > 0 and bound is not None and self.physics_dt_s > bound * inductance / RM_OHM:

@@ -1,0 +1,91 @@
+"""The MuJoCo backend as registered: its options (physics step, integrator, model file), checked and reported."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+from rcbf.backends import BackendOption, BackendRequest, BackendType
+from rcbf.backends.mujoco.config import INTEGRATORS, MujocoConfig
+from rcbf.backends.mujoco.effects import EDITS
+from rcbf.backends.mujoco.srv02 import INTEGRATOR
+from rcbf.backends.mujoco.timestep import AUTO, parse_physics_dt, resolve_physics_dt
+from rcbf.core.config import ConfigError
+
+
+def _physics_dt(value: object) -> object:
+    """``auto``, ``auto/N`` or a finite step > 0 in s."""
+    if isinstance(value, str) and not value.startswith(AUTO):
+        try:
+            value = float(value)  # a number given as text (the command line, a scenario file)
+        except ValueError:
+            pass
+    try:
+        base, _ = parse_physics_dt(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--physics-dt must be auto or a finite number > 0 s (got {value!r})") from None
+    if base == AUTO:
+        return value
+    if isinstance(value, bool) or not (math.isfinite(base) and base > 0):
+        raise ConfigError(f"--physics-dt must be auto or a finite number > 0 s (got {value!r})")
+    return float(base)
+
+
+def _integrator(value: object) -> str:
+    if value not in INTEGRATORS:
+        raise ConfigError(f"--integrator must be one of {', '.join(INTEGRATORS)} (got {value!r})")
+    return str(value)
+
+
+def _model(value: object) -> str | None:
+    if value is None:
+        return None
+    if not isinstance(value, (str, Path)) or not str(value):
+        raise ConfigError(f"--model must be the path of an MJCF file (got {value!r})")
+    return str(value)
+
+
+OPTIONS = (
+    BackendOption("physics_dt_s", "--physics-dt", AUTO, _physics_dt,
+                  "physics timestep in s, or auto: the largest that divides Ts and resolves the model"),
+    BackendOption("integrator", "--integrator", INTEGRATOR, _integrator,
+                  f"MuJoCo integrator: {', '.join(INTEGRATORS)}"),
+    BackendOption("model_path", "--model", None, _model, "an MJCF file (when not given: the shipped SRV02)"),
+)
+
+
+def _config(req: BackendRequest) -> MujocoConfig:
+    """The backend's configuration for ``req`` (checked: physics step against Ts and the effects, integrator)."""
+    opts = MUJOCO.with_defaults(req.options)
+    kw = {"model_path": opts["model_path"]} if opts["model_path"] else {}
+    return MujocoConfig(ts=req.ts, physics_dt_s=opts["physics_dt_s"], integrator=opts["integrator"],
+                        effects=dict(req.effects), **kw)
+
+
+def _factory(req: BackendRequest):
+    from rcbf.backends.mujoco.backend import MujocoBackend
+
+    return MujocoBackend(_config(req))
+
+
+def _settings(req: BackendRequest) -> dict:
+    """The step the run takes (``auto`` resolved for its model effects), the rule that chose it, integrator, model."""
+    opts = MUJOCO.with_defaults(req.options)
+    rule = opts["physics_dt_s"]
+    dt = float(rule) if not isinstance(rule, str) else resolve_physics_dt(rule, req.effects, req.ts,
+                                                                           opts["integrator"])
+    return {"physics_dt_s": dt, "physics_dt_rule": str(rule), "integrator": opts["integrator"],
+            "model_path": opts["model_path"]}
+
+
+def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
+    """The options of the same run at a physics step ``factor`` times finer (``auto/N`` -> ``auto/(N factor)``)."""
+    rule = options.get("physics_dt_s", AUTO)
+    base, divisor = parse_physics_dt(rule)
+    finer = f"{AUTO}/{divisor * factor}" if base == AUTO else float(base) / factor
+    return {**options, "physics_dt_s": finer}
+
+
+MUJOCO = BackendType(_factory, OPTIONS, settings=_settings, finer=_finer, effect_specs=tuple(EDITS.values()),
+                    check=_config)
