@@ -211,3 +211,51 @@ def test_no_import_runs_back_up_the_layers():
                 continue
             up += [(module, n) for n in names if (_layer(n) or 0) > here]
     assert not up, up
+
+
+def test_a_backend_with_an_option_of_its_own_gets_it_and_refuses_a_bad_one(capsys):
+    # A backend's options are its own: declared in its registry entry (flag, default, check), carried opaque by
+    # RunSpec.backend_options, offered on the command line, checked by the backend, reported in the settings.
+    from rcbf.backends import BackendOption, BackendType
+    from rcbf.builder import RunSpec, simulate
+
+    def gain(value: object) -> float:
+        g = float(value)
+        if not 0 < g < 10:
+            raise ConfigError(f"--plant-gain must be > 0 and < 10 (got {value!r})")
+        return g
+
+    class Scaled(LinearBackend):
+        def __init__(self, req: BackendRequest) -> None:
+            super().__init__(req.plant, req.ts)
+            self.gain = BACKENDS["scaled"].with_defaults(req.options)["plant_gain"]
+
+        def step(self, u: float):
+            return super().step(self.gain * u)
+
+    register_backend("scaled", BackendType(Scaled, (BackendOption("plant_gain", "--plant-gain", 1.0, gain,
+                                                                  "a factor on every command"),)))
+    try:
+        nominal = simulate(controller="pd", backend="scaled", duration_s=0.3)
+        half = simulate(controller="pd", backend="scaled", plant_gain=0.5, duration_s=0.3)
+        # The first command is the same in both (the same start); the linear plant at rest moves by half as much
+        # over the first hold under half the voltage.
+        step, step_half = nominal.theta[1] - nominal.theta[0], half.theta[1] - half.theta[0]
+        assert step_half == pytest.approx(0.5 * step, rel=1e-9) and abs(step) > 1e-6
+        assert half.meta["backend_options"] == {"plant_gain": 0.5} and half.meta["plant_gain"] == 0.5
+        assert nominal.meta["plant_gain"] == 1.0  # the default, reported
+        with pytest.raises(ConfigError, match=r"--plant-gain must be > 0 and < 10 \(got 20\)"):
+            RunSpec(backend="scaled", backend_options={"plant_gain": 20})
+        with pytest.raises(ConfigError, match=r"--plant-gain is an option of --backend scaled, not of --backend "
+                                              r"linear"):
+            RunSpec(backend_options={"plant_gain": 2})
+        assert RunSpec(backend="scaled", backend_options={"plant_gain": 2}).replace(backend="linear") \
+            .backend_options == {}  # another backend: the options it does not take are not carried over
+        assert main(["run", "--controller", "pd", "--backend", "scaled", "--plant-gain", "0.5", "--duration", "0.3",
+                     "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["settings"]["plant_gain"] == 0.5
+        assert main(["run", "--backend", "linear", "--plant-gain", "0.5", "--duration", "0.1"]) == 2
+        assert capsys.readouterr().err.strip() == ("rcbf: error: --plant-gain is an option of --backend scaled, "
+                                                   "not of --backend linear")
+    finally:
+        BACKENDS._entries.pop("scaled")

@@ -63,6 +63,8 @@ class BackendType:
         half-step check, ensembles); None for a backend without a numerical step (exact).
     effect_specs : the records of the effects it applies to its own model (``EffectSpec.where == "model"``, and
         the plant effects it applies as edits); their names are :attr:`effects`.
+    wall_s_per_sim_s : about how many wall seconds one simulated second takes (for a long run's time estimate;
+        measured in bench/speed_linear.py and bench/speed_mujoco.py).
     check : ``check(request)``: raises a one-line ConfigError for a request it cannot be built for (checked
         before any run, without building the model); None: every request is fine.
     """
@@ -73,6 +75,7 @@ class BackendType:
     finer: Callable[[Mapping[str, object], int], Mapping[str, object]] | None = None
     effect_specs: tuple = ()
     check: Callable[[BackendRequest], None] | None = None
+    wall_s_per_sim_s: float = 1 / 16
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -118,7 +121,7 @@ def _linear(req: BackendRequest) -> Backend:
 
 
 BACKENDS: Registry[BackendType] = Registry("backend", "--backend")
-BACKENDS.register("linear", BackendType(_linear),
+BACKENDS.register("linear", BackendType(_linear, wall_s_per_sim_s=1 / 300),
                   "the ideal model K/(s(tau s+1)) stepped exactly under the zero-order hold")
 
 

@@ -7,6 +7,7 @@ import json
 import os
 from dataclasses import replace
 
+from rcbf.backends import BACKENDS
 from rcbf.cli import args as cli_args
 from rcbf.cli.common import (
     UsageError,
@@ -23,14 +24,15 @@ PAPER_VARIANTS = ("stated", "simulink-pd")
 # Simulink's discrete PID filters the derivative as Kd N / (1 + N Ts/(z - 1)) (Forward Euler); its default
 # N = 100 1/s with Ts = 5 ms equals our backward-difference filter with Tf = Ts (pole 0.5, gain Kd N).
 SIMULINK_PD_FILTER_S = PAPER_TS
-BACKEND_CHOICES = ("linear", "mujoco", "both")
+BOTH = "both"  # every registered backend, one table each
 
 
 def add_parser(sub) -> None:
     paper = sub.add_parser("paper", help="the paper's Tables 2 and 3, ours beside theirs",
                            description="The paper's four controllers with and without its disturbance; our "
                            "metrics beside its Tables 2 and 3, with the residuals explained.")
-    paper.add_argument("--backend", default="linear", choices=BACKEND_CHOICES, help="the plant (both: one table each)")
+    paper.add_argument("--backend", default="linear", choices=(*BACKENDS, BOTH),
+                       help="the plant (both: every backend, one table each)")
     paper.add_argument("--json", action="store_true", help="print the tables as JSON")
     paper.add_argument("--markdown", default=None,
                        help="also write the tables here (default out/paper-tables[-VARIANT].md; '' for none)")
@@ -57,7 +59,7 @@ def markdown_path(args: argparse.Namespace) -> str | None:
 def cmd_paper(args: argparse.Namespace) -> int:
     from rcbf.paper.tables import paper_tables, render_tables, render_text, write_markdown
 
-    backends = ["linear", "mujoco"] if args.backend == "both" else [args.backend]
+    backends = list(BACKENDS) if args.backend == BOTH else [args.backend]
     # Validates every shared flag before any work; each run sets its own backend ("both" is not one).
     base = cli_args.spec_from_args(args, controller="rc", backend=backends[0])
     md = markdown_path(args)

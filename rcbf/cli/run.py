@@ -40,7 +40,6 @@ BYTES_PER_STEP = 400
 MEMORY_SHARE = 0.8
 # Wall seconds per simulated second (README, Speed) for the long-run warning: linear rc-cbf about 300x real
 # time, MuJoCo at 0.1 ms about 16x.
-SECONDS_PER_SIM_SECOND = {"linear": 1 / 300, "mujoco": 1 / 16}
 LONG_RUN_S = 600.0
 
 
@@ -70,7 +69,9 @@ def _check_size(spec: RunSpec) -> None:
         raise UsageError(f"--duration {spec.scenario.duration_s:g} s is {n:.3g} control steps, about "
                          f"{need / 2**30:.1f} GiB in memory; {have / 2**30:.1f} GiB are available (shorten "
                          "--duration, or raise --ts)")
-    wall = spec.scenario.duration_s * SECONDS_PER_SIM_SECOND.get(spec.backend, 1 / 16)
+    from rcbf.backends import backend_type
+
+    wall = spec.scenario.duration_s * backend_type(spec.backend).wall_s_per_sim_s
     if wall > LONG_RUN_S:
         warn(f"this run is estimated at {wall / 60:.0f} min; Ctrl-C stops it and keeps what was computed")
 
@@ -170,7 +171,7 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
     if metrics["interrupted"]:
         metrics["interrupted_by"] = interrupted_by()
     spread = None
-    if spec.backend == "mujoco" and getattr(args, "dt_check", True) and failure is None \
+    if spec.finer(2) is not None and getattr(args, "dt_check", True) and failure is None \
             and not metrics["interrupted"]:
         from rcbf.robustness.spread import numerical_spread
 

@@ -22,7 +22,6 @@ from rcbf.cli.common import (
 
 # Wall seconds per simulated second of one case, measured on a 2-core machine (README, Speed), for the up-front
 # estimate only: linear rc-cbf about 300x real time, MuJoCo at 0.1 ms about 16x.
-SECONDS_PER_SIM_SECOND = {"linear": 1 / 300, "mujoco": 1 / 16}
 LONG_SWEEP_S = 3600.0  # warn before a sweep estimated to take longer than this
 PREPARE_QUIET_S = 1.0  # a preparation stage (expanding, checking the cases) that runs longer says how far it is
 PREPARE_EVERY_S = 2.0  # ... at most this often
@@ -121,7 +120,10 @@ def _violated(row: dict) -> bool:
 
 def _estimate_s(cases: list[dict]) -> float:
     """Sequential wall time of ``cases`` in s from the measured speeds (an estimate, printed up front)."""
-    return sum(float(c.get("duration_s", 20.0)) * SECONDS_PER_SIM_SECOND.get(c.get("backend", "mujoco"), 1 / 16)
+    from rcbf.backends import backend_type
+    from rcbf.robustness.cases import DEFAULT_BACKEND
+
+    return sum(float(c.get("duration_s", 20.0)) * backend_type(c.get("backend", DEFAULT_BACKEND)).wall_s_per_sim_s
                for c in cases)
 
 

@@ -104,7 +104,7 @@ def numerics_columns(spec, traj: Trajectory, dt_check: bool = True) -> dict:
     from rcbf.builder import simulate
     from rcbf.robustness.spread import compare
 
-    if spec.backend != "mujoco":
+    if spec.finer(2) is None:  # an exact backend (linear): no physics step to check
         return {}
     dt = spec.backend_settings()["physics_dt_s"]
     row: dict[str, object] = {"physics_dt_s": dt}

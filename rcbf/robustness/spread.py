@@ -70,12 +70,13 @@ def compare(traj: Trajectory, check: Trajectory, physics_dt_s: float) -> dict:
 
 
 def numerical_spread(spec, traj: Trajectory) -> dict | None:
-    """Run ``spec`` again at half its physics step and compare with ``traj`` (None off MuJoCo)."""
+    """Run ``spec`` again at half its physics step and compare with ``traj`` (None for an exact backend)."""
     from rcbf.builder import simulate
 
-    if spec.backend != "mujoco":
+    finer = spec.finer(2)
+    if finer is None:
         return None
-    check = simulate(spec.finer(2))
+    check = simulate(finer)
     return compare(traj, check, spec.backend_settings()["physics_dt_s"])
 
 

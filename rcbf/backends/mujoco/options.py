@@ -88,4 +88,4 @@ def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
 
 
 MUJOCO = BackendType(_factory, OPTIONS, settings=_settings, finer=_finer, effect_specs=tuple(EDITS.values()),
-                    check=_config)
+                    check=_config, wall_s_per_sim_s=1 / 16)
