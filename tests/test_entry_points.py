@@ -20,7 +20,6 @@ import pytest
 from rcbf.core.config import ConfigError
 from rcbf.core.controllers import CONTROLLERS
 from rcbf.core.filters import FILTERS
-
 from rcbf.views.trace import read_trace_csv
 
 PLUGIN = '''

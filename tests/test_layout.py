@@ -16,7 +16,7 @@ import rcbf
 from rcbf.backends import BACKENDS, BackendRequest, register_backend
 from rcbf.backends.linear import LinearBackend
 from rcbf.cli.main import main
-from rcbf.core.config import PlantParams
+from rcbf.core.config import ConfigError, PlantParams
 from rcbf.core.controllers import CONTROLLERS, PDController, register_controller
 from rcbf.core.filters import FILTERS
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -115,7 +116,7 @@ class ContextPD:
 '''
 
 
-def _sweep_file(tmp_path, controller: str, axis: str = "kp = [20.0, 30.0]", filters: str = "") -> "Path":
+def _sweep_file(tmp_path, controller: str, axis: str = "kp = [20.0, 30.0]", filters: str = "") -> Path:
     (tmp_path / "my_ctrl.py").write_text(USER_CONTROLLERS)
     path = tmp_path / "s.toml"
     path.write_text(f'[sweep]\nbackend = "linear"\nduration_s = 0.5\ncontrollers = ["{controller}"]\n{filters}'
@@ -126,8 +127,8 @@ def _sweep_file(tmp_path, controller: str, axis: str = "kp = [20.0, 30.0]", filt
 def test_a_gain_axis_over_user_code_without_the_context_is_refused(tmp_path):
     from rcbf.robustness.scenarios import expand
 
-    with pytest.raises(ConfigError, match=r"FixedPD, kp=20.0\): params kp would not reach the controller: it is made without the "
-                                          r"context"):
+    with pytest.raises(ConfigError, match=r"FixedPD, kp=20.0\): params kp would not reach the controller: it is "
+                                          r"made without the context"):
         expand(_sweep_file(tmp_path, "my_ctrl.py:FixedPD"))
 
 
