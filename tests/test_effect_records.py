@@ -105,3 +105,10 @@ def test_the_documented_effect_example_runs_as_written():
     finally:
         EFFECTS._entries.pop("amp_gain", None)
         EFFECTS._help.pop("amp_gain", None)
+
+
+def test_every_model_effect_of_the_mujoco_backend_has_its_edit():
+    from rcbf.backends.mujoco.edits import APPLIED_WHILE_STEPPING, MODEL_EDITS
+
+    assert set(MODEL_EDITS) | set(APPLIED_WHILE_STEPPING) == set(EDITS)
+    assert not set(MODEL_EDITS) & set(APPLIED_WHILE_STEPPING)
