@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -25,7 +26,7 @@ from rcbf.backends.mujoco.timestep import (
 )
 from rcbf.builder import RunSpec, simulate
 from rcbf.cli.main import main
-from rcbf.core.config import PAPER_TS, Scenario
+from rcbf.core.config import PAPER_TS, PlantParams, Scenario
 from rcbf.robustness.spread import compare
 
 
@@ -210,3 +211,30 @@ def test_cli_bad_physics_dt(bad, capsys):
     assert main(["run", "--backend", "mujoco", "--physics-dt", bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--physics-dt must be auto or a finite number > 0 s" in err[0]
+
+
+def test_auto_resolves_the_step_from_a_user_models_own_drive(tmp_path):
+    # A servo with ten times the shaft damping: its mechanical time constant is Jeq / Bv' with
+    # Bv' = b' + Kg^2 km^2 / R' read from the XML here, so auto's accuracy bound Z_ACCURACY tau' is finer than the
+    # shipped model's and the step chosen is Ts / ceil(Ts / (Z_ACCURACY tau')).
+    import re
+
+    from rcbf.backends.mujoco.srv02 import MODEL_PATH
+    from rcbf.backends.mujoco.timestep import Z_ACCURACY
+
+    xml = Path(MODEL_PATH).read_text()
+    b = float(re.search(r'name="load_shaft"[^>]*damping="([^"]+)"', xml).group(1))
+    motor = re.search(r'<dcmotor[^>]*gear="([^"]+)"[^>]*motorconst="([^" ]+)[^>]*resistance="([^"]+)"', xml)
+    gear, km, resistance = (float(x) for x in motor.groups())
+    model = tmp_path / "damped.xml"
+    model.write_text(re.sub(r'(name="load_shaft"[^>]*damping=")[^"]+"', lambda m: f'{m.group(1)}{10 * b!r}"', xml,
+                            count=1))
+    bv_ship, bv_mine = b + gear**2 * km**2 / resistance, 10 * b + gear**2 * km**2 / resistance
+    tau_ship = PlantParams().tau  # the shipped model is tuned to the paper's tau (README, "The MuJoCo servo")
+    tau_mine = tau_ship * bv_ship / bv_mine
+    expected = PAPER_TS / math.ceil(PAPER_TS / (Z_ACCURACY * tau_mine))
+    assert expected < PAPER_TS / math.ceil(PAPER_TS / (Z_ACCURACY * tau_ship))  # finer than the shipped model's
+    mine = RunSpec(backend="mujoco").replace(model_path=str(model))
+    assert mine.backend_settings()["physics_dt_s"] == pytest.approx(expected, rel=1e-12)
+    assert MujocoBackend(MujocoConfig(physics_dt_s="auto", model_path=model)).config.physics_dt_s == \
+        pytest.approx(expected, rel=1e-12)

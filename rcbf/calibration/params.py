@@ -32,8 +32,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 if TYPE_CHECKING:
     import mujoco
 
@@ -42,6 +40,7 @@ from rcbf.backends.mujoco.config import (
     MESH_DAMPING_RATIO,
     MESH_JOINT,
 )
+from rcbf.backends.mujoco.lumped import load_inertia_about_shaft, lumped_of_model  # noqa: F401 - re-exported
 from rcbf.core.config import PAPER_TS, ConfigError
 from rcbf.parts.effects import EFFECTS
 
@@ -79,22 +78,6 @@ class CalibParam:
     bounds: Callable[[float, float], tuple[float, float]]
     scale: Callable[[float], float]
     default: float | None = None
-
-
-def load_inertia_about_shaft(model: mujoco.MjModel) -> float:
-    """The ``load`` body's moment of inertia about the shaft axis (the body frame's z through its origin)."""
-    import mujoco
-
-    b = model.body("load")
-    mass = float(b.mass[0])
-    if mass == 0:
-        return 0.0
-    rot = np.zeros(9)
-    mujoco.mju_quat2Mat(rot, b.iquat)
-    rot = rot.reshape(3, 3)
-    inertia = rot @ np.diag(b.inertia) @ rot.T
-    x, y = b.ipos[0], b.ipos[1]
-    return float(inertia[2, 2] + mass * (x * x + y * y))
 
 
 def _mesh(spec: mujoco.MjSpec):
@@ -296,21 +279,6 @@ def write_model(path: str | Path, model_path: str | Path, values: Mapping[str, f
     with atomic_path(path) as tmp, open(tmp, "w") as f:
         f.write(comment + xml)
     return Path(path)
-
-
-def lumped_of_model(model) -> tuple[float, float]:
-    """(K, tau) = (Am/Bv, Jeq/Bv) of a compiled MJCF's rigid drive: Jeq the inertia of the whole drive turning
-    together (the mass matrix summed), Bv the shaft's damping plus the back-EMF's Kg^2 km^2 / R'."""
-    import mujoco
-
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    full = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, full)
-    act = model.actuator("motor")
-    resistance, km, gear = float(act.gainprm[0]), float(act.gainprm[1]), float(act.gear[0])
-    b_v = float(model.joint("load_shaft").damping[0]) + gear**2 * km**2 / resistance
-    return gear * km / resistance / b_v, float(full.sum()) / b_v
 
 
 def lumped_plant(model_path: str | Path):

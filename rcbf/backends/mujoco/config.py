@@ -127,11 +127,16 @@ class MujocoConfig:
         except ValueError as ex:
             raise ConfigError(str(ex)) from None
         try:
-            dt = resolve_physics_dt(self.physics_dt_s, self.effects, self.ts, self.integrator)
+            dt = resolve_physics_dt(self.physics_dt_s, self.effects, self.ts, self.integrator, self.drive())
         except (TypeError, ValueError, ZeroDivisionError):  # a bad effect value or ts: the checks below name it
             dt = PHYSICS_DT_S
         object.__setattr__(self, "physics_dt_s", dt)
         object.__setattr__(self, "refine_extremes", True)
+
+    def drive(self):
+        """The lumped drive ``auto`` resolves the step for: None for the shipped model (its datasheet values),
+        else read from the model file (:mod:`rcbf.backends.mujoco.lumped`)."""
+        return model_drive(self.model_path)
 
     def effect(self, name: str) -> object:
         """The value of effect `name`, its neutral value when not given."""
@@ -141,3 +146,15 @@ class MujocoConfig:
     def n_substeps(self) -> int:
         """Physics steps per control period, ts / physics_dt_s."""
         return round(self.ts / self.physics_dt_s)
+
+
+def model_drive(model_path: object):
+    """None for the shipped model (``auto`` uses its datasheet values), else the model file's lumped drive."""
+    if model_path is None or Path(model_path).resolve() == Path(DEFAULT_MODEL_PATH).resolve():
+        return None
+    from rcbf.backends.mujoco.lumped import drive_of_file
+
+    try:
+        return drive_of_file(model_path)
+    except OSError:  # no such file: building the backend says so, in one line
+        return None

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from rcbf.backends import BackendOption, BackendRequest, BackendType
-from rcbf.backends.mujoco.config import INTEGRATORS, MujocoConfig
+from rcbf.backends.mujoco.config import INTEGRATORS, MujocoConfig, model_drive
 from rcbf.backends.mujoco.effects import EDITS
 from rcbf.backends.mujoco.srv02 import INTEGRATOR
 from rcbf.backends.mujoco.timestep import AUTO, parse_physics_dt, resolve_physics_dt
@@ -74,7 +74,8 @@ def _settings(req: BackendRequest) -> dict:
     opts = MUJOCO.with_defaults(req.options)
     rule = opts["physics_dt_s"]
     dt = float(rule) if not isinstance(rule, str) else resolve_physics_dt(rule, req.effects, req.ts,
-                                                                           opts["integrator"])
+                                                                           opts["integrator"],
+                                                                           model_drive(opts["model_path"]))
     return {"physics_dt_s": dt, "physics_dt_rule": str(rule), "integrator": opts["integrator"],
             "model_path": opts["model_path"]}
 

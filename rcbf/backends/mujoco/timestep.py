@@ -34,6 +34,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from rcbf.backends.mujoco import srv02 as P
+from rcbf.backends.mujoco.lumped import Drive
 
 AUTO = "auto"
 # Largest difference of theta (and of the safety metrics in rad) between the step used and half of it that a
@@ -57,53 +58,64 @@ class Bound:
     formula: str
 
 
-def _load_inertia(effects: Mapping[str, object]) -> float:
-    load = str(effects.get("load", "nominal"))
-    return P.load_inertia("disc" if load == "nominal" else load)
-
-
-def mechanical_tau(effects: Mapping[str, object]) -> float:
-    """The rigid servo's time constant tau = Jeq / Bv in s, with the load and tau_scale effects."""
+def datasheet_drive() -> Drive:
+    """The shipped model's drive from the datasheet derivation (:func:`rcbf.backends.mujoco.srv02.derive_params`)."""
     params = P.derive_params()
-    bv = params.Am / params.K
-    return (_rigid_inertia(effects) - P.load_inertia("disc") + _load_inertia(effects)) / bv
+    return Drive(Jeq=params.Jeq, J_load=P.load_inertia("disc"), Bv=params.Am / params.K, Am=params.Am,
+                 electrical_s=0.0)
 
 
-def _rigid_inertia(effects: Mapping[str, object]) -> float:
-    """Jeq with tau_scale (the rotor takes (tau_scale - 1) Jeq, rcbf.backends.mujoco.edits), disc load."""
-    return float(effects.get("tau_scale", 1.0)) * P.derive_params().Jeq
+def _load_inertia(effects: Mapping[str, object], drive: Drive) -> float:
+    load = str(effects.get("load", "nominal"))
+    return drive.J_load if load == "nominal" else P.load_inertia(load)
 
 
-def mesh_omega(effects: Mapping[str, object]) -> float:
+def _rigid_inertia(effects: Mapping[str, object], drive: Drive) -> float:
+    """Jeq with tau_scale (the rotor takes (tau_scale - 1) Jeq of the datasheet, rcbf.backends.mujoco.edits)."""
+    scale = float(effects.get("tau_scale", 1.0))
+    return drive.Jeq + (scale - 1) * P.derive_params().Jeq if scale != 1.0 else drive.Jeq
+
+
+def mechanical_tau(effects: Mapping[str, object], drive: Drive | None = None) -> float:
+    """The rigid servo's time constant tau = Jeq / Bv in s, with the load and tau_scale effects; ``drive``: the
+    model's (None: the shipped model's, from the datasheet)."""
+    drive = drive or datasheet_drive()
+    return (_rigid_inertia(effects, drive) - drive.J_load + _load_inertia(effects, drive)) / drive.Bv
+
+
+def mesh_omega(effects: Mapping[str, object], drive: Drive | None = None) -> float:
     """Undamped angular frequency (rad/s) of the load on the compliant mesh: sqrt(k (1/J_load + 1/J_rest)).
 
     J_rest is what the mesh spring sees on the gear side: Jeq without the load (reflected rotor, gears).
     """
+    drive = drive or datasheet_drive()
     k = float(effects.get("gear_stiffness_Nm_per_rad", math.inf))
     if not math.isfinite(k):
         return 0.0
-    j_load = _load_inertia(effects)
-    j_rest = _rigid_inertia(effects) - P.load_inertia("disc")
+    j_load = _load_inertia(effects, drive)
+    j_rest = _rigid_inertia(effects, drive) - drive.J_load
     return math.sqrt(k * (1 / j_load + 1 / j_rest))
 
 
-def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4") -> list[Bound]:
-    """Every bound on the physics step for a model with ``effects`` (MuJoCo effects by name)."""
+def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4", drive: Drive | None = None) -> list[Bound]:
+    """Every bound on the physics step for a model with ``effects`` (MuJoCo effects by name); ``drive``: the
+    model's lumped drive (None: the shipped model's)."""
     from rcbf.backends.mujoco.config import EXPLICIT_STABILITY, MESH_CONTACT_TIMECONST_S
 
+    drive = drive or datasheet_drive()
     bounds = []
-    tau = mechanical_tau(effects)
+    tau = mechanical_tau(effects, drive)
     bounds.append(Bound("mechanical time constant", Z_ACCURACY * tau,
                         f"Z_ACCURACY tau = {Z_ACCURACY:.3g} x {tau:.4g} s"))
-    w = mesh_omega(effects)
+    w = mesh_omega(effects, drive)
     if w > 0:
         bounds.append(Bound("gear mesh mode", Z_ACCURACY / w,
                             f"Z_ACCURACY / sqrt(k (1/J_load + 1/J_rest)) = {Z_ACCURACY:.3g} / {w:.4g} rad/s "
                             f"({w / 2 / math.pi:.3g} Hz; {2 * math.pi / Z_ACCURACY:.0f} steps a period)"))
     inductance = float(effects.get("inductance_H", 0.0))
     limit = EXPLICIT_STABILITY.get(integrator)
-    if inductance > 0:
-        te = inductance / P.RM_OHM
+    te = inductance / P.RM_OHM if inductance > 0 else drive.electrical_s  # the effect's, else the model's own
+    if te > 0:
         bounds.append(Bound("electrical time constant", Z_ACCURACY * te,
                             f"Z_ACCURACY L/Rm = {Z_ACCURACY:.3g} x {te:.3g} s"))
         if limit is not None:
@@ -117,18 +129,18 @@ def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4") -> list[Bo
                             f"solreffriction time constant / 2 = {MUJOCO_FRICTION_TIMECONST_S:g} s / 2"))
     cogging = float(effects.get("cogging_Nm", 0.0))
     if cogging > 0:
-        params = P.derive_params()
         poles = float(effects.get("cogging_poles", 4))
-        omega_max = params.K * P.AMPLIFIER_RANGE_V
+        omega_max = drive.K * P.AMPLIFIER_RANGE_V
         forcing = poles * P.KG * omega_max
         bounds.append(Bound("cogging forcing", Z_ACCURACY / forcing,
                             f"Z_ACCURACY / (p Kg K V_max) = {Z_ACCURACY:.3g} / {forcing:.4g} rad/s"))
     return bounds
 
 
-def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str = "RK4") -> float:
+def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str = "RK4",
+                      drive: Drive | None = None) -> float:
     """The largest step that divides ``ts`` into whole steps and meets every bound of :func:`dt_bounds`."""
-    bound = min(b.dt_s for b in dt_bounds(effects, integrator))
+    bound = min(b.dt_s for b in dt_bounds(effects, integrator, drive))
     return ts / max(1, math.ceil(ts / bound * (1 - 1e-12)))
 
 
@@ -142,13 +154,15 @@ def parse_physics_dt(value: object) -> tuple[str | float, int]:
     return float(value), 1
 
 
-def resolve_physics_dt(value: object, effects: Mapping[str, object], ts: float, integrator: str = "RK4") -> float:
-    """The step in s that ``value`` (``auto``, ``auto/N`` or a number) stands for, for this model."""
+def resolve_physics_dt(value: object, effects: Mapping[str, object], ts: float, integrator: str = "RK4",
+                       drive: Drive | None = None) -> float:
+    """The step in s that ``value`` (``auto``, ``auto/N`` or a number) stands for, for this model (``drive``:
+    a model file's lumped drive, :func:`rcbf.backends.mujoco.lumped.drive_of_file`; None: the shipped one)."""
     base, divisor = parse_physics_dt(value)
     if base == AUTO:
-        return choose_physics_dt(effects, ts, integrator) / divisor
+        return choose_physics_dt(effects, ts, integrator, drive) / divisor
     return float(base)
 
 
-__all__ = ["AUTO", "NUMERICAL_TOLERANCE_RAD", "Bound", "choose_physics_dt", "dt_bounds", "mechanical_tau",
-           "mesh_omega", "parse_physics_dt", "resolve_physics_dt"]
+__all__ = ["AUTO", "NUMERICAL_TOLERANCE_RAD", "Bound", "choose_physics_dt", "datasheet_drive", "dt_bounds",
+           "mechanical_tau", "mesh_omega", "parse_physics_dt", "resolve_physics_dt"]
