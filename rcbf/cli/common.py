@@ -48,7 +48,7 @@ def warn(message: str) -> None:
 
 def warn_amplifier(peak_V: float | None, runs: str = "the applied voltage") -> None:
     """Warn when a voltage beyond the SRV02's +-10 V command range was applied (the hardware cannot)."""
-    from rcbf.backends.mujoco.srv02 import AMPLIFIER_RANGE_V, MOTOR_PEAK_INPUT_V
+    from rcbf.core.datasheet import AMPLIFIER_RANGE_V, MOTOR_PEAK_INPUT_V
 
     if peak_V is not None and math.isfinite(peak_V) and peak_V > AMPLIFIER_RANGE_V:
         warn(f"{runs} peaks at {peak_V:.4g} V, beyond the SRV02's +-{AMPLIFIER_RANGE_V:g} V command range "

@@ -78,7 +78,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
             over[f"{c} ({case}, {be})"] = float(abs(tr.u).max())
     if over:
         worst = max(over, key=over.get)
-        from rcbf.backends.mujoco.srv02 import AMPLIFIER_RANGE_V
+        from rcbf.core.datasheet import AMPLIFIER_RANGE_V
 
         beyond = [name for name, v in over.items() if v > AMPLIFIER_RANGE_V]
         warn_amplifier(over[worst], f"the applied voltage of {len(beyond)} of {len(over)} rows (worst: {worst})")

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcbf.backends import BACKENDS, backend_type
-from rcbf.backends.mujoco.srv02 import AMPLIFIER_RANGE_V, ENCODER_CPR
 from rcbf.core.config import ConfigError, PlantParams
+from rcbf.core.datasheet import AMPLIFIER_RANGE_V, ENCODER_CPR
 from rcbf.core.effect_spec import PLANT_EFFECTS, EffectSpec
 from rcbf.core.plant import continuous_model, discretize_zoh
 from rcbf.core.protocols import Measurement

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from rcbf.backends.mujoco.srv02 import ENCODER_CPR
+from rcbf.core.datasheet import ENCODER_CPR
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
 

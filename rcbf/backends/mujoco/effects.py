@@ -11,7 +11,7 @@ import math
 from collections.abc import Mapping
 from types import MappingProxyType
 
-from rcbf.backends.mujoco.srv02 import (
+from rcbf.core.datasheet import (
     KT_NM_PER_A,
     LM_H,
     LOADS,
