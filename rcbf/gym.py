@@ -78,6 +78,8 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
     reference, amplitude_rad, period_s, disturbance, duration_s : the scenario (rad, s); None: the paper's.
     theta_max_rad : the safe set |theta| <= theta_max (rad); lambda_ : the CBF pole (1/s); None: the paper's.
     physics_dt_s : MuJoCo physics timestep (s); remedy : ``rcbf`` remedies joined by ``+``.
+    backend_options : the backend's own options by name (MuJoCo: ``physics_dt_s``, ``integrator``, ``model_path``,
+        e.g. a calibrated twin ``{"model_path": "my-srv02.xml"}``), checked by the backend.
     action_limit_V : bound of the action box (V). Default 10 V, the SRV02 DAQ's +/-10 V output; the paper's
         PD and RC ask for far more at the reference's start, so pass e.g. 1e6 to reproduce them.
     run_spec : a base :class:`~rcbf.builder.RunSpec` for anything else (the arguments above override it).
@@ -101,6 +103,7 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
         lambda_: float | None = None,
         physics_dt_s: float | None = None,
         remedy: str | None = None,
+        backend_options: Mapping[str, object] | None = None,
         action_limit_V: float = DAQ_LIMIT_V,
         run_spec: RunSpec | None = None,
         render_mode: str | None = None,
@@ -117,6 +120,9 @@ class SRV02Env(gym.Env[np.ndarray, np.ndarray]):
                  "disturbance": disturbance, "duration_s": duration_s, "theta_max_rad": theta_max_rad,
                  "lambda_": lambda_, "physics_dt_s": physics_dt_s, "remedy": remedy}
         base = run_spec if run_spec is not None else RunSpec()
+        if backend_options is not None and not isinstance(backend_options, Mapping):
+            raise ValueError(f"backend_options must be a mapping of option name to value (got {backend_options!r})")
+        given = {**dict(backend_options or {}), **given}
         self.run_spec = base.replace(controller=None, **{k: v for k, v in given.items() if v is not None})
         self.render_mode = render_mode
         self.action_space = spaces.Box(-limit, limit, shape=(1,), dtype=np.float32)

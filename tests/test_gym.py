@@ -192,3 +192,28 @@ def test_bad_action():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action"):
         env.step(np.array([np.nan], np.float32))
+
+
+def test_the_env_takes_the_backends_options_such_as_a_calibrated_model(tmp_path):
+    # A twin with twice the load shaft's damping: the env steps that model (the same actions move it less than
+    # the shipped one), and a linear env refuses a MuJoCo option in one line.
+    import re
+
+    from rcbf.backends.mujoco.srv02 import MODEL_PATH
+
+    xml = MODEL_PATH.read_text()
+    twin = tmp_path / "twin.xml"
+    twin.write_text(re.sub(r'(name="load_shaft"[^>]*damping=")([^"]+)"',
+                           lambda m: f'{m.group(1)}{20 * float(m.group(2))!r}"', xml, count=1))
+    angles = {}
+    for name, options in (("shipped", {}), ("twin", {"model_path": str(twin)})):
+        env = gymnasium.make("rcbf/SRV02-v0", backend="mujoco", backend_options=options)
+        env.reset(seed=0)
+        for _ in range(40):
+            obs, *_ = env.step(np.array([2.0], dtype=np.float32))
+        angles[name] = float(obs[0])
+        assert env.unwrapped.run_spec.backend_options == options
+        env.close()
+    assert 0 < angles["twin"] < angles["shipped"]
+    with pytest.raises(ConfigError, match="--model is an option of --backend mujoco, not of --backend linear"):
+        gymnasium.make("rcbf/SRV02-v0", backend_options={"model_path": str(twin)})
