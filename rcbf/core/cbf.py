@@ -87,6 +87,7 @@ class ScalarQP:
         # A view onto proxsuite's solution vector: it is updated in place by every solve (checked by the tests
         # through the closed-form clip), which saves building a new array each step.
         self._x = qp.results.x
+        self._info = qp.results.info  # likewise updated in place (reading it through qp.results costs a lookup)
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 
     def solve(self, u_nom: float, row_bounds: Sequence[float], lo: float, hi: float) -> tuple[float, int, float]:
@@ -114,7 +115,7 @@ class ScalarQP:
         dt = time.perf_counter() - t0
         u = float(self._x[0])
         ok = (
-            qp.results.info.status == self._solved
+            self._info.status == self._solved
             and math.isfinite(u)
             and u >= lo - VERIFY_TOL_V
             and u <= hi + VERIFY_TOL_V
@@ -128,11 +129,15 @@ class ScalarQP:
         return min(max(u, u_min), u_max), STATUS_SOLVED, dt
 
 
+_new_tuple = tuple.__new__
+
+
 def _result(u: float, u_nom: float, lo: float, hi: float, status: int, dt: float) -> FilterResult:
     # Active: the nominal input was outside the bound and u sits on it (within the check tolerance).
     active_upper = u_nom > hi and abs(u - hi) <= VERIFY_TOL_V
     active_lower = u_nom < lo and abs(u - lo) <= VERIFY_TOL_V
-    return FilterResult(u, lo, hi, active_lower, active_upper, status, dt)
+    # FilterResult(...) without its Python-level __new__ (every field given, in order): once per control step
+    return _new_tuple(FilterResult, (u, lo, hi, active_lower, active_upper, status, dt))
 
 
 class CBFFilter:
