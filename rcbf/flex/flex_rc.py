@@ -1,6 +1,6 @@
 """``rc-flex``: the PD with deflection feedback and a plug-in RC designed on the two-mass servo, on an observer.
 
-u = C(z)[e + u_rc] + k_phi phi_hat + k_dphi phi_hat'; phi_hat from :class:`~rcbf.flex.observer.TwoMassObserver`
+u = C(z)[e + u_rc] + k_phi phi_hat + k_dphi phi_hat' + u_ff; phi_hat from :class:`~rcbf.flex.observer.TwoMassObserver`
 (the load encoder and the applied voltage). The RC is eq. 14 with L = 1/Ps of that loop (:mod:`.flex_design`):
 a two-sided FIR whose look-ahead comes out of the N-sample memory, so
 
@@ -9,6 +9,11 @@ a two-sided FIR whose look-ahead comes out of the N-sample memory, so
 causal while N > m + nq. e_l is the error once learning has started (``learn_start_s``), zero before: the
 start-up transient is not periodic and would only be relearned. Q is the smallest power of the paper's Q whose
 norm ||Q (1 - L Ps~)|| is below 1 over the declared mismatch (stiffness factors, damping factors).
+
+u_ff = (J_total r'' + B r')/Am is the voltage that moves the rigid servo along the reference (backward differences
+of the references seen, so causal). It is outside the loop (r' -> y, and so Ps and L, are unchanged) and removes
+most of the PD's velocity error before the RC has learned anything: the first period's error, which the RMS-ESS
+window takes in when the error settles at once, fell from about 2.7 deg to 0.6 deg (measured, 5 N m/rad).
 """
 
 from __future__ import annotations
@@ -44,9 +49,11 @@ STIFFNESS_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.2)
 DAMPING_FACTORS = (0.5, 1.0)
 MAX_Q_POWER = 8
 # Learning starts after the start-up transient (its first 0.2 s: the reference starts at -A with the servo at 0).
-# Measured on MuJoCo, 5 N m/rad, rc-flex + flex-cbf, paper reference and disturbance, 20 s, start at 0 / 0.2 / 0.5 /
-# 1 / 2 s: per-period max |e| in the last period 0.51 (and growing) / 0.081 / 0.081 / 0.081 / 0.081 deg; RMS-ESS
-# 0.107 / 0.600 / 0.646 / 0.729 / 0.84 deg. From 0 the transient is learned and the error grows period on period.
+# Measured on MuJoCo, 5 N m/rad, rc-flex (with the reference feedforward) + flex-cbf, paper reference and
+# disturbance, 4096-count encoder, 20 s (bench/flex_results.py --learn-start): start at 0 / 0.05 / 0.1 / 0.2 /
+# 0.3 / 0.5 / 1 s: RMS-ESS 0.111 / 0.200 / 0.162 / 0.158 / 0.164 / 0.175 / 0.177 deg; the last period's max |e|
+# 0.45 (growing from 0.14) / 0.11 / 0.10 / 0.11 / 0.11 / 0.11 / 0.11 deg. From 0 the transient is learned and the
+# error grows period on period (its RMS-ESS is low only because t_ss moves to 2 s); 0.2 s is the best of the rest.
 LEARN_START_S = 0.2
 
 
@@ -143,10 +150,10 @@ class FlexRC:
 class FlexRCController:
     """PD + deflection feedback (observer) + the two-mass RC; records u_rc, phi_hat, dphi_hat."""
 
-    signals: tuple[str, ...] = ("u_rc", "phi_hat", "dphi_hat")
+    signals: tuple[str, ...] = ("u_rc", "phi_hat", "dphi_hat", "u_ff")
 
     def __init__(self, ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, load: str = "disc",
-                 learn_start_s: float = LEARN_START_S, rc: bool = True) -> None:
+                 learn_start_s: float = LEARN_START_S, rc: bool = True, feedforward: bool = True) -> None:
         if not (math.isfinite(learn_start_s) and learn_start_s >= 0):
             raise ConfigError(f"rc-flex learn start must be a finite number >= 0 s (got {learn_start_s!r})")
         self.design = design_flex(ctx, stiffness, load)
@@ -155,6 +162,7 @@ class FlexRCController:
         self._b = self.design.gains.kd / ctx.ts
         self.observer = TwoMassObserver(self.design.params, ctx.ts, mesh_noise_rad_s=MESH_NOISE_RAD_S)
         self.rc = FlexRC(self.design, round(ctx.period_s / ctx.ts), round(learn_start_s / ctx.ts)) if rc else None
+        self.feedforward = feedforward
         self.reset()
 
     @classmethod
@@ -167,7 +175,9 @@ class FlexRCController:
             self.rc.reset()
         self._x_prev = 0.0
         self._u_prev: float | None = None
-        self.u_rc = self.phi_hat = self.dphi_hat = 0.0
+        self.u_rc = self.phi_hat = self.dphi_hat = self.u_ff = 0.0
+        self._r_prev: float | None = None
+        self._v_prev: float | None = None
 
     def step(self, obs: Observation) -> float:
         z = self.observer.update(obs.y, self._u_prev)
@@ -176,9 +186,26 @@ class FlexRCController:
         x = obs.e + self.u_rc
         g = self.design.gains
         u = self._a * x - self._b * self._x_prev + g.k_phi * self.phi_hat + g.k_dphi * self.dphi_hat
+        if self.feedforward:
+            self.u_ff = self._reference_feedforward(obs.r)
+            u += self.u_ff
         self._x_prev = x
         self._u_prev = u
         return u
+
+    def _reference_feedforward(self, r: float) -> float:
+        """(J_total r'' + B r')/Am: the voltage that moves the rigid servo along r, from backward differences of
+        the references seen (none before the second sample, no acceleration before the third)."""
+        p, ts = self.design.params, self.ts
+        v = acc = 0.0
+        if self._r_prev is not None:
+            v = (r - self._r_prev) / ts
+            if self._v_prev is not None:
+                acc = (v - self._v_prev) / ts
+                v += 0.5 * ts * acc  # the backward difference is r' half a step back
+            self._v_prev = (r - self._r_prev) / ts
+        self._r_prev = r
+        return (p.J_total * acc + p.B * v) / p.Am
 
     def after_filter(self, result: FilterResult) -> None:
         """The observer is driven by the voltage applied, not the nominal one."""
