@@ -27,7 +27,8 @@ def _flex_cbf(ctx: Context) -> SafetyFilter:
 
 if "rc-flex" not in CONTROLLERS:
     CONTROLLERS.register("rc-flex", _rc_flex,
-                         "PD + deflection feedback + RC designed on the two-mass servo (5 N m/rad), on an observer")
+                         "PD + deflection feedback + reference feedforward + RC designed on the two-mass servo at "
+                         "the declared stiffness (5 N m/rad if none), on an observer")
 if "flex-cbf" not in FILTERS:
-    FILTERS.register("flex-cbf", _flex_cbf, "load-angle CBF on the two-mass servo (5 N m/rad) at an observer's "
-                     "estimate, with its error bound")
+    FILTERS.register("flex-cbf", _flex_cbf, "load-angle CBF on the two-mass servo (declared stiffness, 5 N m/rad "
+                     "if none) at an observer's estimate, with its error bound")

@@ -25,7 +25,7 @@ from rcbf.core.cbf import ScalarQP, _result
 from rcbf.core.config import CBFParams
 from rcbf.core.context import Context
 from rcbf.core.protocols import FilterResult, Observation
-from rcbf.flex.flex_rc import DESIGN_STIFFNESS_NM_PER_RAD, MESH_NOISE_RAD_S
+from rcbf.flex.flex_rc import MESH_NOISE_RAD_S, declared_design_point
 from rcbf.flex.observer import TwoMassObserver
 from rcbf.flex.two_mass import TwoMassParams, rigid_coordinate, srv02_two_mass
 
@@ -43,9 +43,13 @@ class FlexCBFFilter:
         self.reset()
 
     @classmethod
-    def from_context(cls, ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD,
-                     load: str = "disc") -> FlexCBFFilter:
-        return cls(srv02_two_mass(stiffness, load, K=ctx.plant.K, tau=ctx.plant.tau), ctx.cbf, ctx.ts)
+    def from_context(cls, ctx: Context, stiffness: float | None = None, load: str | None = None) -> FlexCBFFilter:
+        """Designed at the run's declared stiffness and load (:func:`~rcbf.flex.flex_rc.declared_design_point`)
+        unless given."""
+        declared_k, declared_load = declared_design_point(ctx)
+        p = srv02_two_mass(declared_k if stiffness is None else stiffness, declared_load if load is None else load,
+                           K=ctx.plant.K, tau=ctx.plant.tau)
+        return cls(p, ctx.cbf, ctx.ts)
 
     def reset(self) -> None:
         self.observer.reset()

@@ -91,18 +91,21 @@ def frequency_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarra
 
 
 def inverse_fir(A: np.ndarray, B: np.ndarray, C: np.ndarray, n_fft: int = N_FFT,
-                tap_cut: float = TAP_CUT) -> tuple[np.ndarray, int]:
+                tap_cut: float = TAP_CUT, max_lag: int | None = None) -> tuple[np.ndarray, int]:
     """The stable (two-sided) inverse of Ps as FIR taps l_j, j = -m..m: returns (taps, m).
 
     L(e^{jw}) = 1/Ps(e^{jw}) sampled at n_fft points; its inverse FFT is the impulse response of the stable
     inverse (a zero of Ps outside the unit circle becomes an anticausal part), cut where the taps fall below
-    ``tap_cut`` of the largest.
+    ``tap_cut`` of the largest, and at ``max_lag`` either way when given (a stiff mesh puts Ps's zero near -1 and
+    the taps decay slowly; the norm computed with the cut taps says what the cut costs).
     """
     w = 2 * np.pi * np.arange(n_fft) / n_fft
     h = np.fft.ifft(1.0 / frequency_response(A, B, C, w)).real
     h = np.concatenate([h[n_fft // 2:], h[: n_fft // 2]])  # index n_fft//2 is lag 0
     keep = np.nonzero(np.abs(h) > tap_cut * np.abs(h).max())[0]
     m = int(max(abs(keep[0] - n_fft // 2), abs(keep[-1] - n_fft // 2)))
+    if max_lag is not None:
+        m = min(m, max_lag)
     return h[n_fft // 2 - m: n_fft // 2 + m + 1].copy(), m
 
 

@@ -39,7 +39,7 @@ from rcbf.flex.flex_design import (
 from rcbf.flex.observer import TwoMassObserver
 from rcbf.flex.two_mass import TwoMassParams, srv02_two_mass
 
-DESIGN_STIFFNESS_NM_PER_RAD = 5.0  # the issue's design point (disc resonance near 51 Hz)
+DESIGN_STIFFNESS_NM_PER_RAD = 5.0  # the issue's design point (disc resonance near 51 Hz), when a run declares none
 # Observer robustness: noise of phi' per step (rad/s) standing for the stiffness error (a stated choice). Measured
 # on the 10-state loop (plant at k, observer at 5 N m/rad): with it, stable from 3 to 1e4 N m/rad (unstable at 1
 # and 2); without it the loop was unstable at 6 and 7 N m/rad.
@@ -47,7 +47,10 @@ MESH_NOISE_RAD_S = 0.1
 # The declared mismatch the Q is chosen for: stiffness x 0.8 .. 1.2 (the issue's +-20 %), mesh damping x 0.5 .. 1.
 STIFFNESS_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.2)
 DAMPING_FACTORS = (0.5, 1.0)
-MAX_Q_POWER = 8
+# Q^n = cos(w/2)^(2n): a softer mesh puts its mode lower, where the paper's Q passes more, and needs a higher power
+# (measured: 3 at 5 N m/rad with the disc; the bar load, 4x the disc's inertia, and stiffness below 3 N m/rad need
+# more). The look-ahead grows by n; its phase stays zero, its gain at the reference's harmonics near 1.
+MAX_Q_POWER = 32
 # Learning starts after the start-up transient (its first 0.2 s: the reference starts at -A with the servo at 0).
 # Measured on MuJoCo, 5 N m/rad, rc-flex (with the reference feedforward) + flex-cbf, paper reference and
 # disturbance, 4096-count encoder, 20 s (bench/flex_results.py --learn-start): start at 0 / 0.05 / 0.1 / 0.2 /
@@ -55,6 +58,18 @@ MAX_Q_POWER = 8
 # 0.45 (growing from 0.14) / 0.11 / 0.10 / 0.11 / 0.11 / 0.11 / 0.11 deg. From 0 the transient is learned and the
 # error grows period on period (its RMS-ESS is low only because t_ss moves to 2 s); 0.2 s is the best of the rest.
 LEARN_START_S = 0.2
+
+
+def declared_design_point(ctx: Context) -> tuple[float, str]:
+    """(stiffness in N m/rad, load) a run declares through its effects ``gear_stiffness_Nm_per_rad`` and ``load``.
+
+    A finite declared stiffness is the design's; none (or a rigid mesh, inf) gives DESIGN_STIFFNESS_NM_PER_RAD.
+    The load is the declared one, the MJCF's disc for ``nominal`` or none declared.
+    """
+    effects = dict(ctx.effects)
+    k = float(effects.get("gear_stiffness_Nm_per_rad", math.inf))
+    load = str(effects.get("load", "nominal"))
+    return (k if math.isfinite(k) else DESIGN_STIFFNESS_NM_PER_RAD), ("disc" if load == "nominal" else load)
 
 
 @dataclass(frozen=True)
@@ -85,7 +100,8 @@ def design_flex(ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, lo
     pole = spectral_radius(A)
     if pole >= 1:
         raise ConfigError(f"rc-flex: the inner loop is unstable at {stiffness:g} N m/rad (pole {pole:.4g})")
-    l_taps, m = inverse_fir(A, B, C)
+    n_period = round(ctx.period_s / ctx.ts)
+    l_taps, m = inverse_fir(A, B, C, max_lag=n_period - MAX_Q_POWER - 1)
     w = norm_grid()
     plants = [p.with_stiffness(stiffness * fk, p.damping_ratio * fc)
               for fk in stiffness_factors for fc in damping_factors]
@@ -98,7 +114,6 @@ def design_flex(ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, lo
             break
     else:
         raise ConfigError(f"rc-flex: no Q^n (n <= {MAX_Q_POWER}) gives ||Q(1 - L Ps~)|| < 1 over the mismatch")
-    n_period = round(ctx.period_s / ctx.ts)
     nq = (len(q) - 1) // 2
     if n_period <= m + nq:
         raise ConfigError(f"rc-flex: N = {n_period} must exceed the FIR look-ahead plus Q order ({m} + {nq})")
@@ -152,11 +167,13 @@ class FlexRCController:
 
     signals: tuple[str, ...] = ("u_rc", "phi_hat", "dphi_hat", "u_ff")
 
-    def __init__(self, ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, load: str = "disc",
+    def __init__(self, ctx: Context, stiffness: float | None = None, load: str | None = None,
                  learn_start_s: float = LEARN_START_S, rc: bool = True, feedforward: bool = True) -> None:
         if not (math.isfinite(learn_start_s) and learn_start_s >= 0):
             raise ConfigError(f"rc-flex learn start must be a finite number >= 0 s (got {learn_start_s!r})")
-        self.design = design_flex(ctx, stiffness, load)
+        declared_k, declared_load = declared_design_point(ctx)
+        self.design = design_flex(ctx, declared_k if stiffness is None else stiffness,
+                                  declared_load if load is None else load)
         self.ts = ctx.ts
         self._a = self.design.gains.kp + self.design.gains.kd / ctx.ts
         self._b = self.design.gains.kd / ctx.ts
@@ -212,4 +229,4 @@ class FlexRCController:
         self._u_prev = result.u
 
 
-__all__ = ["FlexDesign", "FlexRC", "FlexRCController", "design_flex"]
+__all__ = ["FlexDesign", "FlexRC", "FlexRCController", "declared_design_point", "design_flex"]
