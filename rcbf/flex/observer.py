@@ -107,13 +107,22 @@ class TwoMassObserver:
             row = np.concatenate([row, [0.0]])
         key = tuple(row)
         if key not in self._bound_cache:
-            gw, gv = self._IKH[:, 4].copy(), self.Kf.copy()
-            total = 0.0
-            for _ in range(N_BOUND_TERMS):
-                total += abs(row @ gw) * self.w_max + abs(row @ gv) * self.v_max
-                gw, gv = self.Phi @ gw, self.Phi @ gv
-            self._bound_cache[key] = total
+            self._bound_cache[key] = float(self.error_bounds(row[None, :])[0])
         return self._bound_cache[key]
+
+    def error_bounds(self, rows: np.ndarray) -> np.ndarray:
+        """:meth:`error_bound` of every row of ``rows`` (shape (n, 5)) at once, shape (n,)."""
+        rows = np.asarray(rows, dtype=float)
+        gw, gv = self._IKH[:, 4].copy(), self.Kf.copy()
+        total = np.zeros(rows.shape[0])
+        for _ in range(N_BOUND_TERMS):
+            total += np.abs(rows @ gw) * self.w_max + np.abs(rows @ gv) * self.v_max
+            gw, gv = self.Phi @ gw, self.Phi @ gv
+        return total
+
+    def state_bounds(self) -> np.ndarray:
+        """Worst-case |z_i - z_hat_i| of each of the 5 components (shape (5,))."""
+        return self.error_bounds(np.eye(5))
 
     def error_std(self, row: np.ndarray) -> float:
         """Steady-state standard deviation of row . (z - z_hat) from the a posteriori covariance."""
