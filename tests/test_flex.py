@@ -8,13 +8,16 @@ import numpy as np
 import pytest
 
 import rcbf
-from rcbf.core.config import PAPER_TS
+from rcbf.backends.mujoco import srv02
+from rcbf.core.config import PAPER_TS, CBFParams
 from rcbf.core.context import Context
+from rcbf.core.protocols import STATUS_SOLVED, Observation
 from rcbf.core.references import paper_disturbance
+from rcbf.flex.flex_cbf import FlexCBFFilter
 from rcbf.flex.flex_design import LoopGains, closed_loop, frequency_response, norm_grid, rc_norm, spectral_radius
-from rcbf.flex.flex_rc import MESH_NOISE_RAD_S, design_flex
+from rcbf.flex.flex_rc import DESIGN_STIFFNESS_NM_PER_RAD, MESH_NOISE_RAD_S, FlexRCController, design_flex
 from rcbf.flex.observer import TwoMassObserver
-from rcbf.flex.two_mass import srv02_two_mass, two_mass_zoh
+from rcbf.flex.two_mass import continuous_two_mass, discretize, srv02_two_mass, two_mass_zoh
 
 
 def test_observer_error_within_its_worst_case_bound() -> None:
@@ -71,11 +74,121 @@ def test_rc_norm_nominal_zero_and_declared_mismatch_below_one() -> None:
     assert rc_norm(design.l_taps, design.m, design.q_taps, frequency_response(A, B, C, w), w) < 1e-8
 
 
+def _ctx(k: float | None = None, load: str | None = None) -> Context:
+    effects = ([("gear_stiffness_Nm_per_rad", k)] if k is not None else []) + ([("load", load)] if load else [])
+    return Context(effects=tuple(effects))
+
+
+def test_reference_feedforward_is_the_rigid_inverse() -> None:
+    # For r = a t^2 / 2 the voltage that moves K/(s(tau s + 1)) along r is (tau r'' + r')/K = a (tau + t)/K; the
+    # backward differences are exact on a parabola once two earlier samples are seen.
+    ctrl = FlexRCController(Context(), rc=False)
+    K, tau, a = Context().plant.K, Context().plant.tau, 0.7
+    out = [ctrl._reference_feedforward(a * (k * PAPER_TS) ** 2 / 2) for k in range(6)]
+    assert out[0] == 0.0  # nothing is known of r' at the first sample
+    for k in range(2, 6):
+        assert out[k] == pytest.approx(a * (tau + k * PAPER_TS) / K, rel=1e-9)
+
+
+@pytest.mark.parametrize("k,load", [(2.0, "bar"), (4.0, "nominal"), (10.0, "disc"), (None, None), (math.inf, None)])
+def test_design_at_the_declared_stiffness_and_load(k: float | None, load: str | None) -> None:
+    ctrl = FlexRCController(_ctx(k, load))
+    filt = FlexCBFFilter.from_context(_ctx(k, load), hold=False)
+    expect_k = k if k is not None and math.isfinite(k) else DESIGN_STIFFNESS_NM_PER_RAD
+    expect_j = srv02.load_inertia("bar" if load == "bar" else "disc")
+    for p in (ctrl.design.params, filt.params):
+        assert p.k == expect_k
+        assert p.J_load == pytest.approx(expect_j, rel=1e-15)
+
+
+@pytest.mark.parametrize("k", [2.0, 4.0])
+def test_design_point_below_the_pd_limit(k: float) -> None:
+    # Below 4.5 N m/rad the PD alone is unstable (test above); with the deflection loop there is an RC design whose
+    # norm is below 1 over the declared +-20 % stiffness and x0.5 damping, its look-ahead inside the memory.
+    design = design_flex(Context(), k)
+    assert design.largest_pole < 1
+    assert design.norm_worst < 1
+    assert design.m + (len(design.q_taps) - 1) // 2 < 400
+
+
+def test_hold_rows_are_the_exact_hold() -> None:
+    # Row i of the hold is theta_L at s_i of the exact ZOH of the 4-state model plus the held disturbance, computed
+    # here independently with discretize() at that hold length.
+    filt = FlexCBFFilter.from_context(_ctx(5.0))
+    hold, p = filt.hold, filt.params
+    A, B = continuous_two_mass(p)
+    z, u = np.array([0.3, -2.0, 4e-3, 0.5, 0.2]), 3.0
+    for i in (0, 9, 49, 99):
+        Ad, Bd = discretize(A, B, float(hold.times[i]))
+        exact = (Ad @ z[:4] + Bd[:, 0] * (u + z[4]))[0]
+        assert hold.rows[i] @ z + hold.gamma[i] * u == pytest.approx(exact, abs=1e-12)
+
+
+def _stress(k: float, load: str, hold: bool, seed: int, n_steps: int = 800,
+            n_sub: int = 173) -> tuple[float, int, float]:
+    """The design model at k (exact, n_sub instants per hold, none on the filter's grid), encoder rounding, a
+    disturbance random walk at the observer's largest rate, and an aggressive nominal input pushed beyond the
+    limits. Returns (largest excess of |theta_L| over theta_max - margin on the holds the filter reports solved,
+    number of such holds, the largest observer bound of the hold rows)."""
+    rng = np.random.default_rng(seed)
+    p = srv02_two_mass(k, load)
+    filt = FlexCBFFilter(p, CBFParams(), PAPER_TS, hold=hold)
+    A, B = continuous_two_mass(p)
+    sub = [discretize(A, B, PAPER_TS * (j + 0.5) / n_sub) for j in range(n_sub)] + [discretize(A, B, PAPER_TS)]
+    q = 2 * math.pi / 4096
+    w_max = filt.observer.w_max
+    x, d, target, worst, n_solved = np.zeros(4), 0.0, 1.5, -math.inf, 0
+    gain, noise = rng.uniform(20, 100), rng.uniform(0, 20)
+    for k_step in range(n_steps):
+        if k_step % 200 == 0:
+            target = -target
+        y = math.floor(x[0] / q + 0.5) * q
+        res = filt.filter(gain * (target - y) + noise * rng.uniform(-1, 1),
+                          Observation(k_step, k_step * PAPER_TS, target, y, 0.0, target - y))
+        states = np.array([Ad @ x + Bd[:, 0] * (res.u + d) for Ad, Bd in sub])
+        if res.status == STATUS_SOLVED:
+            n_solved += 1
+            worst = max(worst, float(np.abs(states[:, 0]).max()) - filt.hold_limit_rad)
+        x = states[-1]
+        d += w_max * rng.uniform(-1, 1)
+    return worst, n_solved, float(filt.hold.beta.max()) if hold else math.nan
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hold_rows_guarantee_on_every_solved_step(seed: int) -> None:
+    # The guarantee of flex-cbf's docstring, tried with a random stiffness and load: every hold the filter reports
+    # solved stays inside at every instant. Not vacuous: the nominal input presses the limits, so the holds come
+    # within twice the rows' largest observer bound (their tightening, plus the step rows' own) of the limit.
+    rng = np.random.default_rng(100 + seed)
+    k, load = float(np.exp(rng.uniform(math.log(2.0), math.log(50.0)))), ("disc", "bar")[seed % 2]
+    worst, n_solved, beta_max = _stress(k, load, True, seed)
+    assert n_solved > 400
+    assert worst <= 1e-10  # HOLD_VERIFY_TOL_RAD: the filter's own check of its answer
+    assert worst > -2 * beta_max
+
+
+def _rms_ess(controller: str, **effects: object) -> dict:
+    tr = rcbf.simulate(controller=controller, backend="mujoco", disturbance="paper", duration_s=20.0,
+                       effects=dict(effects))
+    return rcbf.compute_metrics(tr)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("k", [5.0, 10.0])
-def test_rc_flex_cbf_safe_on_mujoco(k: float) -> None:
-    tr = rcbf.simulate(controller="rc-flex", filter="flex-cbf", backend="mujoco", disturbance="paper",
-                       duration_s=10.0, effects={"gear_stiffness_Nm_per_rad": k, "encoder_cpr": 4096})
-    metrics = rcbf.compute_metrics(tr)
-    assert metrics["max_violation_rad"] == 0.0
-    assert not metrics["diverged"]
+def test_rc_flex_cbf_within_twice_the_rigid_servo_on_mujoco() -> None:
+    # The issue's target: RMS-ESS within 2x of the rigid servo's RC-CBF (same reference, disturbance, 20 s; rigid
+    # with an ideal sensor, as the issue measured it), with zero continuous violation, from the observer only.
+    rigid = _rms_ess("rc-cbf")["rms_ess_deg"]
+    for k, load in ((5.0, "disc"), (10.0, "disc"), (5.0, "bar"), (10.0, "bar")):
+        m = _rms_ess("rc-flex-cbf", gear_stiffness_Nm_per_rad=k, encoder_cpr=4096, load=load)
+        assert m["max_violation_rad"] == 0.0, (k, load)
+        assert m["qp_infeasible"] == 0 and m["qp_fallback"] == 0
+        assert m["rms_ess_deg"] <= 2 * rigid, (k, load, m["rms_ess_deg"], rigid)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("k", [2.0, 4.0])
+def test_rc_flex_cbf_below_the_pd_limit_on_mujoco(k: float) -> None:
+    m = _rms_ess("rc-flex-cbf", gear_stiffness_Nm_per_rad=k, encoder_cpr=4096)
+    assert m["max_violation_rad"] == 0.0
+    assert not m["diverged"]
+    assert m["rms_ess_deg"] <= 2 * _rms_ess("rc-cbf")["rms_ess_deg"]
