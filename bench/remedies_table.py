@@ -12,7 +12,7 @@ import sys
 from rcbf.parts.effects import EFFECTS, parse_effect
 
 COLUMNS = ("none", "predictive", "rc-freeze", "margin", "predictive+margin", "predictive+delay-rc+margin",
-           "sampled-cbf", "sampled-cbf D", "sampled-cbf D+predictive+delay-rc", "sampled-cbf D+margin")
+           "sampled-cbf", "sampled-cbf D", "sampled-cbf D+predictive+delay-rc", "sampled-cbf D+margin", "flex-cbf")
 
 
 def label_and_column(row: dict) -> tuple[str, str]:

@@ -162,7 +162,7 @@ def test_hold_rows_guarantee_on_every_solved_step(seed: int) -> None:
     rng = np.random.default_rng(100 + seed)
     k, load = float(np.exp(rng.uniform(math.log(2.0), math.log(50.0)))), ("disc", "bar")[seed % 2]
     worst, n_solved, beta_max = _stress(k, load, True, seed)
-    assert n_solved > 400
+    assert n_solved == 800  # measured, not guaranteed: the step rows with the mode's swing kept every step solvable
     assert worst <= 1e-10  # HOLD_VERIFY_TOL_RAD: the filter's own check of its answer
     assert worst > -2 * beta_max
 

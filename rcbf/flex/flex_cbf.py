@@ -13,9 +13,13 @@ internal: Jt theta_c'' = Am (V + d) - B (omega_L - phi'), relative degree 2, the
 
 (and the mirror row for h = theta_L + theta_max - margin). margin = the observer's worst-case error bound on
 theta_L (quantisation and disturbance rate) plus the CBF's own ``margin_rad``. Inputs bounded by u_min/u_max.
-These step rows are the rigid servo's exponential CBF at (theta_L_hat, theta_c'), evaluated by the one barrier-row
+These step rows are the rigid servo's exponential CBF at (theta, theta_c'), evaluated by the one barrier-row
 evaluator (:meth:`rcbf.core.cbf.CBFFilter.bounds` on K/(s(tau s+1)), whose drag term is theta_c'/K), shifted by the
-voltage B (theta_g' - theta_c')/Am - d_hat = -(JL/Jt) phi'/K - d_hat.
+voltage B (theta_g' - theta_c')/Am - d_hat = -(JL/Jt) phi'/K - d_hat. With ``mode_swing`` (the default) theta is
+theta_c +- (J1/Jt) sqrt(phi^2 + (phi'/omega_m)^2) for the upper and lower rows: theta_L = theta_c + (J1/Jt) phi, and
+the square root is the amplitude of the mesh mode's free swing (omega_m its undamped frequency), so the barrier
+keeps the load's swing about theta_c inside, which the rows on theta_L_hat alone did not (measured: with a PD
+nominal pressing past the limits, 3-30 % of the steps had no input meeting the hold rows; with the swing, none).
 
 Hold rows (:mod:`rcbf.flex.flex_hold`), as ``sampled-cbf`` has for the rigid servo: |theta_L(s)| <= theta_max -
 margin_rad at 100 instants of the hold, each tightened by the observer's bound on that row, plus the bound between
@@ -56,10 +60,11 @@ class FlexCBFFilter:
     hold : whether to add the hold rows (the continuous-time guarantee); without them the angle is kept inside
         at the samples only by the exponential CBF.
     n_grid : grid instants per hold of the hold rows.
+    mode_swing : whether the step rows take the mesh mode's swing as margin (module docstring).
     """
 
     def __init__(self, p: TwoMassParams, cbf: CBFParams, ts: float, hold: bool = True,
-                 n_grid: int = N_HOLD_GRID) -> None:
+                 n_grid: int = N_HOLD_GRID, mode_swing: bool = True) -> None:
         self.params, self.cbf = p, cbf
         self.observer = TwoMassObserver(p, ts, mesh_noise_rad_s=MESH_NOISE_RAD_S)
         self.hold = TwoMassHold(p, self.observer, ts, n_grid) if hold else None
@@ -77,6 +82,9 @@ class FlexCBFFilter:
         self._step = CBFFilter(continuous_model(rigid), step_cbf)
         self._dc = np.roll(rigid_coordinate(p), 1)  # the same row on the rates: [0, 1, 0, -J1/Jt]
         self._shift_phi = -(p.J_load / p.J_total) / rigid.K  # V per rad/s of phi'
+        self.mode_swing = mode_swing
+        self._omega_mode = 2 * math.pi * p.resonance_hz
+        self._swing_gain = p.J_gear / p.J_total
         self._qp = ScalarQP([1.0, -1.0], cbf.u_min_V, cbf.u_max_V)
         self.reset()
 
@@ -96,7 +104,15 @@ class FlexCBFFilter:
 
     def bounds(self, z: np.ndarray) -> tuple[float, float]:
         """[lo, hi] of the voltage the exponential CBF (step rows) admits at the estimate z."""
-        lo, hi = self._step.bounds(float(z[0]), float(self._dc @ z[:4]))
+        dc = float(self._dc @ z[:4])
+        if self.mode_swing:
+            # theta_L = theta_c + (J1/Jt) phi: the barrier on theta_c with the mode's free swing amplitude as margin
+            theta_c = float(z[0]) - self._swing_gain * float(z[2])
+            swing = self._swing_gain * math.hypot(float(z[2]), float(z[3]) / self._omega_mode)
+            lo = self._step.bounds(theta_c - swing, dc)[0]
+            hi = self._step.bounds(theta_c + swing, dc)[1]
+        else:
+            lo, hi = self._step.bounds(float(z[0]), dc)
         shift = self._shift_phi * float(z[3]) - float(z[4])
         return lo + shift, hi + shift
 
