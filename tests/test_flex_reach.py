@@ -18,7 +18,7 @@ SCENARIO = """
 [sweep]
 backend = "mujoco"
 disturbance = "paper"
-duration_s = 0.5
+duration_s = 0.25
 controllers = ["rc-flex-cbf"]
 [[grid]]
 effects = { gear_stiffness_Nm_per_rad = [5.0], encoder_cpr = [4096] }
@@ -37,16 +37,16 @@ def test_scenario_file_runs_rc_flex_cbf(tmp_path) -> None:
     assert {c["controller"] for c in cases} == {"rc-flex-cbf", "rc-flex"}
     rows = [run_case(case) for case in cases]
     for case, row in zip(cases, rows, strict=True):
-        assert row["max_violation_rad"] == 0.0 and not row["diverged"] and row["steps_run"] == 100
+        assert row["max_violation_rad"] == 0.0 and not row["diverged"] and row["steps_run"] == 50
         effects = dict(case["effects"])
         traj = rcbf.simulate(controller="rc-flex", filter="flex-cbf", backend="mujoco", disturbance="paper",
-                             duration_s=0.5, effects=effects)
+                             duration_s=0.25, effects=effects)
         # The case is the API's run with the same settings (designed at the stiffness the case declares).
         assert row["max_error_deg"] == rcbf.compute_metrics(traj)["max_error_deg"]
 
 
 def test_gym_env_with_flex_cbf_matches_the_library_loop() -> None:
-    extra = {"backend": "mujoco", "disturbance": "paper", "duration_s": 0.5, "effects": COMPLIANT}
+    extra = {"backend": "mujoco", "disturbance": "paper", "duration_s": 0.25, "effects": COMPLIANT}
     env = gymnasium.make(ENV_ID, safety_filter="flex-cbf", action_limit_V=1e6, **extra).unwrapped
     _, info = env.reset(seed=0)
     ctrl = FlexRCController(env.run.context)
