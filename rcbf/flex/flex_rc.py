@@ -52,11 +52,10 @@ DAMPING_FACTORS = (0.5, 1.0)
 # more). The look-ahead grows by n; its phase stays zero, its gain at the reference's harmonics near 1.
 MAX_Q_POWER = 32
 # Learning starts after the start-up transient (its first 0.2 s: the reference starts at -A with the servo at 0).
-# Measured on MuJoCo, 5 N m/rad, rc-flex (with the reference feedforward) + flex-cbf, paper reference and
-# disturbance, 4096-count encoder, 20 s (bench/flex_results.py --learn-start): start at 0 / 0.05 / 0.1 / 0.2 /
-# 0.3 / 0.5 / 1 s: RMS-ESS 0.111 / 0.200 / 0.162 / 0.158 / 0.164 / 0.175 / 0.177 deg; the last period's max |e|
-# 0.45 (growing from 0.14) / 0.11 / 0.10 / 0.11 / 0.11 / 0.11 / 0.11 deg. From 0 the transient is learned and the
-# error grows period on period (its RMS-ESS is low only because t_ss moves to 2 s); 0.2 s is the best of the rest.
+# Chosen by measurement (bench/flex_results.py, table "Learning start" in docs/compliant-gear.md: MuJoCo, 5 N m/rad,
+# rc-flex-cbf, paper reference and disturbance, encoder, 20 s, starts 0 .. 1 s): from 0 the transient is learned and
+# the error per period grows (0.14 deg in the third period, 0.45 in the last), though RMS-ESS is then the lowest
+# (0.111 deg, because t_ss moves to 2 s); of the starts whose error converges, 0.2 s has the lowest RMS-ESS (0.160).
 LEARN_START_S = 0.2
 
 
