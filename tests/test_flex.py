@@ -124,15 +124,15 @@ def test_hold_rows_are_the_exact_hold() -> None:
         assert hold.rows[i] @ z + hold.gamma[i] * u == pytest.approx(exact, abs=1e-12)
 
 
-def _stress(k: float, load: str, hold: bool, seed: int, n_steps: int = 800,
-            n_sub: int = 173) -> tuple[float, int, float]:
+def _stress(k: float, load: str, hold: bool, seed: int, n_steps: int = 800, n_sub: int = 173,
+            mode_swing: bool = True) -> tuple[float, int, float]:
     """The design model at k (exact, n_sub instants per hold, none on the filter's grid), encoder rounding, a
     disturbance random walk at the observer's largest rate, and an aggressive nominal input pushed beyond the
     limits. Returns (largest excess of |theta_L| over theta_max - margin on the holds the filter reports solved,
     number of such holds, the largest observer bound of the hold rows)."""
     rng = np.random.default_rng(seed)
     p = srv02_two_mass(k, load)
-    filt = FlexCBFFilter(p, CBFParams(), PAPER_TS, hold=hold)
+    filt = FlexCBFFilter(p, CBFParams(), PAPER_TS, hold=hold, mode_swing=mode_swing)
     A, B = continuous_two_mass(p)
     sub = [discretize(A, B, PAPER_TS * (j + 0.5) / n_sub) for j in range(n_sub)] + [discretize(A, B, PAPER_TS)]
     q = 2 * math.pi / 4096
@@ -165,6 +165,15 @@ def test_hold_rows_guarantee_on_every_solved_step(seed: int) -> None:
     assert n_solved == 800  # measured, not guaranteed: the step rows with the mode's swing kept every step solvable
     assert worst <= 1e-10  # HOLD_VERIFY_TOL_RAD: the filter's own check of its answer
     assert worst > -2 * beta_max
+
+
+def test_mode_swing_keeps_the_hold_rows_feasible() -> None:
+    # A soft mesh (3.35 N m/rad) and the same pressing nominal: with the step rows on theta_L alone some steps have
+    # no input that meets the hold rows; with the mode's swing as margin every step is solved.
+    _, solved_without, _ = _stress(3.35, "disc", True, 2, mode_swing=False)
+    _, solved_with, _ = _stress(3.35, "disc", True, 2)
+    assert solved_without < 800
+    assert solved_with == 800
 
 
 def _rms_ess(controller: str, **effects: object) -> dict:
