@@ -18,8 +18,9 @@ evaluator (:meth:`rcbf.core.cbf.CBFFilter.bounds` on K/(s(tau s+1)), whose drag 
 voltage B (theta_g' - theta_c')/Am - d_hat = -(JL/Jt) phi'/K - d_hat. With ``mode_swing`` (the default) theta is
 theta_c +- (J1/Jt) sqrt(phi^2 + (phi'/omega_m)^2) for the upper and lower rows: theta_L = theta_c + (J1/Jt) phi, and
 the square root is the amplitude of the mesh mode's free swing (omega_m its undamped frequency), so the barrier
-keeps the load's swing about theta_c inside, which the rows on theta_L_hat alone did not (measured: with a PD
-nominal pressing past the limits, 3-30 % of the steps had no input meeting the hold rows; with the swing, none).
+keeps the load's swing about theta_c inside, which the rows on theta_L_hat alone did not (measured with a PD nominal
+pressing past the limits, bench/flex_results.py: without the swing term steps with no input meeting the hold rows
+occur; with it, none were seen).
 
 Hold rows (:mod:`rcbf.flex.flex_hold`), as ``sampled-cbf`` has for the rigid servo: |theta_L(s)| <= theta_max -
 margin_rad at 100 instants of the hold, each tightened by the observer's bound on that row, plus the bound between
