@@ -14,7 +14,8 @@ grid instants the angle exceeds the chord by at most (delta^2 / 8) sup |theta_L'
 
 with A_j = sup_s |a(s)_j|, G = sup_s |a_u(s)| over the hold (a the load-acceleration row of the model), b_j the
 observer's bound on component j. The sups are taken on a fine grid of N_FINE instants and inflated by FINE_INFLATE
-(the functions are sums of exponentials and of the mesh mode, whose period is >= 100 times the fine spacing).
+(the functions are sums of exponentials and of the mesh mode, whose period is >= 175 times the fine spacing up to
+1e4 N m/rad with the disc).
 So theta_L(s) <= limit for every s in [0, Ts] when every grid row holds with beta_i + eps_between subtracted,
 and theta_L(0) <= limit.
 """
@@ -33,9 +34,10 @@ from rcbf.flex.two_mass import TwoMassParams, continuous_two_mass
 # input gain of the early instants braked the load hard enough to excite the mode (violation 5.5e-3 rad); with 100,
 # no violation and no infeasible step.
 N_HOLD_GRID = 100
-# Fine grid for the sups A_j, G: 2000 instants per hold (2.5 us apart, against the mesh mode's period of >= 14 ms for
-# stiffness <= 10^2 N m/rad with the disc); the sup of a smooth function on it is within (pi 2.5e-6 / 0.014)^2 / 2 <
-# 1e-6 of the true sup, relatively; FINE_INFLATE covers that with room.
+# Fine grid for the sups A_j, G: 2000 instants per hold, 2.5 us apart. The functions are sums of decaying
+# exponentials and of the mesh mode, whose period is 20 ms at 5 N m/rad with the disc and 0.44 ms at 1e4; a sinusoid
+# sampled at spacing h misses its peak by at most 1 - cos(pi h / T) of it: < 2e-4 at 1e4 N m/rad, so the 1 %
+# inflation covers the grid with room.
 N_FINE = 2000
 FINE_INFLATE = 1.01
 
