@@ -30,9 +30,9 @@ from rcbf.flex.observer import TwoMassObserver
 from rcbf.flex.two_mass import TwoMassParams, continuous_two_mass
 
 # Grid of the hold rows: 100 instants per 5 ms hold, 0.05 ms apart; the angle between them is covered by
-# eps_between. Measured at 2 N m/rad (MuJoCo, 20 s): with 50 instants eps_between (4x larger) divided by the tiny
-# input gain of the early instants braked the load hard enough to excite the mode (violation 5.5e-3 rad); with 100,
-# no violation and no infeasible step.
+# eps_between. Measured at 2 N m/rad (MuJoCo, 20 s, before the step rows had the swing term): with 50 instants
+# eps_between (4x larger) divided by the tiny input gain of the early instants braked the load hard enough to
+# excite the mode (violation 5.5e-3 rad); with 100, no violation and no infeasible step.
 N_HOLD_GRID = 100
 # Fine grid for the sups A_j, G: 2000 instants per hold, 2.5 us apart. The functions are sums of decaying
 # exponentials and of the mesh mode, whose period is 20 ms at 5 N m/rad with the disc and 0.44 ms at 1e4; a sinusoid
