@@ -1,6 +1,6 @@
 """``rc-flex``: the PD with deflection feedback and a plug-in RC designed on the two-mass servo, on an observer.
 
-u = C(z)[e + u_rc] + k_phi phi_hat + k_dphi phi_hat'; phi_hat from :class:`~rcbf.flex.observer.TwoMassObserver`
+u = C(z)[e + u_rc] + k_phi phi_hat + k_dphi phi_hat' + u_ff; phi_hat from :class:`~rcbf.flex.observer.TwoMassObserver`
 (the load encoder and the applied voltage). The RC is eq. 14 with L = 1/Ps of that loop (:mod:`.flex_design`):
 a two-sided FIR whose look-ahead comes out of the N-sample memory, so
 
@@ -9,6 +9,11 @@ a two-sided FIR whose look-ahead comes out of the N-sample memory, so
 causal while N > m + nq. e_l is the error once learning has started (``learn_start_s``), zero before: the
 start-up transient is not periodic and would only be relearned. Q is the smallest power of the paper's Q whose
 norm ||Q (1 - L Ps~)|| is below 1 over the declared mismatch (stiffness factors, damping factors).
+
+u_ff = (J_total r'' + B r')/Am is the voltage that moves the rigid servo along the reference (backward differences
+of the references seen, so causal). It is outside the loop (r' -> y, and so Ps and L, are unchanged) and removes
+most of the PD's velocity error before the RC has learned anything: the first period's error, which the RMS-ESS
+window takes in when the error settles at once, fell from about 2.7 deg to 0.6 deg (measured, 5 N m/rad).
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from rcbf.flex.flex_design import (
 from rcbf.flex.observer import TwoMassObserver
 from rcbf.flex.two_mass import TwoMassParams, srv02_two_mass
 
-DESIGN_STIFFNESS_NM_PER_RAD = 5.0  # the issue's design point (disc resonance near 51 Hz)
+DESIGN_STIFFNESS_NM_PER_RAD = 5.0  # the issue's design point (disc resonance near 51 Hz), when a run declares none
 # Observer robustness: noise of phi' per step (rad/s) standing for the stiffness error (a stated choice). Measured
 # on the 10-state loop (plant at k, observer at 5 N m/rad): with it, stable from 3 to 1e4 N m/rad (unstable at 1
 # and 2); without it the loop was unstable at 6 and 7 N m/rad.
@@ -42,12 +47,28 @@ MESH_NOISE_RAD_S = 0.1
 # The declared mismatch the Q is chosen for: stiffness x 0.8 .. 1.2 (the issue's +-20 %), mesh damping x 0.5 .. 1.
 STIFFNESS_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.2)
 DAMPING_FACTORS = (0.5, 1.0)
-MAX_Q_POWER = 8
+# Q^n = cos(w/2)^(2n): a softer mesh puts its mode lower, where the paper's Q passes more, and needs a higher power
+# (measured: 3 at 5 N m/rad with the disc; the bar load, 4x the disc's inertia, and stiffness below 3 N m/rad need
+# more). The look-ahead grows by n; its phase stays zero, its gain at the reference's harmonics near 1.
+MAX_Q_POWER = 32
 # Learning starts after the start-up transient (its first 0.2 s: the reference starts at -A with the servo at 0).
-# Measured on MuJoCo, 5 N m/rad, rc-flex + flex-cbf, paper reference and disturbance, 20 s, start at 0 / 0.2 / 0.5 /
-# 1 / 2 s: per-period max |e| in the last period 0.51 (and growing) / 0.081 / 0.081 / 0.081 / 0.081 deg; RMS-ESS
-# 0.107 / 0.600 / 0.646 / 0.729 / 0.84 deg. From 0 the transient is learned and the error grows period on period.
+# Chosen by measurement (bench/flex_results.py, table "Learning start" in docs/compliant-gear.md: MuJoCo, 5 N m/rad,
+# rc-flex-cbf, paper reference and disturbance, encoder, 20 s, starts 0 .. 1 s): from 0 the transient is learned and
+# the error per period grows (0.14 deg in the third period, 0.45 in the last), though RMS-ESS is then the lowest
+# (0.111 deg, because t_ss moves to 2 s); of the starts whose error converges, 0.2 s has the lowest RMS-ESS (0.160).
 LEARN_START_S = 0.2
+
+
+def declared_design_point(ctx: Context) -> tuple[float, str]:
+    """(stiffness in N m/rad, load) a run declares through its effects ``gear_stiffness_Nm_per_rad`` and ``load``.
+
+    A finite declared stiffness is the design's; none (or a rigid mesh, inf) gives DESIGN_STIFFNESS_NM_PER_RAD.
+    The load is the declared one, the MJCF's disc for ``nominal`` or none declared.
+    """
+    effects = dict(ctx.effects)
+    k = float(effects.get("gear_stiffness_Nm_per_rad", math.inf))
+    load = str(effects.get("load", "nominal"))
+    return (k if math.isfinite(k) else DESIGN_STIFFNESS_NM_PER_RAD), ("disc" if load == "nominal" else load)
 
 
 @dataclass(frozen=True)
@@ -78,7 +99,8 @@ def design_flex(ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, lo
     pole = spectral_radius(A)
     if pole >= 1:
         raise ConfigError(f"rc-flex: the inner loop is unstable at {stiffness:g} N m/rad (pole {pole:.4g})")
-    l_taps, m = inverse_fir(A, B, C)
+    n_period = round(ctx.period_s / ctx.ts)
+    l_taps, m = inverse_fir(A, B, C, max_lag=n_period - MAX_Q_POWER - 1)
     w = norm_grid()
     plants = [p.with_stiffness(stiffness * fk, p.damping_ratio * fc)
               for fk in stiffness_factors for fc in damping_factors]
@@ -91,7 +113,6 @@ def design_flex(ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, lo
             break
     else:
         raise ConfigError(f"rc-flex: no Q^n (n <= {MAX_Q_POWER}) gives ||Q(1 - L Ps~)|| < 1 over the mismatch")
-    n_period = round(ctx.period_s / ctx.ts)
     nq = (len(q) - 1) // 2
     if n_period <= m + nq:
         raise ConfigError(f"rc-flex: N = {n_period} must exceed the FIR look-ahead plus Q order ({m} + {nq})")
@@ -143,18 +164,21 @@ class FlexRC:
 class FlexRCController:
     """PD + deflection feedback (observer) + the two-mass RC; records u_rc, phi_hat, dphi_hat."""
 
-    signals: tuple[str, ...] = ("u_rc", "phi_hat", "dphi_hat")
+    signals: tuple[str, ...] = ("u_rc", "phi_hat", "dphi_hat", "u_ff")
 
-    def __init__(self, ctx: Context, stiffness: float = DESIGN_STIFFNESS_NM_PER_RAD, load: str = "disc",
-                 learn_start_s: float = LEARN_START_S, rc: bool = True) -> None:
+    def __init__(self, ctx: Context, stiffness: float | None = None, load: str | None = None,
+                 learn_start_s: float = LEARN_START_S, rc: bool = True, feedforward: bool = True) -> None:
         if not (math.isfinite(learn_start_s) and learn_start_s >= 0):
             raise ConfigError(f"rc-flex learn start must be a finite number >= 0 s (got {learn_start_s!r})")
-        self.design = design_flex(ctx, stiffness, load)
+        declared_k, declared_load = declared_design_point(ctx)
+        self.design = design_flex(ctx, declared_k if stiffness is None else stiffness,
+                                  declared_load if load is None else load)
         self.ts = ctx.ts
         self._a = self.design.gains.kp + self.design.gains.kd / ctx.ts
         self._b = self.design.gains.kd / ctx.ts
         self.observer = TwoMassObserver(self.design.params, ctx.ts, mesh_noise_rad_s=MESH_NOISE_RAD_S)
         self.rc = FlexRC(self.design, round(ctx.period_s / ctx.ts), round(learn_start_s / ctx.ts)) if rc else None
+        self.feedforward = feedforward
         self.reset()
 
     @classmethod
@@ -167,7 +191,9 @@ class FlexRCController:
             self.rc.reset()
         self._x_prev = 0.0
         self._u_prev: float | None = None
-        self.u_rc = self.phi_hat = self.dphi_hat = 0.0
+        self.u_rc = self.phi_hat = self.dphi_hat = self.u_ff = 0.0
+        self._r_prev: float | None = None
+        self._v_prev: float | None = None
 
     def step(self, obs: Observation) -> float:
         z = self.observer.update(obs.y, self._u_prev)
@@ -176,13 +202,30 @@ class FlexRCController:
         x = obs.e + self.u_rc
         g = self.design.gains
         u = self._a * x - self._b * self._x_prev + g.k_phi * self.phi_hat + g.k_dphi * self.dphi_hat
+        if self.feedforward:
+            self.u_ff = self._reference_feedforward(obs.r)
+            u += self.u_ff
         self._x_prev = x
         self._u_prev = u
         return u
+
+    def _reference_feedforward(self, r: float) -> float:
+        """(J_total r'' + B r')/Am: the voltage that moves the rigid servo along r, from backward differences of
+        the references seen (none before the second sample, no acceleration before the third)."""
+        p, ts = self.design.params, self.ts
+        v = acc = 0.0
+        if self._r_prev is not None:
+            v = (r - self._r_prev) / ts
+            if self._v_prev is not None:
+                acc = (v - self._v_prev) / ts
+                v += 0.5 * ts * acc  # the backward difference is r' half a step back
+            self._v_prev = (r - self._r_prev) / ts
+        self._r_prev = r
+        return (p.J_total * acc + p.B * v) / p.Am
 
     def after_filter(self, result: FilterResult) -> None:
         """The observer is driven by the voltage applied, not the nominal one."""
         self._u_prev = result.u
 
 
-__all__ = ["FlexDesign", "FlexRC", "FlexRCController", "design_flex"]
+__all__ = ["FlexDesign", "FlexRC", "FlexRCController", "declared_design_point", "design_flex"]
