@@ -121,3 +121,26 @@ def test_model_without_load_shaft_is_a_config_error(tmp_path) -> None:
     )
     with pytest.raises(ConfigError, match="load_shaft|motor"):
         MujocoBackend(MujocoConfig(model_path=path))
+
+
+def test_a_model_with_its_own_compliant_mesh_keeps_it_unless_an_effect_replaces_it(tmp_path):
+    # A calibrated twin carries its gear mesh (stiffness 7 N m/rad here): backlash alone adds the play to that
+    # hinge, a stiffness replaces its spring; no second hinge either way.
+    from rcbf.backends.mujoco.backend import _load_spec
+    from rcbf.backends.mujoco.edits import apply_effects
+
+    spec = _load_spec(MujocoConfig().model_path)
+    apply_effects(spec, MujocoConfig(effects={"gear_stiffness_Nm_per_rad": 7.0}))
+    twin = tmp_path / "twin.xml"
+    twin.write_text(spec.to_xml())
+
+    def mesh(effects):
+        model = MujocoBackend(MujocoConfig(model_path=twin, physics_dt_s=1e-5, effects=effects)).model
+        names = [model.joint(i).name for i in range(model.njnt)]
+        assert names.count(MESH_JOINT) == 1
+        j = model.joint(MESH_JOINT)
+        return float(j.stiffness[0]), bool(model.jnt_limited[j.id]), list(model.jnt_range[j.id])
+
+    assert mesh({}) == (7.0, False, [0.0, 0.0])
+    assert mesh({"backlash_rad": 0.01}) == (7.0, True, [-0.005, 0.005])
+    assert mesh({"gear_stiffness_Nm_per_rad": 12.0})[0] == 12.0

@@ -59,13 +59,16 @@ def _load(spec: mujoco.MjSpec, config: MujocoConfig, params: P.SRV02Params) -> N
 
 def _mesh(spec: mujoco.MjSpec, config: MujocoConfig, params: P.SRV02Params) -> None:
     """backlash_rad, gear_stiffness_Nm_per_rad: a hinge between gear output and load, with the mesh spring and
-    damping and the play as a stiff joint limit (added once for both effects)."""
-    if any(j.name == MESH_JOINT for j in spec.joints):
-        return
-    mesh = spec.body("load").add_joint()
-    mesh.name, mesh.type, mesh.axis = MESH_JOINT, mujoco.mjtJoint.mjJNT_HINGE, [0.0, 0.0, 1.0]
+    damping and the play as a stiff joint limit. A model that has the hinge already (a calibrated twin with a
+    compliant gear) keeps it: the effects given replace its spring or its play, the others stay the model's."""
+    mesh = next((j for j in spec.joints if j.name == MESH_JOINT), None)
+    own = mesh is not None
+    if not own:
+        mesh = spec.body("load").add_joint()
+        mesh.name, mesh.type, mesh.axis = MESH_JOINT, mujoco.mjtJoint.mjJNT_HINGE, [0.0, 0.0, 1.0]
     stiffness = float(config.effect("gear_stiffness_Nm_per_rad"))
-    mesh.stiffness = [stiffness, 0.0, 0.0] if math.isfinite(stiffness) else [0.0, 0.0, 0.0]
+    if not (own and not math.isfinite(stiffness)):  # an own spring stays unless a stiffness is given
+        mesh.stiffness = [stiffness, 0.0, 0.0] if math.isfinite(stiffness) else [0.0, 0.0, 0.0]
     if math.isfinite(stiffness):
         # Structural damping of the mesh (estimate): damping ratio MESH_DAMPING_RATIO of the load-on-spring
         # mode, c = 2 zeta sqrt(k J_load). An undamped spring rings forever at its resonance.
@@ -77,8 +80,6 @@ def _mesh(spec: mujoco.MjSpec, config: MujocoConfig, params: P.SRV02Params) -> N
     if play > 0:  # total play, centred; the tooth contact is a stiff joint limit (MESH_CONTACT_TIMECONST_S)
         mesh.limited, mesh.range = mujoco.mjtLimited.mjLIMITED_TRUE, [-play / 2, play / 2]
         mesh.solref_limit = [MESH_CONTACT_TIMECONST_S, 1.0]
-    elif not math.isfinite(stiffness):
-        raise ConfigError("--effect gear_stiffness_Nm_per_rad must be finite, or give backlash_rad > 0")
 
 
 # The edit each model effect makes, by its record's name (rcbf.backends.mujoco.effects), in the order applied.
@@ -98,9 +99,11 @@ APPLIED_WHILE_STEPPING = ("K_scale",)
 def apply_effects(spec: mujoco.MjSpec, config: MujocoConfig) -> None:
     """Edit `spec` for each non-neutral effect of `config`; neutral effects leave it untouched."""
     params = P.derive_params()
-    for name, edit in MODEL_EDITS.items():
-        if config.effect(name) != EFFECT_NEUTRAL[name]:
+    done = set()
+    for name, edit in MODEL_EDITS.items():  # an edit that serves two effects (the motor, the mesh) runs once
+        if config.effect(name) != EFFECT_NEUTRAL[name] and edit not in done:
             edit(spec, config, params)
+            done.add(edit)
 
 
 def _dcmotor_constants(motor, params) -> tuple[float, float]:
