@@ -298,9 +298,11 @@ def build_parts(spec: RunSpec) -> Parts:
     scen = spec.scenario
     fx = build_effects(spec.effects, spec.backend, seed=spec.seed, plant=spec.plant, ts=scen.ts)
     remedies = parse_remedy(spec.remedy)
+    # What the designers know of the plant: the run's effects, over what the backend's own model has built in
+    # (a calibrated twin's compliant gear).
+    known = {**backend_type(spec.backend).model_facts(spec.backend_request()), **fx.values}
     ctx = Context(ts=scen.ts, period_s=scen.period_s, plant=spec.plant, gains=spec.gains, cbf=spec.cbf,
-                  barriers=spec.barriers, delay_samples=fx.delay_samples,
-                  effects=tuple(fx.values.items()))
+                  barriers=spec.barriers, delay_samples=fx.delay_samples, effects=tuple(known.items()))
     for rem in remedies:
         ctx = replace(ctx, cbf=rem.cbf(ctx.cbf, ctx, fx))
     for rem in remedies:

@@ -61,3 +61,23 @@ def test_gym_env_with_flex_cbf_matches_the_library_loop() -> None:
     traj = rcbf.simulate(controller="rc-flex", filter="flex-cbf", seed=0, **extra)
     np.testing.assert_array_equal(np.array(u), traj.u)
     assert ctrl.design.params.k == COMPLIANT["gear_stiffness_Nm_per_rad"]
+
+
+def test_rc_flex_designs_at_a_twins_own_gear_stiffness(tmp_path):
+    # A calibrated twin with a compliant gear carries its mesh (7 N m/rad here): a run on it declares nothing,
+    # and rc-flex designs at the twin's stiffness, as if the run had declared it; a declared stiffness wins.
+    from rcbf.backends.mujoco.backend import _load_spec
+    from rcbf.backends.mujoco.config import MujocoConfig
+    from rcbf.backends.mujoco.edits import apply_effects
+    from rcbf.builder import RunSpec, build_parts
+
+    spec = _load_spec(MujocoConfig().model_path)
+    apply_effects(spec, MujocoConfig(effects={"gear_stiffness_Nm_per_rad": 7.0}))
+    twin = tmp_path / "twin.xml"
+    twin.write_text(spec.to_xml())
+    run = RunSpec(controller="rc-flex", backend="mujoco").replace(model_path=str(twin))
+    assert dict(build_parts(run).context.effects) == {"gear_stiffness_Nm_per_rad": 7.0}
+    assert build_parts(run).controller.design.params.k == 7.0
+    declared = run.replace(effects={"gear_stiffness_Nm_per_rad": 9.0})
+    assert build_parts(declared).controller.design.params.k == 9.0
+    assert dict(build_parts(RunSpec(controller="rc", backend="mujoco")).context.effects) == {}  # shipped: rigid

@@ -65,6 +65,8 @@ class BackendType:
         the plant effects it applies as edits); their names are :attr:`effects`.
     wall_s_per_sim_s : about how many wall seconds one simulated second takes (for a long run's time estimate;
         measured in bench/speed_linear.py and bench/speed_mujoco.py).
+    facts : ``facts(request) -> {effect name: value}``: what the backend's own model has built in, in the words
+        of the effects, for the designers (a calibrated twin's gear stiffness); None: nothing.
     check : ``check(request)``: raises a one-line ConfigError for a request it cannot be built for (checked
         before any run, without building the model); None: every request is fine.
     """
@@ -76,6 +78,7 @@ class BackendType:
     effect_specs: tuple = ()
     check: Callable[[BackendRequest], None] | None = None
     wall_s_per_sim_s: float = 1 / 16
+    facts: Callable[[BackendRequest], Mapping[str, object]] | None = None
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -106,6 +109,10 @@ class BackendType:
         """Raise a one-line ConfigError if this backend cannot be built for ``request`` (cheap: no model built)."""
         if self.check is not None:
             self.check(request)
+
+    def model_facts(self, request: BackendRequest) -> dict[str, object]:
+        """The effect values the backend's model has built in (empty for the shipped model)."""
+        return dict(self.facts(request)) if self.facts is not None else {}
 
     def describe(self, request: BackendRequest) -> dict:
         """The options as a run's settings report them."""

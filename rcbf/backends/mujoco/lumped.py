@@ -7,11 +7,14 @@ from a model file other than the shipped one, read from the compiled model inste
 from __future__ import annotations
 
 import functools
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from rcbf.backends.mujoco.config import MESH_JOINT
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,8 @@ class Drive:
     Bv : the shaft's viscous damping plus the back-EMF's Kg^2 km^2 / R', N m s/rad.
     Am : the actuator's torque per volt at the load shaft, Kg km / R', N m/V.
     electrical_s : the dcmotor's own inductance time constant L/R (0 without one), s.
+    mesh_stiffness : the spring of the model's own gear-mesh hinge (a calibrated compliant gear), N m/rad; inf
+        without one.
     """
 
     Jeq: float
@@ -32,6 +37,7 @@ class Drive:
     Bv: float
     Am: float
     electrical_s: float
+    mesh_stiffness: float = math.inf
 
     @property
     def K(self) -> float:
@@ -70,8 +76,12 @@ def drive_of_model(model) -> Drive:
     resistance, km, gear = float(act.gainprm[0]), float(act.gainprm[1]), float(act.gear[0])
     b_v = float(model.joint("load_shaft").damping[0]) + gear**2 * km**2 / resistance
     dcmotor = int(act.dyntype[0]) == int(mujoco.mjtDyn.mjDYN_DCMOTOR)
+    try:
+        k = float(model.joint(MESH_JOINT).stiffness[0])
+    except KeyError:  # no mesh hinge: a rigid gear
+        k = 0.0
     return Drive(Jeq=float(full.sum()), J_load=load_inertia_about_shaft(model), Bv=b_v, Am=gear * km / resistance,
-                 electrical_s=float(act.dynprm[0]) if dcmotor else 0.0)
+                 electrical_s=float(act.dynprm[0]) if dcmotor else 0.0, mesh_stiffness=k if k > 0 else math.inf)
 
 
 def lumped_of_model(model) -> tuple[float, float]:

@@ -80,6 +80,14 @@ def _settings(req: BackendRequest) -> dict:
             "model_path": opts["model_path"]}
 
 
+def _facts(req: BackendRequest) -> dict[str, object]:
+    """A model file's own compliant gear, as the stiffness effect a designer would declare (rc-flex reads it)."""
+    drive = model_drive(MUJOCO.with_defaults(req.options)["model_path"])
+    if drive is None or not math.isfinite(drive.mesh_stiffness):
+        return {}
+    return {"gear_stiffness_Nm_per_rad": drive.mesh_stiffness}
+
+
 def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
     """The options of the same run at a physics step ``factor`` times finer (``auto/N`` -> ``auto/(N factor)``)."""
     rule = options.get("physics_dt_s", AUTO)
@@ -89,4 +97,4 @@ def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
 
 
 MUJOCO = BackendType(_factory, OPTIONS, settings=_settings, finer=_finer, effect_specs=tuple(EDITS.values()),
-                    check=_config, wall_s_per_sim_s=1 / 16)
+                    check=_config, wall_s_per_sim_s=1 / 16, facts=_facts)
