@@ -32,6 +32,9 @@ from rcbf.core.config import PAPER_TS, ConfigError
 # Finite-difference step of the Jacobian, as a fraction of each parameter's typical scale: large against the
 # solver's tolerance inside a rollout, small against the curvature of the fit.
 FD_REL_STEP = 1e-3
+# Gear play's own step: the objective is rough in it at the scale of the impacts' timing (the load hitting a
+# tooth a physics step earlier or later), so its secant spans 1 % of the play instead.
+FD_REL_STEP_BY_NAME = {"backlash": 1e-2}
 CORRELATION_LIMIT = 0.95  # |correlation| above this: the data cannot tell two parameters apart
 Z95 = scipy.stats.norm.ppf(0.975)
 AT_BOUND_REL = 1e-3  # a value this close to a bound (fraction of the range) "ends at a bound"
@@ -43,6 +46,11 @@ WHITENESS_P = 0.01  # below this p-value the residual is not white
 DEFAULT_SEGMENT_S = 1.0
 XTOL = 1e-5  # stop when a step changes the scaled parameters by less than this (relative)
 DEFAULT_MAX_ITERS = 30
+# Stop when two accepted steps in a row each lowered the objective S by less than STOP_FRACTION of what moving
+# one parameter by its 95 % interval costs (chi2_1(0.95) S / N): the rest of the way is far inside the interval.
+# (The step-size test XTOL alone kept 4 more iterations at an unchanged 4-digit RMS: 40 s of a 5-parameter fit.)
+STOP_FRACTION = 0.01
+CHI2_95_1DOF = float(scipy.stats.chi2.ppf(0.95, 1))
 # The regularizer's factor on a rejected step. The toolbox's default, 10^0.1, needs ~140 rejected trials (each
 # a full replay) to go from mu_min to mu_max; near the optimum, where Coulomb friction's stick-slip makes the
 # objective rough at the 1e-7 level, that was measured as one "iteration" of 150-190 s. Marquardt's 10: 14.
@@ -51,8 +59,19 @@ MU_FACTOR = 10.0
 # tooth contact of the backlash needs half its time constant (MESH_CONTACT_TIMECONST_S / 2).
 FIT_DT_RIGID_S = 1e-3
 FIT_DT_MESH_S = 2e-4
+# A compliant mesh without play is a smooth load-on-spring mode, omega = sqrt(k / J_load): RK4 at omega dt = 0.7
+# errs by (omega dt)^5 / 120 ~ 1.4e-3 rad of phase per step (frequency, hence stiffness, ~2e-3 relative) and adds
+# a numerical damping ratio of ~1e-3, against the mesh's own MESH_DAMPING_RATIO of 0.05.
+MESH_OMEGA_DT_MAX = 0.7
+MESH_PARAMS = ("backlash", "gear_stiffness")
+# The mesh parameters' scan (scan_parameter): factors on their start, a factor sqrt(2) apart.
+SCAN_FACTORS = tuple(2.0 ** (k / 2) for k in range(-6, 5))
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
+
+
+class _Settled(Exception):
+    """Raised from the optimiser's iteration callback when the fit has settled (STOP_FRACTION)."""
 
 
 @dataclass(frozen=True)
@@ -171,20 +190,32 @@ class FitResult:
         }
 
 
-def _hac_covariance(jac: np.ndarray, res: np.ndarray, segments: Sequence[int]) -> tuple[np.ndarray, int]:
-    """Newey-West covariance of least-squares estimates, lags per segment (Bartlett weights)."""
+def _hac_covariance(jac: np.ndarray, res: np.ndarray, segments: Sequence[int],
+                    per_segment: bool = True) -> tuple[np.ndarray, int]:
+    """Newey-West covariance of least-squares estimates, Bartlett weights, a bandwidth per segment.
+
+    Each segment's bandwidth is the first lag at which its own residual autocorrelation drops below
+    2/sqrt(m) (m its samples; at most m/4). Encoder quantisation is white while the shaft turns fast and a
+    constant while it creeps, so one bandwidth pooled over all segments follows the fast ones and leaves the
+    slow ones' correlation out (measured: a 5-parameter fit of a compliant servo had the truth 1.5-1.7 of its
+    pooled-bandwidth intervals away). ``per_segment=False``: one pooled bandwidth (returned: the largest used).
+    """
     h_inv = np.linalg.pinv(jac.T @ jac)
-    # Bandwidth: the first lag at which the pooled residual autocorrelation drops below 2/sqrt(N).
-    n = res.size
-    e = res - res.mean()
-    denom = float(e @ e) or 1.0
-    lag = 1
-    limit = min(200, min(segments) // 4)
-    while lag < limit and abs(float(e[:-lag] @ e[lag:]) / denom) > 2 / math.sqrt(n):
-        lag += 1
+
+    def bandwidth(e: np.ndarray, limit: int) -> int:
+        e = e - e.mean()
+        denom = float(e @ e) or 1.0
+        lag = 1
+        while lag < limit and abs(float(e[:-lag] @ e[lag:]) / denom) > 2 / math.sqrt(e.size):
+            lag += 1
+        return lag
+
+    pooled = bandwidth(res, min(200, min(segments) // 4))
     omega = np.zeros((jac.shape[1], jac.shape[1]))
-    start = 0
+    start, largest = 0, 0
     for m in segments:
+        lag = bandwidth(res[start:start + m], max(1, m // 4)) if per_segment else pooled
+        largest = max(largest, lag)
         g = jac[start:start + m] * res[start:start + m, None]
         omega += g.T @ g
         for ell in range(1, min(lag, m - 1) + 1):
@@ -192,7 +223,7 @@ def _hac_covariance(jac: np.ndarray, res: np.ndarray, segments: Sequence[int]) -
             c = g[ell:].T @ g[:-ell]
             omega += w * (c + c.T)
         start += m
-    return h_inv @ omega @ h_inv, lag
+    return h_inv @ omega @ h_inv, largest
 
 
 def _ljung_box(res_by_seg: Sequence[np.ndarray], lags: int) -> tuple[float, float]:
@@ -221,24 +252,43 @@ def has_play(settings: FitSettings, start: Mapping[str, float]) -> bool:
     return "backlash" in settings.fit or settings.fixed.get("backlash", start["backlash"]) > 0
 
 
-def choose_physics_dt(settings: FitSettings, start: Mapping[str, float]) -> float:
+def choose_physics_dt(settings: FitSettings, start: Mapping[str, float],
+                      values: Mapping[str, float] | None = None) -> float:
+    """The replay's physics step: ``settings.physics_dt_s``, else FIT_DT_MESH_S with gear play, else the rigid
+    FIT_DT_RIGID_S or, with a compliant mesh, what resolves its load-on-spring mode (MESH_OMEGA_DT_MAX)."""
     if settings.physics_dt_s is not None:
         return settings.physics_dt_s
-    return FIT_DT_MESH_S if has_mesh(settings, start) else FIT_DT_RIGID_S
+    if has_play(settings, start):
+        return FIT_DT_MESH_S
+    if not has_mesh(settings, start):
+        return FIT_DT_RIGID_S
+    values = values or {}
+    stiffness = float(values.get("gear_stiffness", settings.fixed.get("gear_stiffness", start["gear_stiffness"])))
+    if not math.isfinite(stiffness):
+        stiffness = start_value("gear_stiffness", stiffness)
+    j_load = float(values.get("J_load", settings.fixed.get("J_load", start["J_load"])))
+    if j_load <= 0:
+        return FIT_DT_MESH_S
+    omega = math.sqrt(stiffness / j_load)
+    return min(FIT_DT_RIGID_S, MESH_OMEGA_DT_MAX / omega)
 
 
-def delay_start(runs: Sequence[MeasuredRun], upper_s: float, step_s: float = PAPER_TS / 20) -> float:
-    """A start for the input delay from an equation-error regression, cheap and free of local minima.
+def equation_error(runs: Sequence[MeasuredRun], upper_s: float,
+                   step_s: float = PAPER_TS / 20) -> tuple[float, np.ndarray | None]:
+    """Starts from an equation-error regression, cheap and free of local minima: (delay s, coefficients).
 
     For each delay d on a grid 0..``upper_s`` the held voltage u(t - d) is regressed on the load's acceleration,
     velocity and a smoothed sign of the velocity (J theta'' + Bv theta' + Fc sgn theta' = k Am u(t - d), the
     coefficients free); derivatives and voltage go through the same Savitzky-Golay filter (quadratic, +-10 ms),
     whose zero phase leaves the delay unbiased. Returns the delay of least residual (parabola through the best
-    three). The output-error fit that follows starts there: started at 0, it can stop in a local minimum where
-    damping and gain make up for the missing phase (measured: 20 s of data, 4.1 ms for a true 5 ms).
+    three) and the pooled coefficients (a, b, c) of u = a theta'' + b theta' + c sgn theta' at the grid delay
+    nearest it (None when the runs are too short). The output-error fit that follows starts there: started at
+    0, it can stop in a local minimum where damping and gain make up for the missing phase (measured: 20 s of
+    data, 4.1 ms for a true 5 ms).
     """
     grid = np.arange(0.0, upper_s + step_s / 2, step_s)
     cost = np.zeros(grid.size)
+    rows: list[tuple[np.ndarray, list[np.ndarray]]] = []
     for run in runs:
         t, u, theta = run.t, run.u, run.theta
         h = float(np.median(np.diff(t)))
@@ -256,18 +306,49 @@ def delay_start(runs: Sequence[MeasuredRun], upper_s: float, step_s: float = PAP
         inner = slice(2 * w, run.n - 2 * w)
         regressors = np.stack([acc, vel, np.tanh(vel / (0.1 * speed_scale))], axis=1)[inner]
         integral = np.concatenate([[0.0], np.cumsum(u[:-1] * np.diff(t))])
+        targets = []
         for i, d in enumerate(grid):
             held = (np.interp(t - d + h / 2, t, integral) - np.interp(t - d - h / 2, t, integral)) / h
             target = smooth(held, 0)[inner]
             coef, *_ = np.linalg.lstsq(regressors, target, rcond=None)
             cost[i] += float(np.sum((target - regressors @ coef) ** 2))
+            targets.append(target)
+        rows.append((regressors, targets))
+    if not rows:
+        return 0.0, None
     k = int(np.argmin(cost))
+    best = float(grid[k])
     if 0 < k < grid.size - 1:
         c0, c1, c2 = cost[k - 1: k + 2]
         curvature = c0 - 2 * c1 + c2
         if curvature > 0:
-            return float(grid[k] + step_s * 0.5 * (c0 - c2) / curvature)
-    return float(grid[k])
+            best = float(grid[k] + step_s * 0.5 * (c0 - c2) / curvature)
+    a_mat = np.concatenate([r for r, _ in rows])
+    b_vec = np.concatenate([tg[k] for _, tg in rows])
+    coef, *_ = np.linalg.lstsq(a_mat, b_vec, rcond=None)
+    return best, coef
+
+
+def delay_start(runs: Sequence[MeasuredRun], upper_s: float, step_s: float = PAPER_TS / 20) -> float:
+    """The delay of :func:`equation_error`, s."""
+    return equation_error(runs, upper_s, step_s)[0]
+
+
+def coulomb_start(coef: np.ndarray, model, k_scale: float) -> float | None:
+    """Coulomb friction's start from the equation-error coefficients, N m (None if of the wrong sign).
+
+    u = a theta'' + b theta' + c sgn theta' with k Am u = J theta'' + Bv theta' + Fc sgn theta': Fc = c k Am,
+    Am the torque per volt of ``model`` (the start model, whose amplifier gain is ``k_scale``). Only Coulomb
+    friction is started here: its model start (0) is the furthest from any servo's. The inertia and damping
+    terms are not: the Savitzky-Golay derivatives of encoder counts bias a (measured: K_scale 1.01 for a true
+    0.85) and Beq is 7 % of Bv (damping 6x too high).
+    """
+    c = float(coef[2])
+    if not c > 0:
+        return None
+    act = model.actuator("motor")
+    am = float(act.gear[0]) * float(act.gainprm[1]) / float(act.gainprm[0])
+    return c * k_scale * am
 
 
 def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSettings,
@@ -283,22 +364,32 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
     start = read_start(spec)
     names = list(settings.fit)
     initial, bounds, scales = {}, {}, {}
+    delay_hi = PARAMS["delay"].bounds(start["delay"], start["am_per_volt"])[1]
+    if "delay" in settings.bounds:
+        delay_hi = settings.bounds["delay"][1]
+    reg_delay, coef = equation_error(runs, delay_hi)
+    reg: dict[str, float] = {}
+    if coef is not None and "coulomb" in names:
+        fc = coulomb_start(coef, spec.compile(), float(settings.fixed.get("K_scale", start["K_scale"])))
+        if fc is not None:
+            reg["coulomb"] = fc
     for n in names:
         p = PARAMS[n]
         v0 = float(settings.start.get(n, start_value(n, start[n])))
         lo, hi = settings.bounds.get(n, p.bounds(v0, start["am_per_volt"]))
         if not (lo < hi):
             raise ConfigError(f"--bound {n}: the lower bound {lo:g} must be below the upper {hi:g}")
-        if n == "delay" and n not in settings.start:
-            v0 = min(max(delay_start(runs, hi), lo), hi)
-            say(f"calibrate: delay starts at {v0 * 1e3:.2f} ms (equation-error regression)")
         if not (lo <= v0 <= hi):
             raise ConfigError(f"{n}: the start {v0:.6g} {p.unit} is outside its bounds [{lo:.6g}, {hi:.6g}]; "
                               f"widen --bound {n}=LO:HI or give --start {n}=VALUE inside")
         if not math.isfinite(v0):
             raise ConfigError(f"{n}: the start is not finite ({v0}); give --start {n}=VALUE")
+        if n not in settings.start and (n == "delay" or n in reg):
+            margin = 0.01 * (hi - lo)
+            v0 = min(max(reg_delay if n == "delay" else reg[n], lo + margin), hi - margin)
+            say(f"calibrate: {n} starts at {v0:.4g} {p.unit} (equation-error regression)")
         initial[n], bounds[n], scales[n] = v0, (float(lo), float(hi)), float(p.scale(v0))
-    dt = choose_physics_dt(settings, start)
+    dt = choose_physics_dt(settings, start, initial)
     lead = LEAD_IN_S if has_mesh(settings, start) else 0.0
     replay = Replay(runs, model_path, start, dt, settings.segment_s, settings.nthread, lead_s=lead)
     try:
@@ -310,21 +401,62 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
             if dropped:
                 say(f"calibrate: {len(dropped)} of {n_all} segments left out: their replay is chaotic (the load "
                     "rattling in the gear play), not reproducible")
-        return _staged_fit(sysid, replay, names, start, initial, bounds, scales, settings, say), replay
+        result = _staged_fit(sysid, replay, names, start, initial, bounds, scales, settings, say)
+        finer = choose_physics_dt(settings, start, result.values)
+        if finer < replay.dt * (1 - 1e-9):
+            # The fitted mesh is stiffer than the step chosen from the start resolves: once more, finer.
+            say(f"calibrate: the fitted gear stiffness needs a physics step of {finer:.3g} s; fit resumed there")
+            replay.close()
+            replay = Replay(runs, model_path, start, finer, settings.segment_s, settings.nthread, lead_s=lead)
+            again = _fit(sysid, replay, names, start, {n: result.values[n] for n in names}, bounds, scales,
+                         settings, say)
+            again.initial, again.rms_start_rad = result.initial, result.rms_start_rad
+            again.iterations += result.iterations
+            again.fit_time_s += result.fit_time_s
+            result = again
+        return result, replay
     except BaseException:
         replay.close()
         raise
 
 
+def scan_parameter(replay: Replay, name: str, values: Mapping[str, float], bounds: tuple[float, float],
+                   say: Callable[[str], None]) -> float:
+    """The value of ``name`` of least residual on a geometric grid around ``values[name]`` (others held).
+
+    Gear play and a compliant mesh change the response's shape, not its size: least squares started far from
+    them can stop in a minimum where the other parameters make up for them (measured: a 5 N m/rad mesh started
+    at 20 N m/rad stopped at 50x the noise floor). One batched replay of the grid SCAN_FACTORS x the value,
+    refined by a parabola in log through the best three, gives a start inside the right basin.
+    """
+    v0 = float(values[name])
+    grid = [min(max(v0 * f, bounds[0] + 1e-3 * (bounds[1] - bounds[0])), bounds[1]) for f in SCAN_FACTORS]
+    grid = sorted(set(grid))
+    res = replay.residuals([{**values, name: g} for g in grid])
+    cost = np.sum(res**2, axis=0)
+    k = int(np.argmin(cost))
+    best = grid[k]
+    if 0 < k < len(grid) - 1 and grid[k - 1] > 0:
+        x = np.log(grid[k - 1: k + 2])
+        c = cost[k - 1: k + 2]
+        coef = np.polyfit(x, c, 2)
+        if coef[0] > 0:
+            best = float(np.exp(min(max(-coef[1] / (2 * coef[0]), x[0]), x[2])))
+    say(f"calibrate: {name} scanned over {grid[0]:.3g}..{grid[-1]:.3g}: best near {best:.4g} "
+        f"(RMS {math.sqrt(cost[k] / replay.n_residuals):.3g} rad)")
+    return best
+
+
 def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings,
                 say) -> FitResult:
-    """The fit in stages: the delay held at its start first, then everything; with gear play, re-screened.
+    """The fit in stages: the delay and the gear mesh held first, the mesh scanned, then everything together.
 
     Output error in the delay has local minima about 0.3 ms apart (measured, 20 s of data: started from the
     equation-error delay with the gain, damping and friction at the shipped model's values, all four together
-    stopped at 5.6 ms, RMS 1.5x the truth's). With the delay held at its regression start (within 0.05 ms), the
-    others come close first; then all are released. With gear play, segments that turn chaotic at the fitted
-    values are left out and the fit resumed (at most MAX_RESCREENS times).
+    stopped at 5.6 ms, RMS 1.5x the truth's). With the delay held at its regression start (within 0.05 ms) and
+    the mesh (backlash, gear stiffness) at its start, the others come close first; each mesh parameter is then
+    scanned (:func:`scan_parameter`), and all are released. With gear play, segments that turn chaotic at the
+    fitted values are left out and the fit resumed (at most MAX_RESCREENS times).
     """
     t0 = time.perf_counter()
     iterations = 0
@@ -332,18 +464,25 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
     rms_start = None
     objective_trace: list[float] = []
     candidate_trace: list[list[float]] = []
-    if "delay" in names and len(names) > 1:
-        free = [n for n in names if n != "delay"]
-        say(f"calibrate: stage 1, the delay held at {current['delay'] * 1e3:.3g} ms")
-        stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, "delay": current["delay"]})
+    held_names = [n for n in names if n == "delay" or n in MESH_PARAMS]
+    free = [n for n in names if n not in held_names]
+    fixed_all = {k: v for k, v in start.items() if k != "am_per_volt"}
+    fixed_all.update({k: float(v) for k, v in settings.fixed.items()})
+    if free and held_names:
+        held = {n: current[n] for n in held_names}
+        say("calibrate: stage 1, held: " + ", ".join(f"{n} {v:.4g}" for n, v in held.items()))
+        stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held})
         first = _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
         iterations += first.iterations
         rms_start = first.rms_start_rad
-        held = current["delay"]
         objective_trace = list(first.objective_trace)
-        candidate_trace = [[dict(zip(free, c, strict=True)).get(n, held) for n in names]
+        candidate_trace = [[dict(zip(free, c, strict=True)).get(n, held.get(n)) for n in names]
                            for c in first.candidate_trace]
         current.update({n: first.values[n] for n in free})
+    for n in names:
+        if n in MESH_PARAMS and n not in settings.start:
+            current[n] = scan_parameter(replay, n, {**fixed_all, **current}, bounds[n], say)
+    if len(names) > 1:
         say("calibrate: stage 2, all parameters")
     for _ in range(MAX_RESCREENS + 1):
         result = _fit(sysid, replay, names, start, current, bounds, scales, settings, say)
@@ -383,7 +522,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
 
     def jacobian(x, r):
         x = np.asarray(x, float).reshape(-1)
-        h = FD_REL_STEP * scale
+        h = np.array([FD_REL_STEP_BY_NAME.get(n, FD_REL_STEP) for n in names]) * scale
         h = np.where(x + h > hi, -h, h)  # step inward at the upper bound
         cols = x[:, None] + np.diag(h)
         rh = replay.residuals(value_sets(cols))
@@ -406,16 +545,22 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         candidate_trace.append([float(v) for v in np.asarray(last.candidate).reshape(-1)])
         rms = math.sqrt(2 * float(last.objective) / replay.n_residuals)
         say(f"calibrate: iteration {len(trace)}: RMS {rms:.4g} rad ({time.perf_counter() - t_start:.0f} s)")
+        small = STOP_FRACTION * CHI2_95_1DOF / replay.n_residuals * float(last.objective)
+        if len(trace) >= 2 and all(float(t.reduction) < small for t in trace[-2:]):
+            raise _Settled
 
     from absl import logging as absl_logging  # the toolbox logs through absl; its warnings are ours to word
 
     absl_logging.set_verbosity(absl_logging.ERROR)
-    with contextlib.redirect_stdout(io.StringIO()):
-        opt_params, result = sysid.optimize(
-            params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
-            x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL, mu_factor=MU_FACTOR)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            opt_params, result = sysid.optimize(
+                params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
+                x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL, mu_factor=MU_FACTOR)
+        x = opt_params.as_vector()
+    except _Settled:  # the last two steps each gained less than STOP_FRACTION of an interval's worth
+        x = np.asarray(candidate_trace[-1], float)
     fit_time = time.perf_counter() - t_start
-    x = opt_params.as_vector()
     values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
     by_seg = replay.residual_by_segment(values)
     res = np.concatenate(by_seg)

@@ -37,6 +37,7 @@ import numpy as np
 if TYPE_CHECKING:
     import mujoco
 
+from rcbf.backends.mujoco import srv02
 from rcbf.backends.mujoco.config import (
     MESH_CONTACT_TIMECONST_S,
     MESH_DAMPING_RATIO,
@@ -260,12 +261,14 @@ def _set_mesh(spec: mujoco.MjSpec, backlash: float, stiffness: float) -> None:
     if mesh is None:
         mesh = spec.body("load").add_joint()
         mesh.name, mesh.type, mesh.axis = MESH_JOINT, mujoco.mjtJoint.mjJNT_HINGE, [0.0, 0.0, 1.0]
-    model = spec.compile()
-    j_load = load_inertia_about_shaft(model)
     if math.isfinite(stiffness):
         mesh.stiffness = [stiffness, 0.0, 0.0]
-        # Structural damping of the mesh, damping ratio MESH_DAMPING_RATIO of the load-on-spring mode (edits.py).
-        mesh.damping = [2 * MESH_DAMPING_RATIO * math.sqrt(stiffness * j_load), 0.0, 0.0]
+        # Structural damping of the mesh as the backend's gear_stiffness effect writes it (edits.py): damping
+        # ratio MESH_DAMPING_RATIO of the mode of the nominal disc on the spring, so that a calibrated stiffness
+        # and --effect gear_stiffness_Nm_per_rad of the same value are the same mesh. (With the model's own
+        # load instead, a 1.4x load fitted a 5 N m/rad mesh's data with damping 1.6 % high, outside its interval.)
+        j_disc = srv02.load_inertia("disc")
+        mesh.damping = [2 * MESH_DAMPING_RATIO * math.sqrt(stiffness * j_disc), 0.0, 0.0]
     else:
         mesh.stiffness = [0.0, 0.0, 0.0]
         mesh.damping = [0.0, 0.0, 0.0]

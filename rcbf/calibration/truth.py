@@ -33,10 +33,11 @@ class Truth:
     values: dict = field(default_factory=dict)
 
 
-def write_truth(folder: str | Path, backlash: bool = True, stribeck_nm: float = 0.0) -> Truth:
+def write_truth(folder: str | Path, backlash: bool = True, stiffness_Nm_per_rad: float | None = None) -> Truth:
     """Write the perturbed MJCF into ``folder`` and return it with its effects and true parameter values.
 
-    ``stribeck_nm`` > 0 adds an out-of-family friction (see :class:`StribeckServo` in the tests): not here.
+    ``backlash``: with BACKLASH_RAD of gear play; ``stiffness_Nm_per_rad``: with a compliant gear mesh of this
+    stiffness (the backend's ``gear_stiffness_Nm_per_rad`` effect).
     """
     spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
     joint = spec.joint("load_shaft")
@@ -55,6 +56,9 @@ def write_truth(folder: str | Path, backlash: bool = True, stribeck_nm: float = 
     if backlash:
         effects["backlash_rad"] = BACKLASH_RAD
         values["backlash"] = BACKLASH_RAD
+    if stiffness_Nm_per_rad is not None:
+        effects["gear_stiffness_Nm_per_rad"] = float(stiffness_Nm_per_rad)
+        values["gear_stiffness"] = float(stiffness_Nm_per_rad)
     return Truth(str(path), effects, values)
 
 
