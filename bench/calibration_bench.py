@@ -1,84 +1,164 @@
-"""Benchmark of rcbf calibrate against a servo it does not know; writes docs/calibration-results.md.
+"""Benchmark of rcbf calibrate against servos it does not know; writes docs/calibration-results.md.
 
-The true servo (rcbf.calibration.truth): the shipped MJCF with a 1.4x load, 1.3x damping, 0.85 amplifier gain,
-Coulomb friction 0.025 N m, a one-sample (5 ms) input delay and (--backlash, the default) 0.35 deg of gear play,
-seen through the 4096-count encoder. The
-experiment is `rcbf experiment`'s 40 s plan on it; the held-out run is the paper's PD-CBF tracking its
-reference (closed loop, 10 s). The load is set to its known value (voltage and angle fix only ratios to the
-inertia: see docs/calibration.md); K_scale, damping, coulomb, delay and backlash are fitted (--fit to change).
+Every number in that file comes from one run of this script (nothing typed by hand). Three cases, each a true
+servo from rcbf.calibration.truth (the shipped MJCF with a 1.4x load, 1.3x damping, 0.85 amplifier gain,
+Coulomb friction 0.025 N m and a one-sample, 5 ms, input delay), simulated at the fine 0.1 ms physics step
+(Coulomb friction's soft constraint depends on the step) and read through the 4096-count encoder:
 
-    python bench/calibration_bench.py [--out docs/calibration-results.md] [--fit NAMES] [--no-backlash]
+1. **five parameters** (K_scale, damping, coulomb, delay, gear_stiffness) of a servo with a compliant gear
+   (5 N m/rad), fitted to `rcbf experiment`'s 40 s plan: the timing case (target: at most 2 minutes on this
+   2-core machine); validated on a held-out closed-loop run (the paper's PD-CBF tracking its reference, 10 s):
+   calibrated vs shipped model.
+2. **gear play** (--backlash): K_scale, damping, coulomb, delay and backlash of the servo with 0.35 deg of play.
+3. **out of family**: a Stribeck friction curve (friction above the Coulomb level at low speed) that no --fit
+   parameter can express: the report must call the residual structured.
+
+The load's inertia is set to its known value in every case (voltage and angle fix only ratios to the inertia:
+docs/calibration.md).
+
+    python bench/calibration_bench.py [--out docs/calibration-results.md] [--skip-backlash]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
 import time
+from pathlib import Path
 
-from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.backends.mujoco.srv02 import MODEL_PATH, PHYSICS_DT_S
 from rcbf.builder import RunSpec, build
 from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
 from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
 from rcbf.calibration.measured import read_measured, write_measured
 from rcbf.calibration.params import PARAMS, lumped_plant, write_model
-from rcbf.calibration.truth import write_truth
+from rcbf.calibration.truth import StribeckMujoco, write_truth
 from rcbf.core.config import Scenario
 
-FIT = ("K_scale", "damping", "coulomb", "delay", "backlash")
 ENCODER = {"encoder_cpr": 4096}
+STIFFNESS_NM_PER_RAD = 5.0
+FIVE = ("K_scale", "damping", "coulomb", "delay", "gear_stiffness")
+PLAY = ("K_scale", "damping", "coulomb", "delay", "backlash")
+STRIBECK = ("K_scale", "damping", "coulomb")
+DURATION_S, HELD_OUT_S = 40.0, 10.0
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _data(folder: Path, truth, name: str, duration_s: float) -> tuple[list, list]:
+    """The experiment and the held-out run of ``truth``, written as measured-run CSVs and read back."""
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=duration_s))
+    traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENCODER}, physics_dt_s=PHYSICS_DT_S)
+    write_measured(folder / f"{name}-exp.csv", **measured_columns(traj, 4096))
+    held = build(RunSpec(controller="pd-cbf", backend="mujoco", model_path=truth.model_path,
+                         physics_dt_s=PHYSICS_DT_S, effects={**truth.effects, **ENCODER},
+                         scenario=Scenario(duration_s=HELD_OUT_S))).simulate()
+    write_measured(folder / f"{name}-held.csv", **measured_columns(held, 4096))
+    return [read_measured(folder / f"{name}-exp.csv")], [read_measured(folder / f"{name}-held.csv")]
+
+
+def _fit(runs, fit, fixed):
+    load = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    res, rp = calibrate(runs, str(MODEL_PATH), FitSettings(fit=fit, fixed=fixed), _say)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    rp.close()
+    return res, wall, cpu, load
+
+
+def _table(res, truth, fit) -> list[str]:
+    lines = ["| parameter | unit | true | start | fitted | 95 % interval | error | inside |",
+             "|---|---|---|---|---|---|---|---|"]
+    for n in fit:
+        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
+        lines.append(f"| {n} | {PARAMS[n].unit} | {tv:.5g} | {res.initial[n]:.5g} | {v:.5g} | "
+                     f"[{v - h:.5g}, {v + h:.5g}] | {100 * (v - tv) / tv:+.2f} % | "
+                     f"{'yes' if abs(v - tv) <= h else '**no**'} |")
+    return lines
+
+
+def _summary(res, wall, cpu, load, fit) -> list[str]:
+    out = [f"- residual RMS {res.rms_rad:.3g} rad (encoder floor q/sqrt(12) = {res.noise_floor_rad:.3g} rad); "
+           f"{'structured' if res.structured else 'noise-like'} (whiteness p = {res.whiteness_p:.2g})",
+           f"- fit: {len(fit)} parameters, {res.iterations} iterations, {wall:.0f} s wall time, {cpu:.0f} s CPU "
+           f"({os.cpu_count()} cores shared with other work; load average {load:.1f} at the start), physics step "
+           f"{res.physics_dt_s:g} s"]
+    out += [f"- warning: {w}" for w in res.warnings()]
+    return out
+
+
+def _validation(folder: Path, val, fit, res, fixed) -> tuple[str, float]:
+    model = write_model(folder / "cal.xml", MODEL_PATH, {**fixed, **{n: res.values[n] for n in fit}})
+    rms_cal, r1 = replay_rms(val, str(model))
+    rms_ship, r2 = replay_rms(val, str(MODEL_PATH))
+    r1.close()
+    r2.close()
+    ratio = rms_ship / rms_cal
+    return (f"- held-out closed-loop run (PD-CBF, paper reference, {HELD_OUT_S:g} s): RMS calibrated "
+            f"{rms_cal:.3g} rad, shipped {rms_ship:.3g} rad: **{ratio:.0f}x smaller** (target: at least 5x)", ratio)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="docs/calibration-results.md")
-    ap.add_argument("--duration", type=float, default=40.0)
-    ap.add_argument("--fit", default=",".join(FIT))
-    ap.add_argument("--no-backlash", action="store_true")
+    ap.add_argument("--skip-backlash", action="store_true", help="leave out the gear-play case (~10 min)")
     args = ap.parse_args()
-    fit = tuple(args.fit.split(","))
-    folder = tempfile.mkdtemp()
-    truth = write_truth(folder, backlash=not args.no_backlash)
-    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=args.duration))
-    traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENCODER})
-    write_measured(f"{folder}/exp.csv", **measured_columns(traj, 4096))
-    held = build(RunSpec(controller="pd-cbf", backend="mujoco", model_path=truth.model_path,
-                         effects={**truth.effects, **ENCODER}, scenario=Scenario(duration_s=10))).simulate()
-    write_measured(f"{folder}/held.csv", **measured_columns(held, 4096))
-    runs, val = [read_measured(f"{folder}/exp.csv")], [read_measured(f"{folder}/held.csv")]
-    load = os.getloadavg()[0]
-    t0, c0 = time.perf_counter(), time.process_time()
-    res, rp = calibrate(runs, str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}),
-                        lambda text: print(text, file=sys.stderr, flush=True))
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    rp.close()
-    out_model = f"{folder}/cal.xml"
-    write_model(out_model, MODEL_PATH, {"J_load": truth.values["J_load"], **{n: res.values[n] for n in fit}})
-    rms_cal, r1 = replay_rms(val, out_model)
-    rms_ship, r2 = replay_rms(val, str(MODEL_PATH))
-    r1.close()
-    r2.close()
-    lines = ["| parameter | unit | true | start | fitted | 95 % interval | inside |", "|---|---|---|---|---|---|---|"]
-    for n in fit:
-        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
-        lines.append(f"| {n} | {PARAMS[n].unit} | {tv:.5g} | {res.initial[n]:.5g} | {v:.5g} | "
-                     f"[{v - h:.5g}, {v + h:.5g}] | {'yes' if abs(v - tv) <= h else 'NO'} |")
-    true_text = ", ".join(f"{k} {v:.4g}" for k, v in truth.values.items())
-    lines = [f"True servo: {true_text} (J_load set, known); {args.duration:g} s experiment through the "
-             "4096-count encoder; held-out: the paper's PD-CBF run.", "", *lines]
-    lines += ["", f"- residual RMS {res.rms_rad:.3g} rad (encoder floor q/sqrt(12) = {res.noise_floor_rad:.3g} rad); "
-              f"{'structured' if res.structured else 'noise-like'}"
-              + (f"; {res.n_chaotic} of {res.n_chaotic + res.n_segments} segments left out as chaotic (gear rattle)"
-                 if res.n_chaotic else ""),
-              f"- held-out closed-loop run (PD-CBF, paper reference, 10 s): RMS calibrated {rms_cal:.3g} rad, "
-              f"shipped {rms_ship:.3g} rad: **{rms_ship / rms_cal:.0f}x smaller**",
-              f"- fit: {len(fit)} parameters, {args.duration:g} s of data at 200 Hz, {res.iterations} iterations, "
-              f"{wall:.0f} s wall time, {cpu:.0f} s CPU on this machine ({os.cpu_count()} cores, shared; "
-              f"load average {load:.1f} at the start)",
-              f"- generated by `python bench/calibration_bench.py` ({time.strftime('%Y-%m-%d')})"]
-    text = "\n".join(lines) + "\n"
+    folder = Path(tempfile.mkdtemp())
+    lines = ["# Calibration results", "",
+             f"Generated by `python bench/calibration_bench.py` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})"
+             "; every number below is from that run. True servos: rcbf.calibration.truth (the shipped MJCF with "
+             "a 1.4x load, set as known; damping x1.3; amplifier gain 0.85; Coulomb friction 0.025 N m; a 5 ms "
+             "input delay), simulated at a 0.1 ms physics step, read through the 4096-count encoder; experiment: "
+             f"`rcbf experiment`'s {DURATION_S:g} s plan.", ""]
+
+    # 1. Five parameters of a compliant-gear servo: the timing case.
+    (folder / "k").mkdir()
+    truth = write_truth(folder / "k", backlash=False, stiffness_Nm_per_rad=STIFFNESS_NM_PER_RAD)
+    runs, val = _data(folder, truth, "k", DURATION_S)
+    fixed = {"J_load": truth.values["J_load"]}
+    res, wall, cpu, load = _fit(runs, FIVE, fixed)
+    valid, _ = _validation(folder, val, FIVE, res, fixed)
+    lines += [f"## 1. Five parameters, compliant gear ({STIFFNESS_NM_PER_RAD:g} N m/rad), {DURATION_S:g} s", "",
+              *_table(res, truth, FIVE), "", *_summary(res, wall, cpu, load, FIVE), valid,
+              f"- timing target (5 parameters, {DURATION_S:g} s, at most 120 s): "
+              f"{'met' if wall <= 120 else '**not met**'} ({wall:.0f} s)", ""]
+
+    # 2. Gear play.
+    if not args.skip_backlash:
+        (folder / "b").mkdir()
+        truth = write_truth(folder / "b", backlash=True)
+        runs, val = _data(folder, truth, "b", DURATION_S)
+        res, wall, cpu, load = _fit(runs, PLAY, fixed)
+        valid, _ = _validation(folder, val, PLAY, res, fixed)
+        lines += [f"## 2. Gear play ({math.degrees(truth.values['backlash']):.2f} deg), {DURATION_S:g} s", "",
+                  *_table(res, truth, PLAY), "", *_summary(res, wall, cpu, load, PLAY), valid, ""]
+
+    # 3. Stribeck friction: out of the model's family.
+    (folder / "s").mkdir()
+    truth = write_truth(folder / "s", backlash=False)
+    import mujoco
+
+    import rcbf.backends.mujoco.backend as backend_module
+
+    backend_module.mujoco = StribeckMujoco(mujoco)
+    try:
+        runs, _ = _data(folder, truth, "s", 12.0)
+    finally:
+        backend_module.mujoco = mujoco
+    set_too = {**fixed, "delay": truth.values["delay"]}
+    res, wall, cpu, load = _fit(runs, STRIBECK, set_too)
+    lines += ["## 3. Out of family: Stribeck friction (12 s)", "",
+              "The true servo's friction rises above the Coulomb level at low speed (rcbf.calibration.truth."
+              "StribeckMujoco); the model has viscous and Coulomb friction only.", "",
+              *_table(res, truth, STRIBECK), "", *_summary(res, wall, cpu, load, STRIBECK),
+              f"- the report says: {'the residual is structured, not noise' if res.structured else '**noise**'}",
+              ""]
+    text = "\n".join(lines)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         f.write(text)

@@ -12,7 +12,7 @@ from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
 from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
 from rcbf.calibration.measured import read_measured, write_measured
 from rcbf.calibration.params import lumped_plant, write_model
-from rcbf.calibration.truth import write_truth
+from rcbf.calibration.truth import StribeckMujoco, write_truth
 from rcbf.cli.main import main
 from rcbf.core.config import PAPER_K, Scenario
 
@@ -70,31 +70,6 @@ def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
     assert any("structured" in w for w in res.warnings())
 
 
-# Stribeck friction of the true servo: friction at low speed above the Coulomb level, falling to it over
-# STRIBECK_SPEED (rad/s). The static level is twice the Coulomb one (public SRV02 data show break-away above the
-# sliding friction); the dwell's 0.2 and 0.6 rad/s sit on the curve.
-STRIBECK_EXCESS_NM, STRIBECK_SPEED, SIGN_SMOOTHING = 0.025, 0.3, 0.005
-
-
-class _StribeckMujoco:
-    """The ``mujoco`` module as the MuJoCo backend sees it, with mj_step adding the Stribeck excess over Coulomb
-    friction (frictionloss, in the model) on the load shaft, held over each physics step (0.1 ms: 1/270 of tau)."""
-
-    def __init__(self, module):
-        self._module = module
-
-    def __getattr__(self, name):
-        return getattr(self._module, name)
-
-    def mj_step(self, model, data, nstep=1):
-        dof = int(model.joint("load_shaft").dofadr[0])
-        for _ in range(nstep):
-            w = float(data.qvel[dof])
-            data.qfrc_applied[dof] = -STRIBECK_EXCESS_NM * math.exp(-(w / STRIBECK_SPEED) ** 2) * math.tanh(
-                w / SIGN_SMOOTHING)
-            self._module.mj_step(model, data)
-
-
 def test_stribeck_friction_servo_leaves_a_structured_residual(tmp_path, monkeypatch):
     # A velocity-dependent friction no --fit parameter can express (the model has viscous + Coulomb only): the
     # fit must say the residual is structured, not noise. The true servo is the backend's with a Python-side
@@ -105,7 +80,7 @@ def test_stribeck_friction_servo_leaves_a_structured_residual(tmp_path, monkeypa
 
     truth = write_truth(tmp_path, backlash=False)
     with monkeypatch.context() as patch:
-        patch.setattr(backend_module, "mujoco", _StribeckMujoco(mujoco))
+        patch.setattr(backend_module, "mujoco", StribeckMujoco(mujoco))
         run = _experiment(tmp_path, truth, 12)
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("K_scale", "damping", "coulomb"),
                                                              fixed={"J_load": truth.values["J_load"],

@@ -50,6 +50,7 @@ DEFAULT_MAX_ITERS = 30
 # one parameter by its 95 % interval costs (chi2_1(0.95) S / N): the rest of the way is far inside the interval.
 # (The step-size test XTOL alone kept 4 more iterations at an unchanged 4-digit RMS: 40 s of a 5-parameter fit.)
 STOP_FRACTION = 0.01
+ENSEMBLE_MEMBERS = 16  # encoder zero offsets of the interval's ensemble (_encoder_ensemble)
 CHI2_95_1DOF = float(scipy.stats.chi2.ppf(0.95, 1))
 # The regularizer's factor on a rejected step. The toolbox's default, 10^0.1, needs ~140 rejected trials (each
 # a full replay) to go from mu_min to mu_max; near the optimum, where Coulomb friction's stick-slip makes the
@@ -224,6 +225,34 @@ def _hac_covariance(jac: np.ndarray, res: np.ndarray, segments: Sequence[int],
             omega += w * (c + c.T)
         start += m
     return h_inv @ omega @ h_inv, largest
+
+
+def _encoder_ensemble(replay: Replay, pred: Sequence[np.ndarray], jac: np.ndarray, noise_rad: float,
+                      n_members: int = ENSEMBLE_MEMBERS) -> np.ndarray | None:
+    """95 % half-widths from the spread of the estimate over the encoder's unknown zero (None: no encoder).
+
+    The fitted model's angle is read through the encoder again with n_members zero offsets (0..1 count, the
+    place of the counts' edges relative to the shaft, which a user's encoder has at random), plus ``noise_rad``;
+    each reading gives one Gauss-Newton step from the fit, (J'J)^-1 J' r, with no new replay. Quantisation is a
+    deterministic function of the angle, neither white nor stationary: measured on a compliant servo (40 s, 5
+    parameters), the estimate's spread over 16 offsets of the true angle was 1.2x what the white-noise and HAC
+    intervals assume. The report gives the widest of the three.
+    """
+    quanta = [replay.runs[sg.run].quantum_rad for sg in replay.segments]
+    if max(quanta) <= 0:
+        return None
+    h_inv_jt = np.linalg.pinv(jac.T @ jac) @ jac.T
+    rng = np.random.default_rng(0)
+    steps = []
+    for c in (np.arange(n_members) + 0.5) / n_members:
+        parts = []
+        for j, (p, q) in enumerate(zip(pred, quanta, strict=True)):
+            read = q * np.round(p / q + c) - c * q if q > 0 else p.copy()
+            if noise_rad > 0:
+                read = read + rng.normal(0.0, noise_rad, read.size)
+            parts.append(replay._project(j, p - read))
+        steps.append(h_inv_jt @ np.concatenate(parts))
+    return Z95 * np.std(np.array(steps), axis=0, ddof=1)
 
 
 def _ljung_box(res_by_seg: Sequence[np.ndarray], lags: int) -> tuple[float, float]:
@@ -562,13 +591,17 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         x = np.asarray(candidate_trace[-1], float)
     fit_time = time.perf_counter() - t_start
     values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
-    by_seg = replay.residual_by_segment(values)
+    pred = replay.predict([values])[0]
+    by_seg = [replay._project(j, p - sg.theta) for j, (sg, p) in enumerate(zip(replay.segments, pred, strict=True))]
     res = np.concatenate(by_seg)
     jac = jacobian(x, res)
     _, white = sysid.calculate_intervals([res], jac)
     cov, _lag = _hac_covariance(jac, res, [e.size for e in by_seg])
     hac = Z95 * np.sqrt(np.maximum(np.diag(cov), 0))
     half = np.maximum(np.asarray(white, float), hac)
+    ens = _encoder_ensemble(replay, pred, jac, settings.noise_rad)
+    if ens is not None:
+        half = np.maximum(half, ens)
     sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     corr = cov / np.outer(sd, sd)
     rms = float(np.sqrt(np.mean(res**2)))

@@ -62,4 +62,33 @@ def write_truth(folder: str | Path, backlash: bool = True, stiffness_Nm_per_rad:
     return Truth(str(path), effects, values)
 
 
-__all__ = ["Truth", "write_truth"]
+# Stribeck friction of an out-of-family servo (StribeckMujoco): friction at low speed above the Coulomb level,
+# falling to it over STRIBECK_SPEED (rad/s). The static level is twice the Coulomb one (public SRV02 data show
+# break-away above the sliding friction); the experiment's dwell at 0.2 and 0.6 rad/s sits on the curve.
+STRIBECK_EXCESS_NM, STRIBECK_SPEED, SIGN_SMOOTHING = 0.025, 0.3, 0.005
+
+
+class StribeckMujoco:
+    """The ``mujoco`` module as the MuJoCo backend sees it, with mj_step adding the Stribeck excess over Coulomb
+    friction (frictionloss, in the model) on the load shaft, held over each physics step (0.1 ms: 1/270 of tau).
+
+    Put in place of ``rcbf.backends.mujoco.backend.mujoco`` to simulate a servo whose friction no calibration
+    parameter can express (tests and bench/calibration_bench.py).
+    """
+
+    def __init__(self, module) -> None:
+        self._module = module
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+    def mj_step(self, model, data, nstep=1):
+        dof = int(model.joint("load_shaft").dofadr[0])
+        for _ in range(nstep):
+            w = float(data.qvel[dof])
+            data.qfrc_applied[dof] = -STRIBECK_EXCESS_NM * math.exp(-(w / STRIBECK_SPEED) ** 2) * math.tanh(
+                w / SIGN_SMOOTHING)
+            self._module.mj_step(model, data)
+
+
+__all__ = ["StribeckMujoco", "Truth", "write_truth"]
