@@ -38,11 +38,7 @@ def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
     fit = ("K_scale", "damping", "coulomb", "delay")
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
     rp.close()
-    for n in fit:
-        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
-        assert abs(v - tv) <= h, (n, v, h, tv)
-        tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * abs(tv)
-        assert abs(v - tv) <= tol, (n, v, tv)
+    _check_fit(res, truth, fit)
     assert not res.structured and res.converged and not res.at_bound
     held = build(RunSpec(controller="pd-cbf", backend="mujoco", model_path=truth.model_path,
                          effects={**truth.effects, **ENC}, scenario=Scenario(duration_s=6))).simulate()
@@ -55,6 +51,40 @@ def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
     a.close()
     b.close()
     assert rms_ship >= 5 * rms_cal
+
+
+def _check_fit(res, truth, fit):
+    for n in fit:
+        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
+        assert abs(v - tv) <= h, (n, v, h, tv)
+        tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * abs(tv)
+        assert abs(v - tv) <= tol, (n, v, tv)
+
+
+@pytest.mark.parametrize("stiffness", [5.0, 10.0])
+def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
+    # A servo whose gear mesh is a spring (the backend's gear_stiffness effect: the disc's resonance at 50 and
+    # 71 Hz, in and above the experiment's band) besides the perturbed gain, damping, friction and delay: five
+    # parameters fitted, each inside its interval and within the tolerance docs/calibration.md states.
+    truth = write_truth(tmp_path, backlash=False, stiffness_Nm_per_rad=stiffness)
+    run = _experiment(tmp_path, truth, 20)
+    fit = ("K_scale", "damping", "coulomb", "delay", "gear_stiffness")
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    _check_fit(res, truth, fit)
+    assert not res.structured and res.converged and not res.at_bound
+
+
+def test_fit_recovers_gear_play(tmp_path):
+    # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
+    # damping, friction, delay and backlash fitted on 40 s, the segments whose replay is chaotic left out.
+    truth = write_truth(tmp_path, backlash=True)
+    run = _experiment(tmp_path, truth, 40)
+    fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    _check_fit(res, truth, fit)
+    assert res.converged and not res.at_bound
 
 
 def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):

@@ -65,6 +65,8 @@ FIT_DT_MESH_S = 2e-4
 # a numerical damping ratio of ~1e-3, against the mesh's own MESH_DAMPING_RATIO of 0.05.
 MESH_OMEGA_DT_MAX = 0.7
 MESH_PARAMS = ("backlash", "gear_stiffness")
+STAGE1_MAX_ITERS = 6  # stage 1 (delay and mesh held, so biased) only brings the others close
+DELAY_SCAN_STEP_S, DELAY_SCAN_BEFORE_S, DELAY_SCAN_AFTER_S = 2.5e-4, 2.5e-3, 5e-4
 # The mesh parameters' scan (scan_parameter): factors on their start, a factor sqrt(2) apart.
 SCAN_FACTORS = tuple(2.0 ** (k / 2) for k in range(-6, 5))
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
@@ -476,6 +478,32 @@ def scan_parameter(replay: Replay, name: str, values: Mapping[str, float], bound
     return best
 
 
+def scan_delay(replay: Replay, values: Mapping[str, float], bounds: tuple[float, float],
+               say: Callable[[str], None]) -> float:
+    """The delay of least residual on a grid DELAY_SCAN_STEP_S apart around ``values['delay']`` (others held).
+
+    With gear play or compliance the equation-error start of the delay is biased late (the load lags the gear;
+    measured: +0.74 ms with a 5 N m/rad mesh, +1.75 ms with 0.35 deg of play), by more than the spacing of the
+    output error's local minima in the delay (~0.3 ms), so the grid spans DELAY_SCAN_BEFORE_S before it and
+    DELAY_SCAN_AFTER_S after, refined by a parabola through the best three.
+    """
+    d0 = float(values["delay"])
+    lo = max(bounds[0], d0 - DELAY_SCAN_BEFORE_S)
+    hi = min(bounds[1], d0 + DELAY_SCAN_AFTER_S)
+    grid = np.arange(lo, hi + DELAY_SCAN_STEP_S / 2, DELAY_SCAN_STEP_S)
+    res = replay.residuals([{**values, "delay": float(d)} for d in grid])
+    cost = np.sum(res**2, axis=0)
+    k = int(np.argmin(cost))
+    best = float(grid[k])
+    if 0 < k < grid.size - 1:
+        c0, c1, c2 = cost[k - 1: k + 2]
+        if c0 - 2 * c1 + c2 > 0:
+            best += DELAY_SCAN_STEP_S * 0.5 * (c0 - c2) / (c0 - 2 * c1 + c2)
+    say(f"calibrate: delay scanned over {lo * 1e3:.2f}..{hi * 1e3:.2f} ms: best near {best * 1e3:.3f} ms "
+        f"(RMS {math.sqrt(cost[k] / replay.n_residuals):.3g} rad)")
+    return best
+
+
 def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings,
                 say) -> FitResult:
     """The fit in stages: the delay and the gear mesh held first, the mesh scanned, then everything together.
@@ -500,7 +528,8 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
     if free and held_names:
         held = {n: current[n] for n in held_names}
         say("calibrate: stage 1, held: " + ", ".join(f"{n} {v:.4g}" for n, v in held.items()))
-        stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held})
+        stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held},
+                        max_iters=min(settings.max_iters, STAGE1_MAX_ITERS))
         first = _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
         iterations += first.iterations
         rms_start = first.rms_start_rad
@@ -508,9 +537,13 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
         candidate_trace = [[dict(zip(free, c, strict=True)).get(n, held.get(n)) for n in names]
                            for c in first.candidate_trace]
         current.update({n: first.values[n] for n in free})
+    scanned = False
     for n in names:
         if n in MESH_PARAMS and n not in settings.start:
             current[n] = scan_parameter(replay, n, {**fixed_all, **current}, bounds[n], say)
+            scanned = True
+    if scanned and "delay" in names and "delay" not in settings.start:
+        current["delay"] = scan_delay(replay, {**fixed_all, **current}, bounds["delay"], say)
     if len(names) > 1:
         say("calibrate: stage 2, all parameters")
     for _ in range(MAX_RESCREENS + 1):
