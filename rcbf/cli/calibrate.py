@@ -65,7 +65,8 @@ def add_parser(sub) -> None:
                    help="known sensor noise RMS beyond quantisation, rad (for the noise-floor test)")
     p.add_argument("--segment", type=finite_float("--segment"), default=1.0, help="replay segment length, s")
     p.add_argument("--physics-dt", type=finite_float("--physics-dt"), default=None,
-                   help="replay physics step, s (default 1 ms rigid, 0.2 ms with gear play/compliance)")
+                   help="replay physics step, s (default 1 ms rigid, 0.2 ms with gear play, with a compliant mesh "
+                   "the step that resolves its mode, at most 1 ms)")
     p.add_argument("--max-iters", type=whole_number("--max-iters", 1), default=30, help="optimiser iterations")
     p.add_argument("--json", default=None, help="fit JSON (default: OUT with .json)")
     p.add_argument("--plots", default=None, help="plot PNG (default: OUT with .png; '' for none)")
