@@ -9,7 +9,7 @@ Coulomb friction 0.025 N m and a one-sample, 5 ms, input delay), simulated at th
    (5 N m/rad), fitted to `rcbf experiment`'s 40 s plan: the timing case (target: at most 2 minutes on this
    2-core machine); validated on a held-out closed-loop run (the paper's PD-CBF tracking its reference, 10 s):
    calibrated vs shipped model.
-2. **gear play** (--backlash): K_scale, damping, coulomb, delay and backlash of the servo with 0.35 deg of play.
+2. **gear play**: K_scale, damping, coulomb, delay and backlash of the servo with 0.35 deg of play (20 s).
 3. **out of family**: a Stribeck friction curve (friction above the Coulomb level at low speed) that no --fit
    parameter can express: the report must call the residual structured.
 
@@ -44,6 +44,9 @@ FIVE = ("K_scale", "damping", "coulomb", "delay", "gear_stiffness")
 PLAY = ("K_scale", "damping", "coulomb", "delay", "backlash")
 STRIBECK = ("K_scale", "damping", "coulomb")
 DURATION_S, HELD_OUT_S = 40.0, 10.0
+# Gear play's case on half the data: its replay steps at 0.2 ms with a lead-in (about 6x the rigid work), and
+# 40 s of it took over 10 minutes on this machine.
+PLAY_DURATION_S = 20.0
 
 
 def _say(text: str) -> None:
@@ -132,10 +135,10 @@ def main() -> int:
     if not args.skip_backlash:
         (folder / "b").mkdir()
         truth = write_truth(folder / "b", backlash=True)
-        runs, val = _data(folder, truth, "b", DURATION_S)
+        runs, val = _data(folder, truth, "b", PLAY_DURATION_S)
         res, wall, cpu, load = _fit(runs, PLAY, fixed)
         valid, _ = _validation(folder, val, PLAY, res, fixed)
-        lines += [f"## 2. Gear play ({math.degrees(truth.values['backlash']):.2f} deg), {DURATION_S:g} s", "",
+        lines += [f"## 2. Gear play ({math.degrees(truth.values['backlash']):.2f} deg), {PLAY_DURATION_S:g} s", "",
                   *_table(res, truth, PLAY), "", *_summary(res, wall, cpu, load, PLAY), valid, ""]
 
     # 3. Stribeck friction: out of the model's family.

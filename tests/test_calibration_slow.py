@@ -77,9 +77,9 @@ def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
 
 def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
-    # damping, friction, delay and backlash fitted on 40 s, the segments whose replay is chaotic left out.
+    # damping, friction, delay and backlash fitted on 20 s, the segments whose replay is chaotic left out.
     truth = write_truth(tmp_path, backlash=True)
-    run = _experiment(tmp_path, truth, 40)
+    run = _experiment(tmp_path, truth, 20)
     fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
     rp.close()

@@ -161,6 +161,10 @@ class FitResult:
         if not self.converged:
             out.append(f"the fit did not converge in {self.iterations} iterations: raise --max-iters or start "
                        "closer (--start NAME=VALUE)")
+        if "backlash" in self.names and self.n_chaotic > self.n_segments:
+            out.append(f"backlash rests on {self.n_segments} of {self.n_chaotic + self.n_segments} segments only (the "
+                       "others rattle chaotically): treat it as not pinned down; excite with broadband voltage "
+                       "(rcbf experiment's first phase), where the play shows without rattle")
         if self.n_chaotic:
             out.append(f"{self.n_chaotic} of {self.n_chaotic + self.n_segments} segments were left out of the fit: "
                        "their replay is chaotic (the load rattling in the gear play; a change of 1e-8 in one "
