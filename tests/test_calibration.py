@@ -257,3 +257,22 @@ def test_replay_of_the_true_backlash_model_with_lead_in_and_screen(tmp_path):
     count = 2 * math.pi / 4096
     assert len(dropped) <= n_all // 2
     assert np.sqrt(np.mean(r**2)) < 0.1 * count
+
+
+def test_backlash_resting_on_few_segments_is_reported_as_not_pinned_down():
+    # With gear play, segments whose replay is chaotic are left out; when they are the majority the report says
+    # in plain words that the fitted backlash is not pinned down.
+    from rcbf.calibration.calibrate import FitResult
+
+    def result(n_kept, n_chaotic):
+        return FitResult(
+            names=["backlash"], start={}, initial={"backlash": 4e-3}, values={"backlash": 5e-3},
+            half_width={"backlash": 1e-4}, half_width_white={"backlash": 1e-4}, bounds={"backlash": (0.0, 0.08)},
+            correlation=np.eye(1), rms_rad=4.5e-4, rms_start_rad=1e-3, rms_rel=0.01, noise_floor_rad=4.4e-4,
+            whiteness_p=0.5, autocorr_lag1=0.1, structured=False, iterations=5, converged=True, at_bound=[],
+            indistinct=[], loose=[], fit_time_s=1.0, n_residuals=1000, n_segments=n_kept, physics_dt_s=2e-4,
+            objective_trace=[], candidate_trace=[], n_chaotic=n_chaotic)
+
+    assert any("not pinned down" in w for w in result(4, 6).warnings())
+    assert not any("not pinned down" in w for w in result(6, 4).warnings())
+    assert any("left out of the fit" in w for w in result(6, 4).warnings())
