@@ -264,15 +264,17 @@ def test_backlash_resting_on_few_segments_is_reported_as_not_pinned_down():
     # in plain words that the fitted backlash is not pinned down.
     from rcbf.calibration.calibrate import FitResult
 
-    def result(n_kept, n_chaotic):
+    def result(n_kept, n_chaotic, structured=False):
         return FitResult(
             names=["backlash"], start={}, initial={"backlash": 4e-3}, values={"backlash": 5e-3},
             half_width={"backlash": 1e-4}, half_width_white={"backlash": 1e-4}, bounds={"backlash": (0.0, 0.08)},
             correlation=np.eye(1), rms_rad=4.5e-4, rms_start_rad=1e-3, rms_rel=0.01, noise_floor_rad=4.4e-4,
-            whiteness_p=0.5, autocorr_lag1=0.1, structured=False, iterations=5, converged=True, at_bound=[],
+            whiteness_p=0.5, autocorr_lag1=0.1, structured=structured, iterations=5, converged=True, at_bound=[],
             indistinct=[], loose=[], fit_time_s=1.0, n_residuals=1000, n_segments=n_kept, physics_dt_s=2e-4,
             objective_trace=[], candidate_trace=[], n_chaotic=n_chaotic)
 
     assert any("not pinned down" in w for w in result(4, 6).warnings())
     assert not any("not pinned down" in w for w in result(6, 4).warnings())
     assert any("left out of the fit" in w for w in result(6, 4).warnings())
+    assert any("backlash is not identified" in w for w in result(6, 4, structured=True).warnings())
+    assert not any("backlash is not identified" in w for w in result(6, 4).warnings())

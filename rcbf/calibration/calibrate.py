@@ -65,6 +65,7 @@ FIT_DT_MESH_S = 2e-4
 # a numerical damping ratio of ~1e-3, against the mesh's own MESH_DAMPING_RATIO of 0.05.
 MESH_OMEGA_DT_MAX = 0.7
 MESH_PARAMS = ("backlash", "gear_stiffness")
+SCAN_ROUNDS_PLAY = 2
 STAGE1_MAX_ITERS = 6  # stage 1 (delay and mesh held, so biased) only brings the others close
 DELAY_SCAN_STEP_S, DELAY_SCAN_BEFORE_S, DELAY_SCAN_AFTER_S = 2.5e-4, 2.5e-3, 5e-4
 # The mesh parameters' scan (scan_parameter): factors on their start, a factor sqrt(2) apart.
@@ -161,6 +162,10 @@ class FitResult:
         if not self.converged:
             out.append(f"the fit did not converge in {self.iterations} iterations: raise --max-iters or start "
                        "closer (--start NAME=VALUE)")
+        if "backlash" in self.names and self.structured:
+            out.append("backlash is not identified: with it the residual stays structured; the objective is rough "
+                       "in the play and the delay together, and the fit can stop in a wrong basin of the two. Set "
+                       "the delay if you know it (--set delay=...), or treat the fitted play as a guess")
         if "backlash" in self.names and self.n_chaotic > self.n_segments:
             out.append(f"backlash rests on {self.n_segments} of {self.n_chaotic + self.n_segments} segments only (the "
                        "others rattle chaotically): treat it as not pinned down; excite with broadband voltage "
@@ -541,13 +546,16 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
         candidate_trace = [[dict(zip(free, c, strict=True)).get(n, held.get(n)) for n in names]
                            for c in first.candidate_trace]
         current.update({n: first.values[n] for n in free})
-    scanned = False
-    for n in names:
-        if n in MESH_PARAMS and n not in settings.start:
-            current[n] = scan_parameter(replay, n, {**fixed_all, **current}, bounds[n], say)
-            scanned = True
-    if scanned and "delay" in names and "delay" not in settings.start:
-        current["delay"] = scan_delay(replay, {**fixed_all, **current}, bounds["delay"], say)
+    # With play, the scans alternate twice: the play scanned at the delay's biased start comes out low (measured,
+    # 20 s: 3.8e-3 rad for a true 6.1e-3, then the delay 5.6 ms for a true 5), and stage 2 stopped there.
+    for _round in range(SCAN_ROUNDS_PLAY if has_play(settings, start) else 1):
+        scanned = False
+        for n in names:
+            if n in MESH_PARAMS and n not in settings.start:
+                current[n] = scan_parameter(replay, n, {**fixed_all, **current}, bounds[n], say)
+                scanned = True
+        if scanned and "delay" in names and "delay" not in settings.start:
+            current["delay"] = scan_delay(replay, {**fixed_all, **current}, bounds["delay"], say)
     if len(names) > 1:
         say("calibrate: stage 2, all parameters")
     for _ in range(MAX_RESCREENS + 1):
