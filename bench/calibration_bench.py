@@ -86,8 +86,10 @@ def _table(res, truth, fit) -> list[str]:
 
 
 def _summary(res, wall, cpu, load, fit) -> list[str]:
-    out = [f"- residual RMS {res.rms_rad:.3g} rad (encoder floor q/sqrt(12) = {res.noise_floor_rad:.3g} rad); "
-           f"{'structured' if res.structured else 'noise-like'} (whiteness p = {res.whiteness_p:.2g})",
+    verdict = ("structured, not noise" if res.structured else
+               "at the measurement floor (the report's test: RMS within 1.5x the floor, or white)")
+    out = [f"- residual RMS {res.rms_rad:.3g} rad (encoder floor q/sqrt(12) = {res.noise_floor_rad:.3g} rad): "
+           f"{verdict}; whiteness p = {res.whiteness_p:.2g}",
            f"- fit: {len(fit)} parameters, {res.iterations} iterations, {wall:.0f} s wall time, {cpu:.0f} s CPU "
            f"({os.cpu_count()} cores shared with other work; load average {load:.1f} at the start), physics step "
            f"{res.physics_dt_s:g} s"]
@@ -126,10 +128,11 @@ def main() -> int:
     fixed = {"J_load": truth.values["J_load"]}
     res, wall, cpu, load = _fit(runs, FIVE, fixed)
     valid, _ = _validation(folder, val, FIVE, res, fixed)
-    lines += [f"## 1. Five parameters, compliant gear ({STIFFNESS_NM_PER_RAD:g} N m/rad), {DURATION_S:g} s", "",
+    lines += [f"## 1. Five parameters (the timing case), compliant gear ({STIFFNESS_NM_PER_RAD:g} N m/rad), {DURATION_S:g} s", "",
               *_table(res, truth, FIVE), "", *_summary(res, wall, cpu, load, FIVE), valid,
               f"- timing target (5 parameters, {DURATION_S:g} s, at most 120 s): "
-              f"{'met' if wall <= 120 else '**not met**'} ({wall:.0f} s)", ""]
+              f"{'met' if wall <= 120 else '**not met**'} in wall time ({wall:.0f} s at load average {load:.1f} on "
+              f"{os.cpu_count()} cores), CPU time {cpu:.0f} s", ""]
 
     # 2. Gear play.
     if not args.skip_backlash:
