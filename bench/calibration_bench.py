@@ -128,7 +128,8 @@ def main() -> int:
     fixed = {"J_load": truth.values["J_load"]}
     res, wall, cpu, load = _fit(runs, FIVE, fixed)
     valid, _ = _validation(folder, val, FIVE, res, fixed)
-    lines += [f"## 1. Five parameters (the timing case), compliant gear ({STIFFNESS_NM_PER_RAD:g} N m/rad), {DURATION_S:g} s", "",
+    lines += [f"## 1. Five parameters (the timing case), compliant gear ({STIFFNESS_NM_PER_RAD:g} N m/rad), "
+              f"{DURATION_S:g} s", "",
               *_table(res, truth, FIVE), "", *_summary(res, wall, cpu, load, FIVE), valid,
               f"- timing target (5 parameters, {DURATION_S:g} s, at most 120 s): "
               f"{'met' if wall <= 120 else '**not met**'} in wall time ({wall:.0f} s at load average {load:.1f} on "
