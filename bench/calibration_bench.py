@@ -144,6 +144,9 @@ def main() -> int:
         valid, _ = _validation(folder, val, PLAY, res, fixed)
         lines += [f"## 2. Gear play ({math.degrees(truth.values['backlash']):.2f} deg), {PLAY_DURATION_S:g} s", "",
                   *_table(res, truth, PLAY), "", *_summary(res, wall, cpu, load, PLAY), valid, ""]
+    else:
+        lines += ["## 2. Gear play: not run in this generation (--skip-backlash; see docs/calibration.md, \"Gear "
+                  "play\")", ""]
 
     # 3. Stribeck friction: out of the model's family.
     (folder / "s").mkdir()
