@@ -12,7 +12,7 @@ from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
 from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
 from rcbf.calibration.measured import read_measured, write_measured
 from rcbf.calibration.params import lumped_plant, write_model
-from rcbf.calibration.truth import write_truth
+from rcbf.calibration.truth import StribeckMujoco, write_truth
 from rcbf.cli.main import main
 from rcbf.core.config import PAPER_K, Scenario
 
@@ -38,11 +38,7 @@ def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
     fit = ("K_scale", "damping", "coulomb", "delay")
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
     rp.close()
-    for n in fit:
-        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
-        assert abs(v - tv) <= h, (n, v, h, tv)
-        tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * abs(tv)
-        assert abs(v - tv) <= tol, (n, v, tv)
+    _check_fit(res, truth, fit)
     assert not res.structured and res.converged and not res.at_bound
     held = build(RunSpec(controller="pd-cbf", backend="mujoco", backend_options={"model_path": truth.model_path},
                          effects={**truth.effects, **ENC}, scenario=Scenario(duration_s=6))).simulate()
@@ -55,6 +51,43 @@ def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
     a.close()
     b.close()
     assert rms_ship >= 5 * rms_cal
+
+
+def _check_fit(res, truth, fit):
+    for n in fit:
+        v, h, tv = res.values[n], res.half_width[n], truth.values[n]
+        assert abs(v - tv) <= h, (n, v, h, tv)
+        tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * abs(tv)
+        assert abs(v - tv) <= tol, (n, v, tv)
+
+
+@pytest.mark.parametrize("stiffness", [5.0, 10.0])
+def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
+    # A servo whose gear mesh is a spring (the backend's gear_stiffness effect: the disc's resonance at 50 and
+    # 71 Hz, in and above the experiment's band) besides the perturbed gain, damping, friction and delay: five
+    # parameters fitted, each inside its interval and within the tolerance docs/calibration.md states.
+    truth = write_truth(tmp_path, backlash=False, stiffness_Nm_per_rad=stiffness)
+    run = _experiment(tmp_path, truth, 20)
+    fit = ("K_scale", "damping", "coulomb", "delay", "gear_stiffness")
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    _check_fit(res, truth, fit)
+    assert not res.structured and res.converged and not res.at_bound
+
+
+@pytest.mark.xfail(run=False, reason="not met (docs/calibration.md, 'Gear play: not validated'): on these 20 s the "
+                   "joint fit ended at backlash -9 %, damping +15 %, Coulomb -14 %, all outside their intervals, "
+                   "residual structured; 17 minutes")
+def test_fit_recovers_gear_play(tmp_path):
+    # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
+    # damping, friction, delay and backlash fitted on 20 s, the segments whose replay is chaotic left out.
+    truth = write_truth(tmp_path, backlash=True)
+    run = _experiment(tmp_path, truth, 20)
+    fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    _check_fit(res, truth, fit)
+    assert res.converged and not res.at_bound
 
 
 def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
@@ -70,31 +103,6 @@ def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
     assert any("structured" in w for w in res.warnings())
 
 
-# Stribeck friction of the true servo: friction at low speed above the Coulomb level, falling to it over
-# STRIBECK_SPEED (rad/s). The static level is twice the Coulomb one (public SRV02 data show break-away above the
-# sliding friction); the dwell's 0.2 and 0.6 rad/s sit on the curve.
-STRIBECK_EXCESS_NM, STRIBECK_SPEED, SIGN_SMOOTHING = 0.025, 0.3, 0.005
-
-
-class _StribeckMujoco:
-    """The ``mujoco`` module as the MuJoCo backend sees it, with mj_step adding the Stribeck excess over Coulomb
-    friction (frictionloss, in the model) on the load shaft, held over each physics step (0.1 ms: 1/270 of tau)."""
-
-    def __init__(self, module):
-        self._module = module
-
-    def __getattr__(self, name):
-        return getattr(self._module, name)
-
-    def mj_step(self, model, data, nstep=1):
-        dof = int(model.joint("load_shaft").dofadr[0])
-        for _ in range(nstep):
-            w = float(data.qvel[dof])
-            data.qfrc_applied[dof] = -STRIBECK_EXCESS_NM * math.exp(-(w / STRIBECK_SPEED) ** 2) * math.tanh(
-                w / SIGN_SMOOTHING)
-            self._module.mj_step(model, data)
-
-
 def test_stribeck_friction_servo_leaves_a_structured_residual(tmp_path, monkeypatch):
     # A velocity-dependent friction no --fit parameter can express (the model has viscous + Coulomb only): the
     # fit must say the residual is structured, not noise. The true servo is the backend's with a Python-side
@@ -105,7 +113,7 @@ def test_stribeck_friction_servo_leaves_a_structured_residual(tmp_path, monkeypa
 
     truth = write_truth(tmp_path, backlash=False)
     with monkeypatch.context() as patch:
-        patch.setattr(backend_module, "mujoco", _StribeckMujoco(mujoco))
+        patch.setattr(backend_module, "mujoco", StribeckMujoco(mujoco))
         run = _experiment(tmp_path, truth, 12)
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=("K_scale", "damping", "coulomb"),
                                                              fixed={"J_load": truth.values["J_load"],
