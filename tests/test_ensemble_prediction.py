@@ -39,7 +39,7 @@ def test_summary_of_an_ensemble():
     assert row["max_violation_rad_median"] == pytest.approx(1.5e-3)  # median of 0, 1e-3, 2e-3, 4e-3
     assert (row["max_violation_rad_min"], row["max_violation_rad_max"]) == (0.0, 4e-3)
     assert row["rms_ess_deg_median"] == pytest.approx(0.2)  # the unsettled member is left out
-    assert describe(row) == "leaves the safe set in 3 of 4, 0-4 mrad"
+    assert describe(row) == "leaves the safe set in 3 of 4, 0-4 mrad, median 1.5"
 
 
 def test_members_differ_by_step_and_far_below_a_count():

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import math
 
+import numpy as np
 import pytest
 
 from rcbf.cli.main import main
@@ -479,3 +480,80 @@ def test_a_damaged_results_file_is_one_line_exit_2(tmp_path, capsys, damage):
     assert len(err) == 1, err
     assert str(path) in err[0] and ("NUL byte on line 4" in err[0] if damage != "short_row" else "row 3" in err[0])
     assert not (tmp_path / "rep").exists()
+
+
+# --------------------------------------------------------------------------------------------- numerics
+
+
+def _ensemble(n: int, outside: int, lo: float, med: float, hi: float, rms: tuple = (0.2, 0.25, 0.3)) -> dict:
+    return {"ensemble_members": n, "ensemble_outside": outside, "max_violation_rad_min": lo,
+            "max_violation_rad_median": med, "max_violation_rad_max": hi, "rms_ess_deg_min": rms[0],
+            "rms_ess_deg_median": rms[1], "rms_ess_deg_max": rms[2], "physics_dt_s": 2e-4,
+            "numerical_spread": 1e-2, "spread_tolerance": 1.1e-6, "converged": False}
+
+
+def test_a_backlash_case_is_reported_as_an_ensemble(tmp_path):
+    backlash = 0.004363323129985824  # 0.25 deg
+    rows = []
+    for c in CONTROLLERS:
+        rows.append(_row(len(rows), c, {}, 0.0, numerical_spread=4.1e-8, spread_tolerance=1.1e-6, converged=True,
+                         physics_dt_s=1.25e-3))
+        # Member 0 (the row's own run) inside the safe set; the ensemble's worst member 2.6e-3 rad outside.
+        ens = _ensemble(8, 8 if c == "rc-cbf" else 0, 7e-4 if c == "rc-cbf" else 0.0,
+                        1.5e-3 if c == "rc-cbf" else 0.0, 2.6e-3 if c == "rc-cbf" else 0.0)
+        rows.append(_row(len(rows), c, {"backlash_rad": backlash}, 0.0, **ens))
+    path = _write(tmp_path / "r.csv", rows)
+    md = make_report(path, tmp_path / "out").read_text()
+    cells = _cells(md, "### backlash_rad", "0.004363 rad (0.25 deg)")
+    assert cells["rc-cbf violation cont. / sampled, rad"] == "leaves the safe set in 8 of 8, 0.7-2.6 mrad, median 1.5"
+    assert cells["rc-cbf rms_ess_deg"] == "0.25 (0.2-0.3)"
+    assert cells["pd-cbf violation cont. / sampled, rad"] == "inside in all 8"
+    # A smooth case: one value with its numerical spread.
+    nominal = _cells(md, "### backlash_rad", "nominal")
+    assert nominal["rc-cbf violation cont. / sampled, rad"] == "0 / 0 ± 4.1e-08"
+    # Findings judge the ensemble's worst member (2.6e-3 rad > 1e-3), not member 0's 0.
+    f = {(x.effect, x.threshold_rad): x for x in first_violations(read_results(path), "rc-cbf")}
+    assert f[("backlash_rad", PRACTICAL_RAD)].value == pytest.approx(backlash)
+    assert f[("backlash_rad", STRICT_RAD)].value == pytest.approx(backlash)
+    assert first_violations(read_results(path), "pd-cbf")[0].value is None
+
+
+def test_several_seeds_of_an_ensemble_join_counts_and_ranges(tmp_path):
+    from rcbf.robustness.tables import rms_cell, violation_cell
+
+    a = {**_row(0, "rc-cbf", {"backlash_rad": 0.01}, 0.0), **_ensemble(8, 3, 0.0, 1e-3, 2e-3)}
+    b = {**_row(1, "rc-cbf", {"backlash_rad": 0.01}, 0.0, seed=1), **_ensemble(8, 5, 0.0, 2e-3, 4e-3, (0.1, 0.2, 0.5))}
+    path = _write(tmp_path / "r.csv", [a, b])
+    rows = read_results(path)
+    # 3 + 5 of 8 + 8; range 0-4 mrad; the union's median is not known from two medians: left out.
+    assert violation_cell(rows) == "leaves the safe set in 8 of 16, 0-4 mrad"
+    assert rms_cell(rows) == "(0.1-0.5)"
+
+
+def test_a_not_converged_single_run_says_so(tmp_path):
+    from rcbf.robustness.tables import violation_cell
+
+    row = _row(0, "rc", {"gear_stiffness_Nm_per_rad": 5.0}, 1.0, numerical_spread=1e-2, spread_tolerance=1e-3,
+               converged=False, diverged=True, stop_reason="diverged")
+    cell = violation_cell(read_results(_write(tmp_path / "r.csv", [row])))
+    assert "(not converged: spread 0.01 rad)" in cell and "diverged" in cell
+
+
+def test_prediction_cell_names_the_peak_frequency(results_csv, tmp_path, monkeypatch):
+    from rcbf.robustness.prediction import MarginResult
+    from rcbf.robustness.report import PREDICTED
+
+    res = MarginResult(np.array([45.25]), np.array([1j]), 11.59, 45.25)
+    monkeypatch.setattr("rcbf.robustness.report._predictor", lambda: lambda name, value: res)
+    md = make_report(results_csv, tmp_path / "p").read_text()
+    assert PREDICTED in md
+    line = next(x for x in md.splitlines() if x.startswith("| 5 N m/rad |"))
+    assert line.rstrip(" |").endswith("11.6 at 45.2 Hz")
+
+
+def test_results_read_every_numerics_column_a_sweep_writes():
+    from rcbf.robustness.ensemble import NUMERICS_COLUMNS
+    from rcbf.robustness.results import FLAGS, NUMERICS
+
+    assert set(NUMERICS) | {"converged"} == set(NUMERICS_COLUMNS) and "converged" in FLAGS
+    assert set(NUMERICS_COLUMNS) <= set(result_columns())

@@ -90,17 +90,56 @@ def run_ensemble(spec, known: Mapping[int, Trajectory] | None = None) -> dict:
     return summarize(metrics)
 
 
+def merge(rows: list[Mapping[str, object]]) -> dict:
+    """One summary of several ensemble rows (several seeds of one cell): counts added, ranges joined; the median
+    of the union is not known from the rows' medians, so it is None unless there is one row."""
+    rows = [r for r in rows if _members(r)]
+    if len(rows) == 1:
+        return dict(rows[0])
+    out: dict[str, object] = {"ensemble_members": sum(_members(r) for r in rows),
+                              "ensemble_outside": sum(int(_number(r.get("ensemble_outside")) or 0) for r in rows)}
+    for name in ENSEMBLE_METRICS:
+        lo = [_number(r.get(f"{name}_min")) for r in rows]
+        hi = [_number(r.get(f"{name}_max")) for r in rows]
+        lo, hi = [v for v in lo if math.isfinite(v)], [v for v in hi if math.isfinite(v)]
+        out.update({f"{name}_median": None, f"{name}_min": min(lo) if lo else None,
+                    f"{name}_max": max(hi) if hi else None})
+    return out
+
+
+def _number(x: object) -> float:
+    try:
+        return math.nan if x is None or x == "" else float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _members(row: Mapping[str, object]) -> int:
+    n = _number(row.get("ensemble_members"))
+    return int(n) if math.isfinite(n) and n > 0 else 0
+
+
 def describe(row: Mapping[str, object]) -> str:
-    """``leaves the safe set in 8 of 8, 0.7-2.6 mrad`` (or ``inside in all 8``) for reports."""
-    n, out = row.get("ensemble_members"), row.get("ensemble_outside")
+    """``leaves the safe set in 8 of 8, 0.7-2.6 mrad, median 1.5`` (or ``inside in all 8``) for reports: how many
+    members leave the safe set, the range of the continuous-time violation over all members and its median."""
+    n, out = _members(row), int(_number(row.get("ensemble_outside")) or 0)
     if not n:
         return ""
     if not out:
         return f"inside in all {n}"
-    lo, hi = float(row["max_violation_rad_min"]) * 1e3, float(row["max_violation_rad_max"]) * 1e3
-    return f"leaves the safe set in {out} of {n}, {lo:.2g}-{hi:.2g} mrad"
+    lo, hi = _number(row.get("max_violation_rad_min")) * 1e3, _number(row.get("max_violation_rad_max")) * 1e3
+    med = _number(row.get("max_violation_rad_median")) * 1e3
+    text = f"leaves the safe set in {out} of {n}, {lo:.2g}-{hi:.2g} mrad"
+    return text + (f", median {med:.2g}" if math.isfinite(med) else "")
 
 
+def describe_rms(row: Mapping[str, object]) -> str:
+    """The ensemble's RMS-ESS (deg): ``0.21 (0.19-0.25)``, the median and the range over the members that settled
+    (``-`` when none did)."""
+    med, lo, hi = (_number(row.get(f"rms_ess_deg_{s}")) for s in ("median", "min", "max"))
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return "-"
+    return (f"{med:.3g} " if math.isfinite(med) else "") + f"({lo:.3g}-{hi:.3g})"
 
 
 NUMERICS_COLUMNS = ("physics_dt_s", "numerical_spread", "spread_tolerance", "converged", *ENSEMBLE_COLUMNS)
@@ -127,5 +166,5 @@ def numerics_columns(spec, traj: Trajectory, dt_check: bool = True) -> dict:
     return row
 
 
-__all__ = ["ENSEMBLE_COLUMNS", "NON_SMOOTH_EFFECTS", "NUMERICS_COLUMNS", "describe", "is_non_smooth", "member_specs",
-           "numerics_columns", "run_ensemble", "summarize"]
+__all__ = ["ENSEMBLE_COLUMNS", "NON_SMOOTH_EFFECTS", "NUMERICS_COLUMNS", "describe", "describe_rms", "is_non_smooth",
+           "member_specs", "merge", "numerics_columns", "run_ensemble", "summarize"]

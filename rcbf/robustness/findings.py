@@ -22,9 +22,21 @@ def _max(values: Iterable[float]) -> float:
     return max(finite) if finite else math.nan
 
 
+def is_ensemble(row: dict) -> bool:
+    """Whether the row's case ran as an ensemble (non-smooth or not converged; :mod:`rcbf.robustness.ensemble`)."""
+    n = row.get("ensemble_members", math.nan)
+    return isinstance(n, float | int) and math.isfinite(n) and n > 0
+
+
 def judged_violation(row: dict, metric: str = CONTINUOUS) -> float:
-    """The violation a finding or a count uses: ``inf`` for a diverged run (never safe), else the CSV's."""
-    return math.inf if row["diverged"] else row[metric]
+    """The violation a finding or a count uses: ``inf`` for a diverged run (never safe); for a case run as an
+    ensemble, the continuous violation of its worst member (one member is one draw, and safety is a worst case);
+    else the CSV's."""
+    if row["diverged"]:
+        return math.inf
+    if metric == CONTINUOUS and is_ensemble(row):
+        return _max((row[metric], row.get("max_violation_rad_max", math.nan)))
+    return row[metric]
 
 
 def judged_metric(rows: list[dict]) -> str:

@@ -95,14 +95,20 @@ def rc_margin(effects: dict, backend: str = "mujoco", method: str = "multisine")
 
 
 @lru_cache(maxsize=256)
-def _cached(effect_name: str, value: object, backend: str) -> float:
-    return rc_margin({effect_name: value}, backend).norm
+def _cached(effect_name: str, value: object, backend: str) -> MarginResult:
+    return rc_margin({effect_name: value}, backend)
+
+
+def predict_rc_peak(effect_name: str, value: object, backend: str = "mujoco") -> MarginResult:
+    """The RC stability norm with one effect at ``value`` and the frequency of its peak (``freq_at_max_hz``), on
+    the dense multisine grid (what the report's prediction column shows)."""
+    if effect_name not in EFFECTS:
+        raise ValueError(f"unknown effect {effect_name!r}")
+    if effect_name in ("noise_rad",):  # a random input has no frequency response; not predicted
+        return MarginResult(np.array([]), np.array([]), math.nan, math.nan)
+    return _cached(effect_name, value, backend)
 
 
 def predict_rc_margin(effect_name: str, value: object, backend: str = "mujoco") -> float:
     """The predicted RC stability norm with one effect at ``value`` (>= 1 predicts RC divergence)."""
-    if effect_name not in EFFECTS:
-        raise ValueError(f"unknown effect {effect_name!r}")
-    if effect_name in ("noise_rad",):
-        return math.nan  # a random input has no frequency response; not predicted
-    return _cached(effect_name, value, backend)
+    return predict_rc_peak(effect_name, value, backend).norm

@@ -109,10 +109,10 @@ __all__ = [
 
 def _predictor() -> Callable[[str, object], float] | None:
     try:
-        from rcbf.robustness.prediction import predict_rc_margin
+        from rcbf.robustness.prediction import predict_rc_peak
     except ImportError:
         return None
-    return predict_rc_margin
+    return predict_rc_peak
 
 
 def _intro(path: Path, rows: list[dict], parts: tuple, ctx: dict, missing: list[str]) -> list[str]:
@@ -139,7 +139,14 @@ def _intro(path: Path, rows: list[dict], parts: tuple, ctx: dict, missing: list[
           "1.5e-3 rad). A run that diverged counts as violating whatever its numbers; a run that stopped early "
           "has numbers over the steps it ran only (the cells say so). RMS-ESS `-`: the error never settled; "
           "`- (window X s)`: it settled X s before the end, less than one reference period. rc_diverged (the RC's "
-          "growth from the second to the last period) `-`: not measured (a run shorter than three periods).", ""]
+          "growth from the second to the last period) `-`: not measured (a run shorter than three periods).", "",
+          "Numerics (MuJoCo): a single run's violation is followed by `± X`, its numerical spread (rad): the largest "
+          "difference of theta, of the hold extremes and of each safety metric between the run and the same run "
+          "at half its physics step; `not converged` when that exceeds its tolerance. A case whose runs do not "
+          "converge (backlash, Coulomb friction: the impacts and stick-slip make one run one draw) is reported as "
+          "an ensemble over physics steps and perturbations far below an encoder count: `leaves the safe set in "
+          "k of n, lo-hi mrad, median m` (continuous time, over its members) and RMS-ESS as `median (lo-hi)`. "
+          "Findings and counts judge an ensemble by its worst member.", ""]
     if missing:
         md += [f"This file has an older layout: it lacks {', '.join(f'`{c}`' for c in missing)}. Read as: "
                + "; ".join(f"{c} {OPTIONAL[c]}" for c in missing if c not in PARAMETERS)

@@ -38,10 +38,14 @@ OPTIONAL = {
     "stop_reason": "empty (ran to the end)",
     **{name: "empty (the default)" for name in PARAMETERS},
 }
+# The numerics of a MuJoCo row (rcbf.robustness.ensemble.NUMERICS_COLUMNS without the flag ``converged``); NaN
+# where the file or the row has none (the linear backend, no half-step check, a smooth case: no ensemble).
+NUMERICS = ("physics_dt_s", "numerical_spread", "spread_tolerance", "ensemble_members", "ensemble_outside",
+            *(f"{m}_{s}" for m in ("max_violation_rad", "rms_ess_deg") for s in ("median", "min", "max")))
 # Columns that hold a number or nothing (NaN and inf are numbers); any other text there is refused, naming it.
-NUMERIC = (*ROW_METRICS, "rc_growth", "steps_run", "n_planned", "seed",
+NUMERIC = (*ROW_METRICS, "rc_growth", "steps_run", "n_planned", "seed", *NUMERICS,
            *(name for name, spec in EFFECTS.items() if spec.kind is not str), *PARAMETERS)
-FLAGS = ("rc_diverged", "diverged")  # True, False (any case), 1, 0 or nothing
+FLAGS = ("rc_diverged", "diverged", "converged")  # True, False (any case), 1, 0 or nothing
 # Label order: the paper's controllers first, each unfiltered, with the CBF, with the sampled-data CBF.
 BASE_ORDER = ("pd", "rc")
 FILTER_ORDER = ("none", "cbf", "sampled-cbf")
@@ -123,6 +127,9 @@ def _typed_row(r: dict) -> dict:
         row[name] = _parameter(r.get(name))
     for key in (CONTINUOUS, SAMPLED, "rms_ess_deg", "rms_ess_window_s", "max_error_deg", "rc_growth", "steps_run"):
         row[key] = _number(r.get(key))
+    for key in NUMERICS:  # the physics step, its half-step spread and, for a case run as an ensemble, its summary
+        row[key] = _number(r.get(key))
+    row["converged"] = _flag(r.get("converged"))
     row["rc_diverged"] = _flag(r.get("rc_diverged"))
     if row["rc_diverged"] is False and "rc_growth" in r and math.isnan(row["rc_growth"]):
         row["rc_diverged"] = None  # a run shorter than three periods: the growth test was not made

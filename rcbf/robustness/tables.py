@@ -8,10 +8,11 @@ from collections.abc import Iterable
 from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.axes import Axis, _axis_values, axis_value, off_baseline, smaller_is_larger
 from rcbf.robustness.cases import PARAMETERS
-from rcbf.robustness.findings import Finding, _max
+from rcbf.robustness.ensemble import describe, describe_rms, merge
+from rcbf.robustness.findings import Finding, _max, is_ensemble
 from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
 
-PREDICTED = "predicted ‖(1 - L Ps~) Q‖inf"  # not "||": a pipe splits a markdown table cell
+PREDICTED = "predicted ‖(1 - L Ps~) Q‖inf, at its peak"  # not "||": a pipe splits a markdown table cell
 
 
 def format_value(name: str, value: object) -> str:
@@ -62,15 +63,44 @@ def violation_pair(rows: list[dict]) -> str:
     return f"{_fmt(_max(r[CONTINUOUS] for r in rows), 'viol')} / {_fmt(_max(r[SAMPLED] for r in rows), 'sampled')}"
 
 
+def _spread_note(rows: list[dict]) -> str:
+    """`` ± 4.1e-08`` (the largest half-step spread of single runs, rad) or a not-converged note; "" without one."""
+    spreads = [r.get("numerical_spread", math.nan) for r in rows]
+    spreads = [x for x in spreads if isinstance(x, float | int) and not math.isnan(x)]
+    if not spreads:
+        return ""
+    worst = max(spreads)
+    if any(r.get("converged") is False for r in rows):
+        return f" (not converged: spread {worst:.2g} rad)"
+    return f" ± {worst:.1e}"
+
+
 def violation_cell(rows: list[dict]) -> str:
-    """:func:`violation_pair`, with how the runs ended when not all complete (``diverged after 300 steps``)."""
-    text = violation_pair(rows)
+    """A cell's violation. Single runs: :func:`violation_pair` with the half-step spread (`` ± 4.1e-08`` rad) and
+    how the runs ended when not all complete (``diverged after 300 steps``). Cases run as an ensemble
+    (non-smooth effects, :mod:`rcbf.robustness.ensemble`): ``leaves the safe set in 8 of 8, 0.7-2.6 mrad, median
+    1.5`` over the members, continuous time; one member's number is one draw, not the answer."""
+    ens = [r for r in rows if is_ensemble(r)]
+    single = [r for r in rows if not is_ensemble(r)]
+    parts = []
+    if ens:
+        parts.append(describe(merge(ens)))
+    if single:
+        text = violation_pair(single) + _spread_note(single)
+        parts.append(f"single runs: {text}" if ens else text)
     flags = run_flags(rows)
+    text = "; ".join(parts)
     return f"{text} ({flags})" if flags else text
 
 
 def rms_cell(rows: list[dict]) -> str:
-    """The mean RMS-ESS (deg) of the rows that have one; ``-`` with the window when it was too short."""
+    """The mean RMS-ESS (deg) of the rows that have one; ``-`` with the window when it was too short. A case run
+    as an ensemble: the median and range over its members, ``0.21 (0.19-0.25)``."""
+    ens = [r for r in rows if is_ensemble(r)]
+    if ens:
+        text = describe_rms(merge(ens))
+        rest = [r for r in rows if not is_ensemble(r)]
+        return text if not rest else f"{text}; single runs: {rms_cell(rest)}"
     values = [r["rms_ess_deg"] for r in rows if math.isfinite(r["rms_ess_deg"])]
     if values:
         text = _fmt(sum(values) / len(values))
@@ -89,10 +119,16 @@ def _rc_diverged_cell(rows: list[dict]) -> str:
 
 
 def _predict(fn, name: str, value: object) -> str:
+    """The predicted norm, with the frequency of its peak when the predictor gives one (``11.6 at 45.3 Hz``)."""
     try:
-        return _fmt(float(fn(name, value)))
+        res = fn(name, value)
+        norm = float(getattr(res, "norm", res))
+        freq = getattr(res, "freq_at_max_hz", None)
     except Exception:  # a prediction that does not cover this effect leaves a gap, not a broken report
         return "n/a"
+    if freq is None or not math.isfinite(norm) or not math.isfinite(float(freq)):
+        return _fmt(norm)
+    return f"{_fmt(norm)} at {float(freq):.3g} Hz"
 
 
 def _cell(text: str) -> str:
