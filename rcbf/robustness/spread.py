@@ -10,6 +10,7 @@ a run that diverges to 1e3 rad is held to 1e-3 rad.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -95,4 +96,86 @@ def describe_spread(spread: dict) -> str:
             "the step (an ensemble over steps is the honest answer, see rcbf sweep)")
 
 
-__all__ = ["compare", "describe_spread", "half_step", "numerical_spread"]
+# ------------------------------------------------------------------ the open-loop replay (measured, not used)
+# The closed-loop check runs the whole loop again: the controller, the QP and the Python around them are paid a
+# second time each control step. ``replay`` redoes only the physics: the voltages the run's plant received
+# (u + d under input injection, times K_scale as the backend applies it), each held for its control period,
+# through the same model in MuJoCo's C loop (``mujoco.rollout``). At the run's own step it is the run itself, to
+# the last bit (tested). At half the step it measures the integration error propagated open-loop, and that does
+# NOT bound the closed-loop spread: the closed loop amplifies it (the RC learns its own error period after
+# period; a delay adds phase). Measured (bench/physics_dt_speed.py, docs/speed.md): rc-cbf with 2 steps of delay
+# 2.5e-7 rad replayed against 3.7e-6 closed-loop; the unfiltered RC with 1 step 1.2e-7 against 2.1e-6. So the
+# sweep keeps the closed-loop check; ``replay_spread`` stays for the bench that measured this.
+
+
+def _hermite_peaks(th: np.ndarray, om: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the physics steps over which omega changes sign and the angle's extreme on each (a cubic
+    Hermite through theta and omega at both ends, as the backend refines its hold extremes)."""
+    w0, w1 = om[:-1], om[1:]
+    turn = np.flatnonzero(w0 * w1 < 0)
+    if turn.size == 0:
+        return turn, np.empty(0)
+    a, b, w1 = th[turn], h * w0[turn], h * w1[turn]
+    c = 3 * (th[turn + 1] - a) - 2 * b - w1
+    d = 2 * (a - th[turn + 1]) + b + w1
+    disc = np.sqrt(np.maximum(c * c - 3 * d * b, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s1, s2 = (-c + disc) / (3 * d), (-c - disc) / (3 * d)
+        s_lin = -b / (2 * c)
+    s = np.where((s1 >= 0) & (s1 <= 1), s1, s2)
+    s = np.clip(np.where(np.abs(3 * d) <= 1e-12 * np.abs(c), s_lin, s), 0.0, 1.0)
+    return turn, a + s * (b + s * (c + s * d))
+
+
+def replay(spec, traj: Trajectory, physics_dt_s: object) -> Trajectory:
+    """``traj`` with its angle, hold extremes and velocity replaced by those of its plant inputs replayed
+    open-loop on the model of ``spec`` at ``physics_dt_s`` (a number or ``auto/N``).
+
+    Everything else (the commands, the QP's record, the reference) is the run's: only the physics is redone.
+    """
+    import mujoco
+    from mujoco import rollout
+
+    from rcbf.builder import build
+
+    run = build(spec.replace(physics_dt_s=physics_dt_s))
+    be = run.backend
+    be.reset()
+    model, data = be.model, be.data
+    n, m = traj.n_steps, be.n_substeps
+    volts = np.asarray(traj.u[:n], float)
+    if spec.scenario.injection == "input":
+        volts = volts + np.asarray(traj.d[:n], float)
+    volts = volts * be._K_scale
+    ctrl = np.tile(np.asarray(data.ctrl, float), (n * m, 1))
+    ctrl[:, be._actuator] = np.repeat(volts, m)
+    what = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.empty(mujoco.mj_stateSize(model, what))
+    mujoco.mj_getState(model, data, state0, what)
+    th0, om0 = be._state()  # before the rollout, which leaves ``data`` at its last state
+    states, _ = rollout.rollout(model, data, state0, ctrl[None], nstep=n * m)
+    states = states[0]
+    q0, v0 = 1, 1 + model.nq  # FULLPHYSICS: time, qpos, qvel, act, ...
+    th = states[:, q0 + be._qpos].copy()
+    om = states[:, v0 + be._qvel].copy()
+    if be._mesh is not None:
+        th += states[:, q0 + be._mesh[0]]
+        om += states[:, v0 + be._mesh[1]]
+    th = np.concatenate(([th0], th))
+    om = np.concatenate(([om0], om))
+    holds = np.lib.stride_tricks.sliding_window_view(th, m + 1)[::m]  # hold k: th[k m .. (k + 1) m]
+    lo, hi = holds.min(axis=1), holds.max(axis=1)
+    turn, peak = _hermite_peaks(th, om, be.config.physics_dt_s)
+    np.minimum.at(lo, turn // m, peak)
+    np.maximum.at(hi, turn // m, peak)
+    return dataclasses.replace(traj, theta=th[:-1:m][:n].copy(), omega=om[:-1:m][:n].copy(),
+                               theta_hold_min=lo, theta_hold_max=hi)
+
+
+def replay_spread(spec, traj: Trajectory) -> dict:
+    """:func:`compare` of ``traj`` with its plant inputs replayed open-loop at half its step (see above: a lower
+    figure than the closed-loop check's, not a bound on it)."""
+    return compare(traj, replay(spec, traj, half_step(spec.physics_dt_s)), spec.physics_dt_used())
+
+
+__all__ = ["compare", "describe_spread", "half_step", "numerical_spread", "replay", "replay_spread"]

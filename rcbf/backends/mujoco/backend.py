@@ -172,10 +172,15 @@ class MujocoBackend:
         hist.min(1, out=lo)
         hist.max(1, out=hi)
         t_lo, t_hi = min(float(lo[0]), theta), max(float(hi[0]), theta)
+        w_lo, w_hi = min(float(lo[1]), omega), max(float(hi[1]), omega)
         if self._refine:
-            t_lo, t_hi = self._refined(hist, theta, omega, t_lo, t_hi)
+            w0 = self._start[1]
+            if min(w_lo, w0) >= 0 or max(w_hi, w0) <= 0:  # omega keeps its sign: no peak between steps, as
+                t_lo, t_hi = min(t_lo, self._start[0]), max(t_hi, self._start[0])  # _refined finds (bit-exact)
+            else:
+                t_lo, t_hi = self._refined(hist, theta, omega, t_lo, t_hi)
         self._start = (theta, omega)
-        return Measurement(theta, omega, t_lo, t_hi, min(float(lo[1]), omega), max(float(hi[1]), omega))
+        return Measurement(theta, omega, t_lo, t_hi, w_lo, w_hi)
 
     def _refined(self, hist: np.ndarray, theta: float, omega: float, t_lo: float, t_hi: float) -> tuple[float, float]:
         """The hold's angle extremes over [t_k, t_k + Ts], with the peaks between physics steps: a cubic Hermite
