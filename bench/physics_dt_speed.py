@@ -1,19 +1,25 @@
 """The physics step chosen per case against a fixed 0.1 ms: the smooth cases of bench/robustness.toml, side by side.
 
-Run: .venv/bin/python bench/physics_dt_speed.py [--workers 2] [--out bench/results/physics_dt_speed.md]
+Run: .venv/bin/python bench/physics_dt_speed.py [--workers 2] [--effects delay_samples,K_scale] [--out FILE.md]
 Smooth cases: no non-smooth effect (rcbf.robustness.ensemble.NON_SMOOTH_EFFECTS) and no quantising encoder
 (encoder_cpr: a count boundary makes two runs part by a count). The same cases run three ways on the same
 workers, one after another in one process: fixed 0.1 ms (no check: today's sweep), auto with the half-step
 check (the proven figure), auto without it. Each auto row's numerical_spread is the largest difference (rad) of
 theta, of the hold extremes and of the violations between its step and half of it.
+
+A fourth way measures a cheaper check that was considered and rejected: the run's plant inputs replayed
+open-loop at half the step through ``mujoco.rollout`` (:func:`rcbf.robustness.spread.replay_spread`); each
+case's replayed spread is set beside the closed-loop one, to show whether it would under-report.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import resource
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from rcbf.robustness.ensemble import is_non_smooth
@@ -41,13 +47,36 @@ def timed(cases: list[dict], workers: int) -> tuple[float, float, dict[str, dict
     return time.perf_counter() - t0, _children_cpu_s() - c0, rows
 
 
+def _replay_case(case: dict) -> tuple[str, float]:
+    """One case at auto without the check, then its open-loop replay at half the step: (case id, spread rad)."""
+    from rcbf.builder import simulate
+    from rcbf.robustness.cases import case_spec
+    from rcbf.robustness.spread import replay_spread
+
+    spec = case_spec(case)
+    traj = simulate(spec)
+    return str(case["case_id"]), float(replay_spread(spec, traj)["max_rad"])
+
+
+def timed_replay(cases: list[dict], workers: int) -> tuple[float, float, dict[str, float]]:
+    """As :func:`timed`, for the open-loop replay check (its own pool of ``workers`` spawned processes)."""
+    t0, c0 = time.perf_counter(), _children_cpu_s()
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        out = dict(pool.map(_replay_case, cases))
+    return time.perf_counter() - t0, _children_cpu_s() - c0, out
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default=str(ROOT / "bench/results/physics_dt_speed.md"))
     p.add_argument("--limit", type=int, default=0, help="only the first N smooth cases (a quick look)")
+    p.add_argument("--effects", default="", help="only the nominal cases and those of these effects (comma list)")
     a = p.parse_args()
     cases = [c for c in expand(ROOT / "bench/robustness.toml") if smooth(c)]
+    if a.effects:
+        keep = set(a.effects.split(","))
+        cases = [c for c in cases if set(c.get("effects", {})) <= keep]
     if a.limit:
         cases = cases[: a.limit]
     fixed = [{**c, "physics_dt_s": 1e-4, "dt_check": False} for c in cases]
@@ -56,6 +85,7 @@ def main() -> None:
     t_fixed, c_fixed, r_fixed = timed(fixed, a.workers)
     t_auto, c_auto, r_auto = timed(auto_checked, a.workers)
     t_bare, c_bare, _ = timed(auto_bare, a.workers)
+    t_rep, c_rep, spread_rep = timed_replay(auto_bare, a.workers)
     errors = [r for r in (*r_fixed.values(), *r_auto.values()) if r.get("error")]
     lines = [f"# Physics step auto against a fixed 0.1 ms: {len(cases)} smooth cases of bench/robustness.toml, "
              f"{a.workers} workers", "",
@@ -64,7 +94,9 @@ def main() -> None:
              f"| auto, with the half-step check | {t_auto:.1f} | {t_fixed / t_auto:.2f}x | {c_auto:.1f} | "
              f"{c_fixed / c_auto:.2f}x |",
              f"| auto, --no-dt-check | {t_bare:.1f} | {t_fixed / t_bare:.2f}x | {c_bare:.1f} | "
-             f"{c_fixed / c_bare:.2f}x |", ""]
+             f"{c_fixed / c_bare:.2f}x |",
+             f"| auto, open-loop replay check (rejected, see below) | {t_rep:.1f} | {t_fixed / t_rep:.2f}x | "
+             f"{c_rep:.1f} | {c_fixed / c_rep:.2f}x |", ""]
     within, diverged, over = 0, 0, []
     for cid, r in r_auto.items():
         s = r.get("numerical_spread")
@@ -84,6 +116,25 @@ def main() -> None:
             fx = next(c for c in cases if c["case_id"] == cid).get("effects", {})
             lines.append(f"| {cid} | {r['controller']} | {fx} | {float(r['physics_dt_s']):.3g} | {s:.2g} | "
                          f"{r.get('converged')} |")
+    pairs = []
+    for cid, r in r_auto.items():
+        s = r.get("numerical_spread")
+        if s in (None, "") or r.get("diverged") or cid not in spread_rep:
+            continue
+        pairs.append((cid, r, float(s), spread_rep[cid]))
+    under = [p for p in pairs if p[3] < p[2]]
+    lines += [f"Open-loop replay against the closed-loop check ({len(pairs)} cases that did not diverge): the "
+              f"replay reports less than the closed loop in {len(under)}; replay / closed-loop spread from "
+              f"{min((p[3] / p[2] for p in pairs if p[2] > 0), default=math.nan):.3g} to "
+              f"{max((p[3] / p[2] for p in pairs if p[2] > 0), default=math.nan):.3g}; closed-loop spread over "
+              f"{TOLERANCE_RAD:g} rad with the replay within it: "
+              f"{sum(p[2] > TOLERANCE_RAD >= p[3] for p in pairs)}.", "",
+              "| case | controller | effects | closed-loop spread (rad) | replayed spread (rad) | ratio |",
+              "|---|---|---|---|---|---|"]
+    for cid, r, s, rep in sorted(pairs, key=lambda p: p[3] / p[2] if p[2] else math.inf):
+        fx = next(c for c in cases if c["case_id"] == cid).get("effects", {})
+        lines.append(f"| {cid} | {r['controller']} | {fx} | {s:.2g} | {rep:.2g} | "
+                     f"{rep / s if s else math.inf:.3g} |")
     dts = sorted({(str(next(c for c in cases if c['case_id'] == cid).get('effects', {})), float(r['physics_dt_s']))
                   for cid, r in r_auto.items()})
     lines += ["", "Auto step per effect set:", ""] + [f"- {fx}: {dt * 1e3:.4g} ms" for fx, dt in dts]
