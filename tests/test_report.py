@@ -516,6 +516,13 @@ def test_a_backlash_case_is_reported_as_an_ensemble(tmp_path):
     assert f[("backlash_rad", PRACTICAL_RAD)].value == pytest.approx(backlash)
     assert f[("backlash_rad", STRICT_RAD)].value == pytest.approx(backlash)
     assert first_violations(read_results(path), "pd-cbf")[0].value is None
+    # The plot draws each ensemble's range (0.7-2.6 mrad for rc-cbf), beside member 0's marker.
+    typed = read_results(path)
+    fig = axis_figure(effect_axis("backlash_rad"), [r for r in typed if r["backlash_rad"] > 0],
+                      [r for r in typed if r["backlash_rad"] == 0], labels_of(typed), ["none"])
+    bars = [c for c in fig.axes[0].collections if c.get_gid() == "ensemble"]
+    spans = sorted(tuple(round(y, 6) for y in seg[:, 1]) for b in bars for seg in b.get_segments())
+    assert (0.0007, 0.0026) in spans and len(spans) == len(CONTROLLERS)
 
 
 def test_several_seeds_of_an_ensemble_join_counts_and_ranges(tmp_path):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from rcbf.parts.effects import EFFECTS
 from rcbf.robustness.axes import Axis, _axis_values, axis_value, off_baseline, smaller_is_larger
-from rcbf.robustness.findings import PRACTICAL_RAD, _max
+from rcbf.robustness.findings import PRACTICAL_RAD, _max, is_ensemble
 from rcbf.robustness.results import CONTINUOUS, SAMPLED, _select
 from rcbf.robustness.tables import _parameter_nominal, format_value
 
@@ -101,6 +101,17 @@ def _violation_axis(ax, horizontal: bool = False) -> None:
     (ax.set_xlabel if horizontal else ax.set_ylabel)("max violation of |theta| <= theta_max, rad")
 
 
+def _ensemble_ranges(ax, xs: list[float], sels: list[list[dict]], color: str) -> None:
+    """A vertical bar from the smallest to the largest member's continuous violation where a size ran as an
+    ensemble (the marker is its member 0, one draw)."""
+    for x, sel in zip(xs, sels, strict=True):
+        ens = [r for r in sel if is_ensemble(r)]
+        lo = _max(-r.get("max_violation_rad_min", math.nan) for r in ens)
+        hi = _max(r.get("max_violation_rad_max", math.nan) for r in ens)
+        if ens and math.isfinite(lo) and math.isfinite(hi):
+            ax.vlines(x, -lo, hi, colors=color, lw=2.5, alpha=0.35, gid="ensemble")
+
+
 def _legend(fig, ax) -> None:
     """One legend beside the plot (not over its points), of the labelled lines."""
     handles = [h for h in ax.get_lines() if not h.get_label().startswith("_")]
@@ -144,6 +155,7 @@ def axis_figure(axis: Axis, group: list[dict], nominal: list[dict], labels: list
         _violation_points(axes[0], xs, [_max(r[CONTINUOUS] for r in s) for s in sels],
                           [_max(r[SAMPLED] for r in s) for s in sels], [any(r["diverged"] for r in s) for s in sels],
                           style, name)
+        _ensemble_ranges(axes[0], xs, sels, style["color"])
         rms = [_mean(r["rms_ess_deg"] for r in s) for s in sels]
         rms = [v if v > 0 else math.nan for v in rms]  # NaN breaks the line: no segment across a missing size
         any_rms = any_rms or any(math.isfinite(v) for v in rms)
