@@ -40,6 +40,9 @@ def test_summary_of_an_ensemble():
     assert (row["max_violation_rad_min"], row["max_violation_rad_max"]) == (0.0, 4e-3)
     assert row["rms_ess_deg_median"] == pytest.approx(0.2)  # the unsettled member is left out
     assert describe(row) == "leaves the safe set in 3 of 4, 0-4 mrad, median 1.5"
+    # Above 0.1 rad (a diverging RC) in rad, to three figures.
+    big = summarize([{"max_violation_rad": v, "rms_ess_deg": None} for v in (0.941, 0.9435, 0.945)])
+    assert describe(big) == "leaves the safe set in 3 of 3, 0.941-0.945 rad, median 0.944"
 
 
 def test_members_differ_by_step_and_far_below_a_count():

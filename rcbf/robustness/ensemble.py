@@ -127,10 +127,12 @@ def describe(row: Mapping[str, object]) -> str:
         return ""
     if not out:
         return f"inside in all {n}"
-    lo, hi = _number(row.get("max_violation_rad_min")) * 1e3, _number(row.get("max_violation_rad_max")) * 1e3
-    med = _number(row.get("max_violation_rad_median")) * 1e3
-    text = f"leaves the safe set in {out} of {n}, {lo:.2g}-{hi:.2g} mrad"
-    return text + (f", median {med:.2g}" if math.isfinite(med) else "")
+    lo, hi = _number(row.get("max_violation_rad_min")), _number(row.get("max_violation_rad_max"))
+    med = _number(row.get("max_violation_rad_median"))
+    # mrad to two figures below 0.1 rad (0.7-2.6 mrad); rad to three above (a diverging RC: 0.941-0.945 rad)
+    scale, unit, fmt = (1e3, "mrad", ".2g") if not hi >= 0.1 else (1.0, "rad", ".3g")
+    text = f"leaves the safe set in {out} of {n}, {lo * scale:{fmt}}-{hi * scale:{fmt}} {unit}"
+    return text + (f", median {med * scale:{fmt}}" if math.isfinite(med) else "")
 
 
 def describe_rms(row: Mapping[str, object]) -> str:
