@@ -55,7 +55,11 @@ def _replay_case(case: dict) -> tuple[str, float]:
 
     spec = case_spec(case)
     traj = simulate(spec)
-    return str(case["case_id"]), float(replay_spread(spec, traj)["max_rad"])
+    try:
+        return str(case["case_id"]), float(replay_spread(spec, traj)["max_rad"])
+    except Exception as ex:  # noqa: BLE001 - one case's replay failing leaves a gap, not a lost bench
+        print(f"replay of {case['case_id']} failed: {type(ex).__name__}: {ex}", flush=True)
+        return str(case["case_id"]), math.nan
 
 
 def timed_replay(cases: list[dict], workers: int) -> tuple[float, float, dict[str, float]]:
@@ -83,9 +87,13 @@ def main() -> None:
     auto_checked = [{**c, "physics_dt_s": "auto", "dt_check": True} for c in cases]
     auto_bare = [{**c, "physics_dt_s": "auto", "dt_check": False} for c in cases]
     t_fixed, c_fixed, r_fixed = timed(fixed, a.workers)
+    print(f"fixed 0.1 ms: {t_fixed:.1f} s wall, {c_fixed:.1f} s CPU", flush=True)
     t_auto, c_auto, r_auto = timed(auto_checked, a.workers)
+    print(f"auto + check: {t_auto:.1f} s wall, {c_auto:.1f} s CPU", flush=True)
     t_bare, c_bare, _ = timed(auto_bare, a.workers)
+    print(f"auto bare: {t_bare:.1f} s wall, {c_bare:.1f} s CPU", flush=True)
     t_rep, c_rep, spread_rep = timed_replay(auto_bare, a.workers)
+    print(f"auto + replay: {t_rep:.1f} s wall, {c_rep:.1f} s CPU", flush=True)
     errors = [r for r in (*r_fixed.values(), *r_auto.values()) if r.get("error")]
     lines = [f"# Physics step auto against a fixed 0.1 ms: {len(cases)} smooth cases of bench/robustness.toml, "
              f"{a.workers} workers", "",
@@ -119,7 +127,7 @@ def main() -> None:
     pairs = []
     for cid, r in r_auto.items():
         s = r.get("numerical_spread")
-        if s in (None, "") or r.get("diverged") or cid not in spread_rep:
+        if s in (None, "") or r.get("diverged") or not math.isfinite(spread_rep.get(cid, math.nan)):
             continue
         pairs.append((cid, r, float(s), spread_rep[cid]))
     under = [p for p in pairs if p[3] < p[2]]

@@ -108,6 +108,9 @@ def describe_spread(spread: dict) -> str:
 # sweep keeps the closed-loop check; ``replay_spread`` stays for the bench that measured this.
 
 
+REPLAY_CHUNK_DOUBLES = 2_000_000  # 16 MB of state per rollout call
+
+
 def _hermite_peaks(th: np.ndarray, om: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the physics steps over which omega changes sign and the angle's extreme on each (a cubic
     Hermite through theta and omega at both ends, as the backend refines its hold extremes)."""
@@ -153,14 +156,21 @@ def replay(spec, traj: Trajectory, physics_dt_s: object) -> Trajectory:
     state0 = np.empty(mujoco.mj_stateSize(model, what))
     mujoco.mj_getState(model, data, state0, what)
     th0, om0 = be._state()  # before the rollout, which leaves ``data`` at its last state
-    states, _ = rollout.rollout(model, data, state0, ctrl[None], nstep=n * m)
-    states = states[0]
-    q0, v0 = 1, 1 + model.nq  # FULLPHYSICS: time, qpos, qvel, act, ...
-    th = states[:, q0 + be._qpos].copy()
-    om = states[:, v0 + be._qvel].copy()
-    if be._mesh is not None:
-        th += states[:, q0 + be._mesh[0]]
-        om += states[:, v0 + be._mesh[1]]
+    q0, v0 = 1, 1 + model.nq  # FULLPHYSICS: time, qpos, qvel, act, ... (and the sensors' histories)
+    th, om = np.empty(n * m), np.empty(n * m)
+    # Whole holds at a time, at most REPLAY_CHUNK_DOUBLES of state out (the hold sensors' histories make a
+    # compliant mesh's state thousands of numbers long); each chunk starts from the last one's final state.
+    per_chunk = max(1, REPLAY_CHUNK_DOUBLES // (state0.size * m)) * m
+    for start in range(0, n * m, per_chunk):
+        stop = min(start + per_chunk, n * m)
+        states, _ = rollout.rollout(model, data, state0, ctrl[None, start:stop], nstep=stop - start)
+        states = states[0]
+        th[start:stop] = states[:, q0 + be._qpos]
+        om[start:stop] = states[:, v0 + be._qvel]
+        if be._mesh is not None:
+            th[start:stop] += states[:, q0 + be._mesh[0]]
+            om[start:stop] += states[:, v0 + be._mesh[1]]
+        state0 = states[-1].copy()
     th = np.concatenate(([th0], th))
     om = np.concatenate(([om0], om))
     holds = np.lib.stride_tricks.sliding_window_view(th, m + 1)[::m]  # hold k: th[k m .. (k + 1) m]
