@@ -43,7 +43,7 @@ def main() -> None:
              "hold extremes, refined (rad) | bound \\|theta''\\| h^2/8 (rad) | converged unrefined / refined |",
              "|---|---|---|---|---|---|---|"]
     for controller, effects in CASES:
-        spec = RunSpec(controller=controller, backend="mujoco", effects=effects, physics_dt_s=DT)
+        spec = RunSpec(controller=controller, backend="mujoco", effects=effects).replace(physics_dt_s=DT)
         half = spec.replace(physics_dt_s=DT / 2)
         raw = compare(_run(spec, False), _run(half, False), DT)
         a0 = _run(spec, True)

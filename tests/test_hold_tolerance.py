@@ -19,7 +19,7 @@ def _run(spec: RunSpec, refine: bool):
 
 
 def test_explicit_step_hold_extremes_are_the_sampling_error_not_the_integration():
-    spec = RunSpec(controller="rc-cbf", backend="mujoco", physics_dt_s=DT).replace(duration_s=4.0)
+    spec = RunSpec(controller="rc-cbf", backend="mujoco").replace(physics_dt_s=DT, duration_s=4.0)
     a, b = _run(spec, False), _run(spec.replace(physics_dt_s=DT / 2), False)
     spread = compare(a, b, DT)
     # RK4 at 0.1 ms: the angle at the samples agrees far inside the tolerance ...

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -25,8 +26,8 @@ from rcbf.backends.mujoco.timestep import (
 )
 from rcbf.builder import RunSpec, simulate
 from rcbf.cli.main import main
-from rcbf.core.config import PAPER_TS, Scenario
-from rcbf.robustness.spread import compare, half_step
+from rcbf.core.config import PAPER_TS, PlantParams, Scenario
+from rcbf.robustness.spread import compare
 
 
 def rk4_factor(z: complex) -> complex:
@@ -162,7 +163,11 @@ def test_explicit_step_keeps_the_sampled_extremes():
     assert not MujocoConfig(physics_dt_s=1e-4).refine_extremes
     assert MujocoConfig().physics_dt_s == 1e-4 and not MujocoConfig().refine_extremes
     assert MujocoConfig(physics_dt_s="auto").refine_extremes
-    assert half_step("auto") == "auto/2" and half_step(1e-4) == 5e-5
+    auto, fixed = RunSpec(backend="mujoco"), RunSpec(backend="mujoco").replace(physics_dt_s=1e-4)
+    assert auto.finer(2).backend_options["physics_dt_s"] == "auto/2"
+    assert fixed.finer(2).backend_options["physics_dt_s"] == 5e-5
+    assert auto.finer(2).finer(2).backend_options["physics_dt_s"] == "auto/4"
+    assert RunSpec().finer(2) is None  # the linear backend is exact: no finer step
 
 
 @pytest.mark.slow
@@ -178,7 +183,7 @@ def test_auto_is_within_its_tolerance_of_a_four_times_finer_step(stiffness, dela
                    scenario=Scenario(disturbance="paper", duration_s=1.5))
     auto = simulate(spec)
     fine = simulate(spec.replace(physics_dt_s="auto/4"))
-    spread = compare(auto, fine, spec.physics_dt_used())
+    spread = compare(auto, fine, spec.backend_settings()["physics_dt_s"])
     assert spread["within_tolerance"], spread
 
 
@@ -206,3 +211,30 @@ def test_cli_bad_physics_dt(bad, capsys):
     assert main(["run", "--backend", "mujoco", "--physics-dt", bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--physics-dt must be auto or a finite number > 0 s" in err[0]
+
+
+def test_auto_resolves_the_step_from_a_user_models_own_drive(tmp_path):
+    # A servo with ten times the shaft damping: its mechanical time constant is Jeq / Bv' with
+    # Bv' = b' + Kg^2 km^2 / R' read from the XML here, so auto's accuracy bound Z_ACCURACY tau' is finer than the
+    # shipped model's and the step chosen is Ts / ceil(Ts / (Z_ACCURACY tau')).
+    import re
+
+    from rcbf.backends.mujoco.srv02 import MODEL_PATH
+    from rcbf.backends.mujoco.timestep import Z_ACCURACY
+
+    xml = Path(MODEL_PATH).read_text()
+    b = float(re.search(r'name="load_shaft"[^>]*damping="([^"]+)"', xml).group(1))
+    motor = re.search(r'<dcmotor[^>]*gear="([^"]+)"[^>]*motorconst="([^" ]+)[^>]*resistance="([^"]+)"', xml)
+    gear, km, resistance = (float(x) for x in motor.groups())
+    model = tmp_path / "damped.xml"
+    model.write_text(re.sub(r'(name="load_shaft"[^>]*damping=")[^"]+"', lambda m: f'{m.group(1)}{10 * b!r}"', xml,
+                            count=1))
+    bv_ship, bv_mine = b + gear**2 * km**2 / resistance, 10 * b + gear**2 * km**2 / resistance
+    tau_ship = PlantParams().tau  # the shipped model is tuned to the paper's tau (README, "The MuJoCo servo")
+    tau_mine = tau_ship * bv_ship / bv_mine
+    expected = PAPER_TS / math.ceil(PAPER_TS / (Z_ACCURACY * tau_mine))
+    assert expected < PAPER_TS / math.ceil(PAPER_TS / (Z_ACCURACY * tau_ship))  # finer than the shipped model's
+    mine = RunSpec(backend="mujoco").replace(model_path=str(model))
+    assert mine.backend_settings()["physics_dt_s"] == pytest.approx(expected, rel=1e-12)
+    assert MujocoBackend(MujocoConfig(physics_dt_s="auto", model_path=model)).config.physics_dt_s == \
+        pytest.approx(expected, rel=1e-12)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rcbf.builder import RunSpec, simulate
-from rcbf.robustness.spread import half_step, replay, replay_spread
+from rcbf.robustness.spread import replay, replay_spread
 
 
 @pytest.mark.parametrize("controller, effects", [
@@ -18,12 +18,12 @@ from rcbf.robustness.spread import half_step, replay, replay_spread
 def test_replay_at_the_runs_own_step_is_the_run(controller, effects):
     spec = RunSpec(controller=controller, backend="mujoco", effects=effects).replace(duration_s=1.0)
     traj = simulate(spec)
-    same = replay(spec, traj, spec.physics_dt_s)
+    same = replay(spec, traj)
     # The same model, step and held inputs through mujoco.rollout: equal to the last bit, hold extremes included.
     np.testing.assert_array_equal(same.theta, traj.theta)
     np.testing.assert_array_equal(same.omega, traj.omega)
     np.testing.assert_array_equal(same.theta_hold_max, np.fmax(traj.theta_hold_max, traj.theta))
     np.testing.assert_array_equal(same.theta_hold_min, np.fmin(traj.theta_hold_min, traj.theta))
-    half = replay(spec, traj, half_step(spec.physics_dt_s))
+    half = replay(spec.finer(2), traj)
     assert 0 < np.max(np.abs(half.theta - traj.theta)) < 1e-6  # RK4 at 1/2 the auto step: a small, nonzero error
     assert replay_spread(spec, traj)["within_tolerance"]

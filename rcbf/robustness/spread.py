@@ -15,18 +15,12 @@ import math
 
 import numpy as np
 
-from rcbf.backends.mujoco.timestep import AUTO, NUMERICAL_TOLERANCE_RAD, parse_physics_dt
+from rcbf.backends.mujoco.timestep import NUMERICAL_TOLERANCE_RAD
 from rcbf.core.metrics import compute_metrics
 from rcbf.core.trajectory import Trajectory
 
 SAFETY_METRICS_RAD = ("max_violation_rad", "max_violation_sampled_rad")
 SAFETY_COUNTS = ("steps_outside", "qp_infeasible")
-
-
-def half_step(physics_dt_s: object) -> object:
-    """The physics step of the check: half of ``physics_dt_s`` (``auto/N`` -> ``auto/2N``)."""
-    base, divisor = parse_physics_dt(physics_dt_s)
-    return f"{AUTO}/{2 * divisor}" if base == AUTO else float(base) / 2
 
 
 def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
@@ -77,13 +71,14 @@ def compare(traj: Trajectory, check: Trajectory, physics_dt_s: float) -> dict:
 
 
 def numerical_spread(spec, traj: Trajectory) -> dict | None:
-    """Run ``spec`` again at half its physics step and compare with ``traj`` (None off MuJoCo)."""
+    """Run ``spec`` again at half its physics step and compare with ``traj`` (None for an exact backend)."""
     from rcbf.builder import simulate
 
-    if spec.backend != "mujoco":
+    finer = spec.finer(2)
+    if finer is None:
         return None
-    check = simulate(spec.replace(physics_dt_s=half_step(spec.physics_dt_s)))
-    return compare(traj, check, spec.physics_dt_used())
+    check = simulate(finer)
+    return compare(traj, check, spec.backend_settings()["physics_dt_s"])
 
 
 def describe_spread(spread: dict) -> str:
@@ -130,9 +125,9 @@ def _hermite_peaks(th: np.ndarray, om: np.ndarray, h: float) -> tuple[np.ndarray
     return turn, a + s * (b + s * (c + s * d))
 
 
-def replay(spec, traj: Trajectory, physics_dt_s: object) -> Trajectory:
+def replay(spec, traj: Trajectory) -> Trajectory:
     """``traj`` with its angle, hold extremes and velocity replaced by those of its plant inputs replayed
-    open-loop on the model of ``spec`` at ``physics_dt_s`` (a number or ``auto/N``).
+    open-loop on the model and physics step of ``spec`` (``spec.finer(2)`` for the half-step check).
 
     Everything else (the commands, the QP's record, the reference) is the run's: only the physics is redone.
     """
@@ -141,8 +136,7 @@ def replay(spec, traj: Trajectory, physics_dt_s: object) -> Trajectory:
 
     from rcbf.builder import build
 
-    run = build(spec.replace(physics_dt_s=physics_dt_s))
-    be = run.backend
+    be = build(spec).backend
     be.reset()
     model, data = be.model, be.data
     n, m = traj.n_steps, be.n_substeps
@@ -185,7 +179,7 @@ def replay(spec, traj: Trajectory, physics_dt_s: object) -> Trajectory:
 def replay_spread(spec, traj: Trajectory) -> dict:
     """:func:`compare` of ``traj`` with its plant inputs replayed open-loop at half its step (see above: a lower
     figure than the closed-loop check's, not a bound on it)."""
-    return compare(traj, replay(spec, traj, half_step(spec.physics_dt_s)), spec.physics_dt_used())
+    return compare(traj, replay(spec.finer(2), traj), spec.backend_settings()["physics_dt_s"])
 
 
-__all__ = ["compare", "describe_spread", "half_step", "numerical_spread", "replay", "replay_spread"]
+__all__ = ["compare", "describe_spread", "numerical_spread", "replay", "replay_spread"]
