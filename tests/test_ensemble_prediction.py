@@ -25,6 +25,7 @@ from rcbf.robustness.multisine import (
     linearised_stabilized_plant,
     lines,
     measure_stabilized_plant_dense,
+    measure_with_peak_voltage,
     schroeder_multisine,
 )
 from rcbf.robustness.prediction import HARMONICS, WINDOW_S, rc_margin
@@ -114,3 +115,15 @@ def test_dense_grid_finds_the_compliant_gears_resonance():
     # The 18 stepped-sine frequencies step over it (the closed form there, the old grid's figure).
     f18 = np.array(HARMONICS) / WINDOW_S
     assert _norm(linearised_stabilized_plant(effects, f18), f18).max() < 0.5 * res.norm
+
+
+def test_a_clipping_amplifier_gives_no_norm_instead_of_a_false_alarm():
+    # The multisine's 0.2 rad over 398 lines asks the PD loop for more than 10 V (measured here, not assumed) ...
+    f, Ps, peak_u = measure_with_peak_voltage({})
+    assert peak_u > 10.0
+    # ... so with the DAQ's 10 V the amplifier clips it, and Y/R of a clipping loop is no frequency response.
+    res = rc_margin({"voltage_limit_V": 10.0})
+    assert res.clipped and math.isnan(res.norm)
+    # A limit above the peak never clips: the norm is the nominal one's (2.7e-7 at 44 Hz, the model's match).
+    far = rc_margin({"voltage_limit_V": 2 * peak_u})
+    assert not far.clipped and far.norm < 1e-3

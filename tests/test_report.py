@@ -564,3 +564,13 @@ def test_results_read_every_numerics_column_a_sweep_writes():
 
     assert set(NUMERICS) | {"converged"} == set(NUMERICS_COLUMNS) and "converged" in FLAGS
     assert set(NUMERICS_COLUMNS) <= set(result_columns())
+
+
+def test_prediction_cell_of_a_clipped_measurement(results_csv, tmp_path, monkeypatch):
+    from rcbf.robustness.prediction import MarginResult
+
+    res = MarginResult(np.array([1.75]), np.array([1j]), math.nan, math.nan, clipped=True)
+    monkeypatch.setattr("rcbf.robustness.report._predictor", lambda: lambda name, value: res)
+    md = make_report(results_csv, tmp_path / "c").read_text()
+    line = next(x for x in md.splitlines() if x.startswith("| 5 N m/rad |"))
+    assert line.rstrip(" |").endswith("n/a (the amplifier clips the excitation)")

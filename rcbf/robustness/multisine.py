@@ -47,6 +47,16 @@ def measure_stabilized_plant_dense(
     physics_dt_s: object = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """P~s(e^{jw Ts}) = Y/R of the PD loop with the effects on, at every multisine line (Hz, complex)."""
+    freqs, ps, _ = measure_with_peak_voltage(effects, backend, ctrl, seed, physics_dt_s)
+    return freqs, ps
+
+
+def measure_with_peak_voltage(
+    effects: dict, backend: str = "mujoco", ctrl: ControllerParams | None = None, seed: int = 0,
+    physics_dt_s: object = "auto",
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`measure_stabilized_plant_dense` and the peak |u| (V) the plant received during it: where an
+    amplifier limit clipped it, Y/R is not a frequency response (a clipping loop is not linear)."""
     ctrl = ctrl or ControllerParams()
     ts, n = PAPER_TS, N_PERIOD
     bins = lines(n, ts)
@@ -60,10 +70,11 @@ def measure_stabilized_plant_dense(
     traj = run(parts.backend, parts.controller, None, r, np.zeros_like(r), theta_max_rad=math.inf,
                sensor=parts.sensor, actuator=parts.actuator)
     freqs = bins / (n * ts)
+    peak_u = float(np.max(np.abs(traj.u))) if traj.n_steps else math.nan
     if traj.n_steps < n_total or not np.all(np.isfinite(traj.y)):  # the PD loop itself diverged
-        return freqs, np.full(bins.size, complex(math.inf, 0))
+        return freqs, np.full(bins.size, complex(math.inf, 0)), peak_u
     y = traj.y[N_SETTLE_PERIODS * n:].reshape(N_MEASURE_PERIODS, n).mean(axis=0)
-    return freqs, np.fft.fft(y)[bins] / np.fft.fft(period)[bins]
+    return freqs, np.fft.fft(y)[bins] / np.fft.fft(period)[bins], peak_u
 
 
 def linearised_stabilized_plant(effects: dict, freqs_hz: np.ndarray, ctrl: ControllerParams | None = None,

@@ -6,7 +6,9 @@ test engineer would on the bench: close the PD loop (no RC, no CBF) around the b
 excite the reference; Ps~(e^{jw Ts}) = Y(w)/R(w) from a DFT over whole periods in steady state. By default
 the excitation is a Schroeder multisine on 398 lines, 0.5 Hz to Nyquist (:mod:`rcbf.robustness.multisine`);
 ``method="stepped"`` keeps the 18 stepped sines (which step over the compliant gear's resonance). The norm is
-evaluated on that frequency grid, with the frequency of its peak. Norm >= 1 predicts divergence.
+evaluated on that frequency grid, with the frequency of its peak. Norm >= 1 predicts divergence. Where an
+amplifier limit clipped the multisine (its peak |u| reached voltage_limit_V) the loop was not linear: no norm
+(NaN, ``clipped``), not a false alarm.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class MarginResult:
     Ps_measured: np.ndarray
     norm: float
     freq_at_max_hz: float
+    clipped: bool = False  # an amplifier limit clipped the excitation: no frequency response, norm NaN
 
 
 def measure_stabilized_plant(
@@ -75,14 +78,17 @@ def measure_stabilized_plant(
 
 def rc_margin(effects: dict, backend: str = "mujoco", method: str = "multisine") -> MarginResult:
     """||(1 - L Ps~) Q||inf on the measured grid (``multisine``: dense; ``stepped``: 18 sines), paper's L and Q."""
-    from rcbf.robustness.multisine import measure_stabilized_plant_dense
+    from rcbf.robustness.multisine import measure_with_peak_voltage
 
     ctrl = ControllerParams()
     design = design_rc(PlantParams(), ctrl, PAPER_TS, PAPER_PERIOD)
     if method == "stepped":
         f, Ps = measure_stabilized_plant(effects, backend, ctrl)
     elif method == "multisine":
-        f, Ps = measure_stabilized_plant_dense(effects, backend, ctrl)
+        f, Ps, peak_u = measure_with_peak_voltage(effects, backend, ctrl)
+        limit = float(effects.get("voltage_limit_V", math.inf) or math.inf)
+        if peak_u >= limit * (1 - 1e-9):  # the amplifier clipped the multisine: Y/R is not a response
+            return MarginResult(f, Ps, math.nan, math.nan, clipped=True)
     else:
         raise ValueError(f"method must be multisine or stepped (got {method!r})")
     w_ts = 2 * math.pi * f * PAPER_TS

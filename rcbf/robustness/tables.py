@@ -126,6 +126,8 @@ def _predict(fn, name: str, value: object) -> str:
         freq = getattr(res, "freq_at_max_hz", None)
     except Exception:  # a prediction that does not cover this effect leaves a gap, not a broken report
         return "n/a"
+    if getattr(res, "clipped", False):
+        return "n/a (the amplifier clips the excitation)"
     if freq is None or not math.isfinite(norm) or not math.isfinite(float(freq)):
         return _fmt(norm)
     return f"{_fmt(norm)} at {float(freq):.3g} Hz"
