@@ -9,7 +9,7 @@ import pytest
 
 import rcbf
 from rcbf.backends.mujoco import srv02
-from rcbf.core.config import PAPER_TS, CBFParams
+from rcbf.core.config import PAPER_TS, CBFParams, ConfigError
 from rcbf.core.context import Context
 from rcbf.core.protocols import STATUS_SOLVED, Observation
 from rcbf.core.references import paper_disturbance
@@ -201,3 +201,25 @@ def test_rc_flex_cbf_below_the_pd_limit_on_mujoco(k: float) -> None:
     assert m["max_violation_rad"] == 0.0
     assert not m["diverged"]
     assert m["rms_ess_deg"] <= 2 * _rms_ess("rc-cbf")["rms_ess_deg"]
+
+
+def test_rc_flex_chooses_q_for_the_mismatch_the_user_declares():
+    # A wider declared stiffness mismatch (x 0.6 .. 1.6) needs at least the Q power of the default (x 0.8 .. 1.2),
+    # and the design's worst norm is below 1 over exactly the declared set: recomputed here over that set.
+    from rcbf.core.context import Context
+    from rcbf.flex.flex_design import closed_loop, frequency_response, norm_grid, rc_norm
+    from rcbf.flex.flex_rc import FlexRCController
+
+    ctx = Context(effects=(("gear_stiffness_Nm_per_rad", 5.0),))
+    default = FlexRCController(ctx).design
+    wide = FlexRCController(ctx, stiffness_factors=(0.6, 1.0, 1.6), damping_factors=(0.5, 1.0)).design
+    assert wide.q_power >= default.q_power
+    w = norm_grid()
+    norms = [rc_norm(wide.l_taps, wide.m, wide.q_taps,
+                     frequency_response(*closed_loop(wide.params.with_stiffness(5.0 * fk, wide.params.damping_ratio
+                                                                                * fc), wide.observer, wide.gains,
+                                                     ctx.ts), w), w)
+             for fk in (0.6, 1.0, 1.6) for fc in (0.5, 1.0)]
+    assert max(norms) == pytest.approx(wide.norm_worst, rel=1e-12) and wide.norm_worst < 1
+    with pytest.raises(ConfigError, match="rc-flex stiffness_factors must be finite numbers > 0"):
+        FlexRCController(ctx, stiffness_factors=(0.0, 1.0))

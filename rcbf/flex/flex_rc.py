@@ -167,12 +167,20 @@ class FlexRCController:
     signals: tuple[str, ...] = ("u_rc", "phi_hat", "dphi_hat", "u_ff")
 
     def __init__(self, ctx: Context, stiffness: float | None = None, load: str | None = None,
-                 learn_start_s: float = LEARN_START_S, rc: bool = True, feedforward: bool = True) -> None:
+                 learn_start_s: float = LEARN_START_S, rc: bool = True, feedforward: bool = True,
+                 stiffness_factors: tuple[float, ...] = STIFFNESS_FACTORS,
+                 damping_factors: tuple[float, ...] = DAMPING_FACTORS) -> None:
+        """``stiffness_factors``, ``damping_factors``: the mismatch the user declares (the real mesh's stiffness and
+        damping ratio as factors on the design's); Q is chosen so that the RC's norm is below 1 over all of it."""
         if not (math.isfinite(learn_start_s) and learn_start_s >= 0):
             raise ConfigError(f"rc-flex learn start must be a finite number >= 0 s (got {learn_start_s!r})")
+        for name, factors in (("stiffness_factors", stiffness_factors), ("damping_factors", damping_factors)):
+            if not factors or not all(isinstance(f, (int, float)) and math.isfinite(f) and f > 0 for f in factors):
+                raise ConfigError(f"rc-flex {name} must be finite numbers > 0 (got {factors!r})")
         declared_k, declared_load = declared_design_point(ctx)
         self.design = design_flex(ctx, declared_k if stiffness is None else stiffness,
-                                  declared_load if load is None else load)
+                                  declared_load if load is None else load,
+                                  stiffness_factors=tuple(stiffness_factors), damping_factors=tuple(damping_factors))
         self.ts = ctx.ts
         self._a = self.design.gains.kp + self.design.gains.kd / ctx.ts
         self._b = self.design.gains.kd / ctx.ts
