@@ -606,3 +606,16 @@ def test_a_unicode_sweep_name_on_an_ascii_terminal_is_escaped_not_a_traceback(tm
     text = {name: s.buffer.getvalue().decode("ascii") for name, s in streams.items()}
     assert text["stdout"].startswith("rcbf sweep w\\xe4rme \\u2713: 0 of 0 cases"), text
     assert "w\\xe4rme \\u2713: 1 cases" in text["stderr"], text
+
+
+def test_results_written_by_the_committed_sweep_keep_this_versions_columns():
+    # The column order comes from the registries (effects, parameters, metrics): a change of registration order
+    # would make every results file written before refuse --resume. The committed robustness results are one.
+    from pathlib import Path
+
+    from rcbf.robustness.sweep import result_columns
+
+    committed = Path(__file__).resolve().parents[1] / "bench" / "results" / "robustness.csv"
+    with open(committed, newline="") as f:
+        header = f.readline().strip().split(",")
+    assert header == result_columns()

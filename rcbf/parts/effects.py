@@ -88,6 +88,10 @@ def _from_entry_point(name: str, obj: object) -> EffectSpec:
 # EffectSpec and one register_effect call, or an entry point in the ``rcbf.effects`` group ("Extending rcbf").
 EFFECTS: Registry[EffectSpec] = Registry("effect", "--effect", group=EFFECT_GROUP, adapt=_from_entry_point)
 _model_effects = {s.name: s for b in BACKENDS.names() for s in BACKENDS[b].effect_specs if s.where == "model"}
+# Registration order is the order of results files' columns and of `rcbf effects`: kept as it was when every record
+# lived here (the model effects, the loop stages, the plant's scale factors, the load last), so that results
+# written before still resume.
+_load_effect = _model_effects.pop("load", None)
 for _spec in (
         *_model_effects.values(),
         EffectSpec("encoder_cpr", "counts/rev", 0, ENCODER_CPR_SRV02, "sensor",
@@ -106,6 +110,7 @@ for _spec in (
                    "estimate: the RMS of one encoder count's quantisation error", high=MAX_ANGLE_EFFECT_RAD,
                    high_reason="noise of half a turn", label="noise", stage=_noise, stage_order=1),
         *PLANT_EFFECTS,
+        *((_load_effect,) if _load_effect is not None else ()),
 ):
     EFFECTS.register(_spec.name, _spec, _spec.source)
 
