@@ -619,3 +619,17 @@ def test_results_written_by_the_committed_sweep_keep_this_versions_columns():
     with open(committed, newline="") as f:
         header = f.readline().strip().split(",")
     assert header == result_columns()
+
+
+def test_the_sweeps_time_estimate_follows_each_cases_physics_step_and_check():
+    # A case at a tenth of the reference step costs its physics part ten times over; the half-step check triples.
+    from rcbf.backends.mujoco.options import PHYSICS_SHARE
+    from rcbf.cli.sweep import _estimate_s
+
+    base = {"case_id": "x", "controller": "pd", "backend": "mujoco", "duration_s": 2.0, "dt_check": False}
+    coarse = _estimate_s([{**base, "physics_dt_s": 1e-4}])
+    fine = _estimate_s([{**base, "physics_dt_s": 1e-5}])
+    assert fine / coarse == pytest.approx((1 - PHYSICS_SHARE) + 10 * PHYSICS_SHARE, rel=1e-9)
+    assert _estimate_s([{**base, "physics_dt_s": 1e-4, "dt_check": True}]) == pytest.approx(3 * coarse, rel=1e-12)
+    linear = _estimate_s([{**base, "backend": "linear"}])
+    assert linear < coarse / 10

@@ -64,7 +64,8 @@ class BackendType:
     effect_specs : the records of the effects it applies to its own model (``EffectSpec.where == "model"``, and
         the plant effects it applies as edits); their names are :attr:`effects`.
     wall_s_per_sim_s : about how many wall seconds one simulated second takes (for a long run's time estimate;
-        measured in bench/speed_linear.py and bench/speed_mujoco.py).
+        measured in bench/speed_linear.py and bench/speed_mujoco.py), at the backend's reference settings;
+        ``wall_factor(request)`` scales it for a request's own (MuJoCo: its physics step).
     facts : ``facts(request) -> {effect name: value}``: what the backend's own model has built in, in the words
         of the effects, for the designers (a calibrated twin's gear stiffness); None: nothing.
     check : ``check(request)``: raises a one-line ConfigError for a request it cannot be built for (checked
@@ -79,6 +80,7 @@ class BackendType:
     check: Callable[[BackendRequest], None] | None = None
     wall_s_per_sim_s: float = 1 / 16
     facts: Callable[[BackendRequest], Mapping[str, object]] | None = None
+    wall_factor: Callable[[BackendRequest], float] | None = None
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -109,6 +111,11 @@ class BackendType:
         """Raise a one-line ConfigError if this backend cannot be built for ``request`` (cheap: no model built)."""
         if self.check is not None:
             self.check(request)
+
+    def wall_s(self, request: BackendRequest, duration_s: float) -> float:
+        """About how many wall seconds a run of ``duration_s`` simulated seconds takes (an estimate)."""
+        factor = self.wall_factor(request) if self.wall_factor is not None else 1.0
+        return duration_s * self.wall_s_per_sim_s * factor
 
     def model_facts(self, request: BackendRequest) -> dict[str, object]:
         """The effect values the backend's model has built in (empty for the shipped model)."""

@@ -58,7 +58,7 @@ def add_parser(sub) -> None:
     out.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the run")
 
 
-def _check_size(spec: RunSpec) -> None:
+def _check_size(spec: RunSpec, dt_check: bool = True) -> None:
     """Refuse a run whose arrays would not fit in memory; warn before a very long one."""
     from rcbf.cli.common import available_memory_bytes
 
@@ -71,14 +71,16 @@ def _check_size(spec: RunSpec) -> None:
                          "--duration, or raise --ts)")
     from rcbf.backends import backend_type
 
-    wall = spec.scenario.duration_s * backend_type(spec.backend).wall_s_per_sim_s
+    wall = backend_type(spec.backend).wall_s(spec.backend_request(), spec.scenario.duration_s)
+    if spec.finer(2) is not None and dt_check:
+        wall *= 3  # the half-step check: the same run at twice the physics steps
     if wall > LONG_RUN_S:
         warn(f"this run is estimated at {wall / 60:.0f} min; Ctrl-C stops it and keeps what was computed")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     spec = cli_args.spec_from_args(args)
-    _check_size(spec)
+    _check_size(spec, getattr(args, "dt_check", True))
     check_output_path("--trace", args.trace)
     check_rerun_path(args.rerun)
     check_no_alias({"--trace": args.trace, "--rerun": args.rerun},

@@ -121,10 +121,14 @@ def _violated(row: dict) -> bool:
 def _estimate_s(cases: list[dict]) -> float:
     """Sequential wall time of ``cases`` in s from the measured speeds (an estimate, printed up front)."""
     from rcbf.backends import backend_type
-    from rcbf.robustness.cases import DEFAULT_BACKEND
+    from rcbf.robustness.cases import case_spec
 
-    return sum(float(c.get("duration_s", 20.0)) * backend_type(c.get("backend", DEFAULT_BACKEND)).wall_s_per_sim_s
-               for c in cases)
+    total = 0.0
+    for c in cases:  # each case at its own physics step, with its half-step check (ensembles not foreseen)
+        spec = case_spec(c)
+        wall = backend_type(spec.backend).wall_s(spec.backend_request(), spec.scenario.duration_s)
+        total += wall * (3 if spec.finer(2) is not None and c.get("dt_check", True) else 1)
+    return total
 
 
 def _cores() -> int:

@@ -9,7 +9,7 @@ from pathlib import Path
 from rcbf.backends import BackendOption, BackendRequest, BackendType
 from rcbf.backends.mujoco.config import INTEGRATORS, MujocoConfig, model_drive
 from rcbf.backends.mujoco.effects import EDITS
-from rcbf.backends.mujoco.srv02 import INTEGRATOR
+from rcbf.backends.mujoco.srv02 import INTEGRATOR, PHYSICS_DT_S
 from rcbf.backends.mujoco.timestep import AUTO, parse_physics_dt, resolve_physics_dt
 from rcbf.core.config import ConfigError
 
@@ -88,6 +88,18 @@ def _facts(req: BackendRequest) -> dict[str, object]:
     return {"gear_stiffness_Nm_per_rad": drive.mesh_stiffness}
 
 
+# Of the closed loop's wall time per simulated second at the 0.1 ms reference step, the share that scales with the
+# number of physics steps (bench/speed_mujoco.py: bare mj_step 79.3 of 89.9 ms, 2026-12-17); the rest is the
+# controller, filter and loop of each control step.
+PHYSICS_SHARE = 79.3 / 89.9
+
+
+def _wall_factor(req: BackendRequest) -> float:
+    """The run's cost against one at the reference step: the physics part scales as PHYSICS_DT_S / its step."""
+    dt = _settings(req)["physics_dt_s"]
+    return (1 - PHYSICS_SHARE) + PHYSICS_SHARE * PHYSICS_DT_S / dt
+
+
 def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
     """The options of the same run at a physics step ``factor`` times finer (``auto/N`` -> ``auto/(N factor)``)."""
     rule = options.get("physics_dt_s", AUTO)
@@ -97,4 +109,4 @@ def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
 
 
 MUJOCO = BackendType(_factory, OPTIONS, settings=_settings, finer=_finer, effect_specs=tuple(EDITS.values()),
-                    check=_config, wall_s_per_sim_s=1 / 16, facts=_facts)
+                    check=_config, wall_s_per_sim_s=1 / 11, facts=_facts, wall_factor=_wall_factor)
