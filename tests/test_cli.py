@@ -212,3 +212,16 @@ def test_spawn_failure_after_the_run_keeps_outputs(tmp_path, capsys, monkeypatch
     assert err.strip().splitlines()[-1] == ("rcbf: error: --spawn: the Rerun viewer did not take the run: "
                                             "gRPC has been unable to connect for 6s")
     assert rrd.exists() and trace.exists()
+
+
+def test_a_reader_that_leaves_early_ends_rcbf_quietly():
+    # `rcbf run --json | head -c 10`: the pipe closes before rcbf has written everything; no error line, and the
+    # status a shell gives a process ended by SIGPIPE.
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "rcbf", "run", "--duration", "0.2", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the first byte
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141 and err == "", err

@@ -77,6 +77,9 @@ def _dispatch(args) -> int:
     return getattr(importlib.import_module(module), func)(args)
 
 
+EXIT_BROKEN_PIPE = 128 + 13  # as a shell reports a process ended by SIGPIPE
+
+
 def _tolerant_output() -> None:
     """Text the terminal's encoding cannot show (a case named in Unicode under PYTHONIOENCODING=ascii or a C
     locale) is written as backslash escapes instead of ending the command with UnicodeEncodeError."""
@@ -113,6 +116,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"rcbf: stopped by {interrupted_by()}", file=sys.stderr)
             return exit_status_of()
         raise
+    except BrokenPipeError:  # stdout's reader left (`rcbf run --json | head`): the Unix way is a quiet exit
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at interpreter exit
+        except (OSError, ValueError):
+            pass
+        return EXIT_BROKEN_PIPE
     except OSError as ex:  # a file could not be read or written mid-run (the inputs were checked up front)
         print(f"rcbf: error: {ex}", file=sys.stderr)
         return 1
