@@ -71,7 +71,9 @@ def _check_size(spec: RunSpec, dt_check: bool = True) -> None:
                          "--duration, or raise --ts)")
     from rcbf.backends import backend_type
 
-    wall = backend_type(spec.backend).wall_s(spec.backend_request(), spec.scenario.duration_s)
+    kind, request = backend_type(spec.backend), spec.backend_request()
+    kind.check_request(request)  # a step the backend refuses is its one-line error, not a time estimate first
+    wall = kind.wall_s(request, spec.scenario.duration_s)
     if spec.finer(2) is not None and dt_check:
         wall *= 3  # the half-step check: the same run at twice the physics steps
     if wall > LONG_RUN_S:
