@@ -244,6 +244,8 @@ def test_a_backend_with_an_option_of_its_own_gets_it_and_refuses_a_bad_one(capsy
         assert step_half == pytest.approx(0.5 * step, rel=1e-9) and abs(step) > 1e-6
         assert half.meta["backend_options"] == {"plant_gain": 0.5} and half.meta["plant_gain"] == 0.5
         assert nominal.meta["plant_gain"] == 1.0  # the default, reported
+        with pytest.raises(ConfigError, match=r"backend_options must be a mapping of option name to value"):
+            RunSpec(backend="scaled", backend_options="plant_gain=2")
         with pytest.raises(ConfigError, match=r"--plant-gain must be > 0 and < 10 \(got 20\)"):
             RunSpec(backend="scaled", backend_options={"plant_gain": 20})
         with pytest.raises(ConfigError, match=r"--plant-gain is an option of --backend scaled, not of --backend "

@@ -92,6 +92,8 @@ class BackendType:
 
     def check_options(self, backend: str, options: Mapping[str, object]) -> Mapping[str, object]:
         """``options`` typed and checked, or a one-line ConfigError (an option this backend does not take)."""
+        if not isinstance(options, Mapping):
+            raise ConfigError(f"backend_options must be a mapping of option name to value (got {options!r})")
         typed = {}
         for name, value in options.items():
             opt = self.option(name)
