@@ -31,7 +31,7 @@ from rcbf.core.loop import Actuator, ChunkFn, ProgressFn, Sensor, run
 from rcbf.core.protocols import Backend, Controller, SafetyFilter
 from rcbf.core.references import make_disturbance, make_reference
 from rcbf.core.trajectory import Trajectory
-from rcbf.parts.effects import EffectSet, build_effects, parse_effects
+from rcbf.parts.effects import EffectSet, build_effects, parse_effects, plant_and_model
 from rcbf.parts.remedies import parse_remedy
 from rcbf.plugins import instantiate, is_reference, load_reference
 
@@ -187,10 +187,14 @@ class RunSpec:
             "rcbf_version": __version__,
         }
 
-    def backend_request(self) -> BackendRequest:
-        """What the backend is built from: the simulated plant, Ts, the model effects and the options."""
-        fx = build_effects(self.effects, self.backend, seed=self.seed, plant=self.plant, ts=self.scenario.ts)
-        return BackendRequest(plant=fx.plant, ts=self.scenario.ts, effects=fx.model, options=self.backend_options)
+    def backend_request(self, fx: EffectSet | None = None) -> BackendRequest:
+        """What the backend is built from: the simulated plant, Ts, the model effects and the options (from the
+        run's built effects ``fx`` when given; else from its effects' values, no loop stage built)."""
+        if fx is not None:
+            plant, model = fx.plant, fx.model
+        else:
+            plant, model = plant_and_model(parse_effects(self.effects), self.backend, self.plant)
+        return BackendRequest(plant=plant, ts=self.scenario.ts, effects=model, options=self.backend_options)
 
     def backend_settings(self) -> dict:
         """What the backend reports of its options for this run (MuJoCo: the physics step ``auto`` resolved to,
@@ -300,7 +304,7 @@ def build_parts(spec: RunSpec) -> Parts:
     remedies = parse_remedy(spec.remedy)
     # What the designers know of the plant: the run's effects, over what the backend's own model has built in
     # (a calibrated twin's compliant gear).
-    known = {**backend_type(spec.backend).model_facts(spec.backend_request()), **fx.values}
+    known = {**backend_type(spec.backend).model_facts(spec.backend_request(fx)), **fx.values}
     ctx = Context(ts=scen.ts, period_s=scen.period_s, plant=spec.plant, gains=spec.gains, cbf=spec.cbf,
                   barriers=spec.barriers, delay_samples=fx.delay_samples, effects=tuple(known.items()))
     for rem in remedies:
@@ -325,8 +329,7 @@ def build(spec: RunSpec, samples: tuple[np.ndarray, np.ndarray] | None = None) -
     scen = spec.scenario
     parts = build_parts(spec)
     fx = parts.effects
-    backend = backend_type(spec.backend).factory(BackendRequest(
-        plant=fx.plant, ts=scen.ts, effects=fx.model, options=spec.backend_options))
+    backend = backend_type(spec.backend).factory(spec.backend_request(fx))
     if abs(backend.ts - scen.ts) > 1e-15:
         raise ConfigError(f"backend control period {backend.ts} s differs from --ts {scen.ts} s")
     if samples is not None:

@@ -279,15 +279,10 @@ def parse_effects(specs: Iterable[str] | Mapping[str, object]) -> dict[str, obje
     return values
 
 
-def build_effects(
-    specs: Iterable[str] | Mapping[str, object], backend: str, seed: int, plant: PlantParams, ts: float
-) -> EffectSet:
-    """Turn ``--effect`` strings (or a mapping) into sensor and actuator stages, plant and MuJoCo settings.
-
-    Effects left at their neutral value do nothing at all, so the run is bit-for-bit the nominal one.
-    ``plant`` is the nominal plant (the observer's design model; the linear backend simulates it scaled).
-    """
-    values = parse_effects(specs)
+def plant_and_model(values: Mapping[str, object], backend: str,
+                    plant: PlantParams) -> tuple[PlantParams, dict[str, object]]:
+    """What the backend is built for from typed effect ``values`` (:func:`parse_effects`): the simulated plant (K
+    and tau scaled) and the effects the backend applies to its own model (no loop stage is built)."""
     get = lambda n: values.get(n, EFFECTS[n].neutral)  # noqa: E731
     sim_plant = PlantParams(K=plant.K * get("K_scale"), tau=plant.tau * get("tau_scale"))
     edits = backend_type(backend).effects  # the effects this backend applies to its own model
@@ -303,6 +298,20 @@ def build_effects(
     for name in ("K_scale", "tau_scale"):  # plant effects: the linear model is scaled; a model backend edits
         if name in edits and (get("K_scale") != 1.0 or get("tau_scale") != 1.0):
             model[name] = get(name)
+    return sim_plant, model
+
+
+def build_effects(
+    specs: Iterable[str] | Mapping[str, object], backend: str, seed: int, plant: PlantParams, ts: float
+) -> EffectSet:
+    """Turn ``--effect`` strings (or a mapping) into sensor and actuator stages, plant and MuJoCo settings.
+
+    Effects left at their neutral value do nothing at all, so the run is bit-for-bit the nominal one.
+    ``plant`` is the nominal plant (the observer's design model; the linear backend simulates it scaled).
+    """
+    values = parse_effects(specs)
+    get = lambda n: values.get(n, EFFECTS[n].neutral)  # noqa: E731
+    sim_plant, model = plant_and_model(values, backend, plant)
     inputs = StageInputs(plant=plant, ts=ts, seed=seed)
     stages: dict[str, list] = {"sensor": [], "actuator": []}
     for spec in sorted((EFFECTS[n] for n in values), key=lambda e: e.stage_order):
