@@ -106,25 +106,6 @@ def describe_spread(spread: dict) -> str:
 REPLAY_CHUNK_DOUBLES = 2_000_000  # 16 MB of state per rollout call
 
 
-def _hermite_peaks(th: np.ndarray, om: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the physics steps over which omega changes sign and the angle's extreme on each (a cubic
-    Hermite through theta and omega at both ends, as the backend refines its hold extremes)."""
-    w0, w1 = om[:-1], om[1:]
-    turn = np.flatnonzero(w0 * w1 < 0)
-    if turn.size == 0:
-        return turn, np.empty(0)
-    a, b, w1 = th[turn], h * w0[turn], h * w1[turn]
-    c = 3 * (th[turn + 1] - a) - 2 * b - w1
-    d = 2 * (a - th[turn + 1]) + b + w1
-    disc = np.sqrt(np.maximum(c * c - 3 * d * b, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s1, s2 = (-c + disc) / (3 * d), (-c - disc) / (3 * d)
-        s_lin = -b / (2 * c)
-    s = np.where((s1 >= 0) & (s1 <= 1), s1, s2)
-    s = np.clip(np.where(np.abs(3 * d) <= 1e-12 * np.abs(c), s_lin, s), 0.0, 1.0)
-    return turn, a + s * (b + s * (c + s * d))
-
-
 def replay(spec, traj: Trajectory) -> Trajectory:
     """``traj`` with its angle, hold extremes and velocity replaced by those of its plant inputs replayed
     open-loop on the model and physics step of ``spec`` (``spec.finer(2)`` for the half-step check).
@@ -134,6 +115,7 @@ def replay(spec, traj: Trajectory) -> Trajectory:
     import mujoco
     from mujoco import rollout
 
+    from rcbf.backends.mujoco.backend import hermite_peaks  # the backend's own refinement of the hold extremes
     from rcbf.builder import build
 
     be = build(spec).backend
@@ -169,7 +151,7 @@ def replay(spec, traj: Trajectory) -> Trajectory:
     om = np.concatenate(([om0], om))
     holds = np.lib.stride_tricks.sliding_window_view(th, m + 1)[::m]  # hold k: th[k m .. (k + 1) m]
     lo, hi = holds.min(axis=1), holds.max(axis=1)
-    turn, peak = _hermite_peaks(th, om, be.config.physics_dt_s)
+    turn, peak = hermite_peaks(th, om, be.config.physics_dt_s)
     np.minimum.at(lo, turn // m, peak)
     np.maximum.at(hi, turn // m, peak)
     return dataclasses.replace(traj, theta=th[:-1:m][:n].copy(), omega=om[:-1:m][:n].copy(),

@@ -195,22 +195,9 @@ class MujocoBackend:
             om = np.concatenate(([self._start[1]], hist[1, order], [omega]))
         # The hold is closed, [t_k, t_k + Ts]: its start (the state the last hold ended at) is one of its points.
         t_lo, t_hi = min(t_lo, self._start[0]), max(t_hi, self._start[0])
-        w0, w1 = om[:-1], om[1:]
-        turn = np.flatnonzero(w0 * w1 < 0)
+        turn, peak = hermite_peaks(th, om, self.config.physics_dt_s)
         if turn.size == 0:
             return t_lo, t_hi
-        h = self.config.physics_dt_s
-        a, b, w1 = th[turn], h * w0[turn], h * w1[turn]
-        c = 3 * (th[turn + 1] - a) - 2 * b - w1
-        d = 2 * (a - th[turn + 1]) + b + w1
-        # theta'(s) h = b + 2 c s + 3 d s^2 changes sign on (0, 1): its one root there.
-        disc = np.sqrt(np.maximum(c * c - 3 * d * b, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s1, s2 = (-c + disc) / (3 * d), (-c - disc) / (3 * d)
-            s_lin = -b / (2 * c)
-        s = np.where((s1 >= 0) & (s1 <= 1), s1, s2)
-        s = np.clip(np.where(np.abs(3 * d) <= 1e-12 * np.abs(c), s_lin, s), 0.0, 1.0)
-        peak = a + s * (b + s * (c + s * d))
         return min(t_lo, float(peak.min())), max(t_hi, float(peak.max()))
 
     def _warning_text(self) -> str:
@@ -224,3 +211,23 @@ class MujocoBackend:
             theta += float(self.data.qpos[self._mesh[0]])
             omega += float(self.data.qvel[self._mesh[1]])
         return theta, omega
+
+
+def hermite_peaks(th: np.ndarray, om: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """The physics steps (indices into ``th``, ``om`` sampled every ``h`` s) over which omega changes sign, and the
+    angle's extreme on each: the peak of the cubic Hermite through (theta, omega) at both ends of the step."""
+    w0, w1 = om[:-1], om[1:]
+    turn = np.flatnonzero(w0 * w1 < 0)
+    if turn.size == 0:
+        return turn, np.empty(0)
+    a, b, w1 = th[turn], h * w0[turn], h * w1[turn]
+    c = 3 * (th[turn + 1] - a) - 2 * b - w1
+    d = 2 * (a - th[turn + 1]) + b + w1
+    # theta'(s) h = b + 2 c s + 3 d s^2 changes sign on (0, 1): its one root there.
+    disc = np.sqrt(np.maximum(c * c - 3 * d * b, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s1, s2 = (-c + disc) / (3 * d), (-c - disc) / (3 * d)
+        s_lin = -b / (2 * c)
+    s = np.where((s1 >= 0) & (s1 <= 1), s1, s2)
+    s = np.clip(np.where(np.abs(3 * d) <= 1e-12 * np.abs(c), s_lin, s), 0.0, 1.0)
+    return turn, a + s * (b + s * (c + s * d))
