@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,9 +38,6 @@ class StageInputs:
     plant: PlantParams
     ts: float
     seed: int
-
-
-StageFactory = Callable[[object, StageInputs], "Sensor | Actuator"]
 
 
 def _encoder(cpr, s: StageInputs) -> Sensor:
