@@ -633,3 +633,11 @@ def test_the_sweeps_time_estimate_follows_each_cases_physics_step_and_check():
     assert _estimate_s([{**base, "physics_dt_s": 1e-4, "dt_check": True}]) == pytest.approx(3 * coarse, rel=1e-12)
     linear = _estimate_s([{**base, "backend": "linear"}])
     assert linear < coarse / 10
+    # A case with gear play runs as an ensemble (rcbf.robustness.ensemble): every member is counted, 4 at the
+    # case's step and 4 at half of it, against the run and its check for a smooth case.
+    from rcbf.robustness.ensemble import ENSEMBLE_PERTURBATIONS
+
+    play = {**base, "physics_dt_s": 1e-4, "dt_check": True, "effects": {"backlash_rad": 0.004}}
+    one = _estimate_s([{**play, "dt_check": False}])
+    half = _estimate_s([{**play, "physics_dt_s": 5e-5, "dt_check": False}])
+    assert _estimate_s([play]) == pytest.approx(ENSEMBLE_PERTURBATIONS * (one + half), rel=1e-12)

@@ -123,11 +123,19 @@ def _estimate_s(cases: list[dict]) -> float:
     from rcbf.backends import backend_type
     from rcbf.robustness.cases import case_spec
 
+    from rcbf.robustness.ensemble import is_non_smooth, member_specs
+
+    def wall(spec) -> float:
+        return backend_type(spec.backend).wall_s(spec.backend_request(), spec.scenario.duration_s)
+
     total = 0.0
-    for c in cases:  # each case at its own physics step, with its half-step check (ensembles not foreseen)
+    for c in cases:  # each case at its own physics step, with its half-step check, or as its ensemble
         spec = case_spec(c)
-        wall = backend_type(spec.backend).wall_s(spec.backend_request(), spec.scenario.duration_s)
-        total += wall * (3 if spec.finer(2) is not None and c.get("dt_check", True) else 1)
+        checked = spec.finer(2) is not None and c.get("dt_check", True)
+        if checked and is_non_smooth(spec.effects):  # the ensemble: its members (the run and its check among them)
+            total += sum(wall(m) for m in member_specs(spec))
+        else:  # a smooth case that turns out not converged also runs its ensemble: not foreseeable here
+            total += wall(spec) * (3 if checked else 1)
     return total
 
 
