@@ -121,6 +121,24 @@ def test_electrical_bound_against_the_linearised_model():
         assert bounds["electrical time constant"] * fastest <= Z_ACCURACY  # the real mode within the accuracy
 
 
+def test_the_armature_current_is_integrated_at_first_order():
+    # MuJoCo's dcmotor updates its current once per physics step (first order), whatever the integrator, while
+    # RK4 carries the rest of the servo at fourth order: the observed order log2(e(dt) / e(dt/2)) of the angle
+    # under a square-wave voltage is 1 with an inductance, 4 without. Pinned here because the timestep module's
+    # bounds and the check's verdicts on inductance runs rest on it (bench/dcmotor_order.py measures more).
+    import importlib.util
+
+    where = Path(__file__).resolve().parents[1] / "bench" / "dcmotor_order.py"
+    spec = importlib.util.spec_from_file_location("dcmotor_order", where)
+    order = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(order)
+
+    _, rigid = order.observed_orders({}, PAPER_TS / 4, halvings=2)
+    _, inductive = order.observed_orders({"inductance_H": 5e-3}, PAPER_TS / 50, halvings=2)
+    assert all(3.7 < o < 4.3 for o in rigid), rigid
+    assert all(0.9 < o < 1.1 for o in inductive), inductive
+
+
 def test_contact_bound_and_the_choice():
     dt = choose_physics_dt({"backlash_rad": 0.01}, PAPER_TS)
     assert dt <= MESH_CONTACT_TIMECONST_S / 2

@@ -23,6 +23,15 @@ dt^4: a tenth is 1.8x finer). An armature current resolved only to the stability
 angle 0.3-2.7 mrad apart at 0.18 mH, and the cogging ripple's amplitude argument 0.1-37 mrad: both now take
 the accuracy bound.
 
+**The armature current is the exception**: MuJoCo's dcmotor integrates its current at first order whatever the
+integrator (it updates the activation once per step, ``actearly`` forced on; MuJoCo 4.0.1, measured open-loop by
+``bench/dcmotor_order.py``: order 1.00 with an inductance, 4.0 rigid, with a compliant mesh or with cogging;
+pinned by ``tests/test_physics_dt.py``). Halving the step halves its error, so no affordable step brings a run
+with an inductance within the tolerance: at 0.18 mH and this bound's 4 us a closed-loop PD is 7.3e-5 rad from
+its half step (3.7e-5 at 2 us). The bound is kept (a coarser step is proportionally worse: 1-3 mrad at the
+stability bound); the check reports such a run not converged, with its spread, and a sweep runs it as an
+ensemble.
+
 The step chosen is Ts / ceil(Ts / min(bounds)) and never above Ts. A step given as a number is used as it is.
 Whether the step was fine enough is then checked by running again at half of it (:mod:`rcbf.robustness.spread`).
 """
