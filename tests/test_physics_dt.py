@@ -221,7 +221,13 @@ def test_cli_reports_the_step_and_its_spread(capsys):
 def test_cli_warns_when_the_step_is_not_converged(capsys):
     # An explicit 2.5 ms step keeps the sampled hold extremes: at half of it they move by |omega| dt / 4.
     assert main(["run", "--backend", "mujoco", "--duration", "1", "--physics-dt", "2.5e-3"]) == 0
-    assert "rcbf: warning: the run is not converged in the physics step" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "rcbf: warning: the run is not converged in the physics step" in err
+    assert "first order" not in err  # no inductance: nothing said of the armature current
+    # With an inductance the warning says why the step cannot fix it (the current's first-order integration).
+    assert main(["run", "--backend", "mujoco", "--duration", "0.1", "--effect", "inductance_H=5e-3"]) == 0
+    warning = [line for line in capsys.readouterr().err.splitlines() if "not converged" in line]
+    assert len(warning) == 1 and "dcmotor integrates the current at first order" in warning[0]
 
 
 @pytest.mark.parametrize("bad", ["abc", "-1", "0", "auto/0", "nan"])

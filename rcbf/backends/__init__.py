@@ -70,6 +70,8 @@ class BackendType:
         of the effects, for the designers (a calibrated twin's gear stiffness); None: nothing.
     check : ``check(request)``: raises a one-line ConfigError for a request it cannot be built for (checked
         before any run, without building the model); None: every request is fine.
+    numerics_note : ``numerics_note(request) -> str``: why such a run may not converge in its numerical step,
+        said beside the half-step check's warning ("" or None: nothing known).
     """
 
     factory: Callable[[BackendRequest], Backend]
@@ -81,6 +83,7 @@ class BackendType:
     wall_s_per_sim_s: float = 1 / 16
     facts: Callable[[BackendRequest], Mapping[str, object]] | None = None
     wall_factor: Callable[[BackendRequest], float] | None = None
+    numerics_note: Callable[[BackendRequest], str] | None = None
 
     @property
     def effects(self) -> tuple[str, ...]:

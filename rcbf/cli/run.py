@@ -191,9 +191,12 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
         _print_metrics(metrics)
     _warnings(spec, traj, metrics)
     if spread is not None and not spread["within_tolerance"]:
+        from rcbf.backends import backend_type
         from rcbf.robustness.spread import describe_spread
 
-        warn(describe_spread(spread))
+        note = backend_type(spec.backend).numerics_note
+        why = note(spec.backend_request()) if note is not None else ""
+        warn(describe_spread(spread) + (f"; {why}" if why else ""))
     status = 0
     if trace_failed is not None:
         print(f"rcbf: error: --trace {args.trace}: could not be written ({trace_failed.strerror or trace_failed}); "

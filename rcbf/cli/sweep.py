@@ -122,7 +122,6 @@ def _estimate_s(cases: list[dict]) -> float:
     """Sequential wall time of ``cases`` in s from the measured speeds (an estimate, printed up front)."""
     from rcbf.backends import backend_type
     from rcbf.robustness.cases import case_spec
-
     from rcbf.robustness.ensemble import is_non_smooth, member_specs
 
     def wall(spec) -> float:

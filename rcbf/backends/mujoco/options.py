@@ -108,5 +108,16 @@ def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
     return {**options, "physics_dt_s": finer}
 
 
+def _numerics_note(req: BackendRequest) -> str:
+    """With an armature inductance (the effect's or the model's own): MuJoCo's dcmotor integrates the current at
+    first order (rcbf.backends.mujoco.timestep), so the half-step spread halves with the step and stays over it."""
+    drive = model_drive(MUJOCO.with_defaults(req.options)["model_path"])
+    if float(req.effects.get("inductance_H", 0.0) or 0.0) <= 0 and (drive is None or drive.electrical_s <= 0):
+        return ""
+    return ("with an armature inductance MuJoCo's dcmotor integrates the current at first order, so the spread "
+            "halves with the step and no affordable step is within the tolerance (docs/mujoco-servo.md)")
+
+
 MUJOCO = BackendType(_factory, OPTIONS, settings=_settings, finer=_finer, effect_specs=tuple(EDITS.values()),
-                    check=_config, wall_s_per_sim_s=1 / 11, facts=_facts, wall_factor=_wall_factor)
+                    check=_config, wall_s_per_sim_s=1 / 11, facts=_facts, wall_factor=_wall_factor,
+                    numerics_note=_numerics_note)
