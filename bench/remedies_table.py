@@ -1,4 +1,8 @@
-"""Print the README's remedies table (max violation rad over continuous time / RMS-ESS deg) from a remedies CSV.
+"""Print the remedies table (max violation rad over continuous time / RMS-ESS deg) from a remedies CSV.
+
+A case that does not converge in the physics step (gear play, stick-slip) was run as an ensemble: its cell is
+``k/n: min–max / median``, k of the n members outside the safe set, the range of their violations and the
+median RMS-ESS.
 
 Run: .venv/bin/python bench/remedies_table.py bench/results/remedies.csv
 """
@@ -40,12 +44,30 @@ def effects_of(row: dict) -> str:
     return ", ".join(out) or "nominal"
 
 
+def _number(text: str | None) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _short(v: float) -> str:
+    return "0" if v == 0 else f"{v:.2g}"
+
+
 def cell(row: dict | None) -> str:
+    """``violation / RMS-ESS`` of a single run; of an ensemble (a case that does not converge in the physics
+    step), ``k/n: min–max / median RMS-ESS``: k of its n members leave the safe set, the violation's range."""
     if row is None:
         return ""
-    v = float(row["max_violation_rad"])
-    rms = float(row["rms_ess_deg"]) if row["rms_ess_deg"] not in ("", "nan", "None") else math.nan
-    viol = "0" if v == 0 else f"{v:.2g}"
+    members = _number(row.get("ensemble_members"))
+    if members > 0:
+        out = int(_number(row.get("ensemble_outside")) or 0)
+        lo, hi = _number(row.get("max_violation_rad_min")), _number(row.get("max_violation_rad_max"))
+        rms = _number(row.get("rms_ess_deg_median"))
+        viol = f"{out}/{int(members)}" + (f": {_short(lo)}–{_short(hi)}" if out else "")
+    else:
+        viol, rms = _short(_number(row["max_violation_rad"])), _number(row["rms_ess_deg"])
     return f"{viol} / {'–' if math.isnan(rms) else f'{rms:.3g}'}"
 
 
