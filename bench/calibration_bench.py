@@ -2,7 +2,7 @@
 
 Every number in that file comes from one run of this script (nothing typed by hand). Three cases, each a true
 servo from rcbf.calibration.truth (the shipped MJCF with a 1.4x load, 1.3x damping, 0.85 amplifier gain,
-Coulomb friction 0.025 N m and a one-sample, 5 ms, input delay), simulated at the fine 0.1 ms physics step
+Coulomb friction 0.025 N m and a one-sample, 5 ms, input delay in the drive), simulated at the fine 0.1 ms physics step
 (Coulomb friction's soft constraint depends on the step) and read through the 4096-count encoder:
 
 1. **five parameters** (K_scale, damping, coulomb, delay, gear_stiffness) of a servo with a compliant gear
@@ -32,7 +32,7 @@ from pathlib import Path
 from rcbf.backends.mujoco.srv02 import MODEL_PATH, PHYSICS_DT_S
 from rcbf.builder import RunSpec, build
 from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
-from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
+from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
 from rcbf.calibration.measured import read_measured, write_measured
 from rcbf.calibration.params import PARAMS, lumped_plant, write_model
 from rcbf.calibration.truth import StribeckMujoco, write_truth
@@ -57,12 +57,12 @@ def _data(folder: Path, truth, name: str, duration_s: float) -> tuple[list, list
     """The experiment and the held-out run of ``truth``, written as measured-run CSVs and read back."""
     plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=duration_s))
     traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENCODER}, physics_dt_s=PHYSICS_DT_S)
-    write_measured(folder / f"{name}-exp.csv", **measured_columns(traj, 4096))
+    write_measured(folder / f"{name}-exp.csv", **truth.columns(traj, 4096))
     held = build(RunSpec(controller="pd-cbf", backend="mujoco",
                          backend_options={"model_path": truth.model_path, "physics_dt_s": PHYSICS_DT_S},
                          effects={**truth.effects, **ENCODER},
                          scenario=Scenario(duration_s=HELD_OUT_S))).simulate()
-    write_measured(folder / f"{name}-held.csv", **measured_columns(held, 4096))
+    write_measured(folder / f"{name}-held.csv", **truth.columns(held, 4096))
     return [read_measured(folder / f"{name}-exp.csv")], [read_measured(folder / f"{name}-held.csv")]
 
 

@@ -132,7 +132,7 @@ def test_replay_of_the_true_model_matches_its_run(tmp_path):
     truth = write_truth(tmp_path, backlash=False)
     plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
     traj = run_plan(plan, "mujoco", truth.model_path, dict(truth.effects), physics_dt_s=5e-4)
-    run = MeasuredRun(traj.t, traj.u, traj.theta, None, "x")
+    run = MeasuredRun(**truth.columns(traj, true_angle=True), omega=None, source="x")
     start = read_start(load_spec(str(MODEL_PATH)))
     shipped = {k: v for k, v in start.items() if k != "am_per_volt"}
     with Replay([run], MODEL_PATH, start, 1e-3, 1.0) as rp:
@@ -247,7 +247,7 @@ def test_replay_of_the_true_backlash_model_with_lead_in_and_screen(tmp_path):
     truth = write_truth(tmp_path, backlash=True)
     plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=10))
     traj = run_plan(plan, "mujoco", truth.model_path, dict(truth.effects), physics_dt_s=1e-4)
-    run = MeasuredRun(traj.t, traj.u, traj.theta, None, "x")
+    run = MeasuredRun(**truth.columns(traj, true_angle=True), omega=None, source="x")
     start = read_start(load_spec(str(MODEL_PATH)))
     values = {**{k: v for k, v in start.items() if k != "am_per_volt"}, **truth.values}
     with Replay([run], MODEL_PATH, start, 2e-4, 1.0, lead_s=LEAD_IN_S) as rp:

@@ -9,7 +9,7 @@ import pytest
 from rcbf.backends.mujoco.srv02 import MODEL_PATH, PHYSICS_DT_S
 from rcbf.builder import RunSpec, build
 from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
-from rcbf.calibration.experiment import ExperimentSettings, design_experiment, measured_columns, run_plan
+from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
 from rcbf.calibration.measured import read_measured, write_measured
 from rcbf.calibration.params import lumped_plant, write_model
 from rcbf.calibration.truth import StribeckMujoco, write_truth
@@ -28,7 +28,7 @@ def _experiment(tmp_path, truth, duration, extra=None, name="exp"):
     # step, Coulomb friction's soft constraint behaves differently enough to bias K_scale by 0.5 %.
     traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENC, **(extra or {})},
                     physics_dt_s=PHYSICS_DT_S)
-    write_measured(tmp_path / f"{name}.csv", **measured_columns(traj, 4096))
+    write_measured(tmp_path / f"{name}.csv", **truth.columns(traj, 4096))
     return read_measured(tmp_path / f"{name}.csv")
 
 
@@ -42,7 +42,7 @@ def test_fit_recovers_the_perturbed_servo_and_validates_5x(tmp_path):
     assert not res.structured and res.converged and not res.at_bound
     held = build(RunSpec(controller="pd-cbf", backend="mujoco", backend_options={"model_path": truth.model_path},
                          effects={**truth.effects, **ENC}, scenario=Scenario(duration_s=6))).simulate()
-    write_measured(tmp_path / "held.csv", **measured_columns(held, 4096))
+    write_measured(tmp_path / "held.csv", **truth.columns(held, 4096))
     cal = write_model(tmp_path / "cal.xml", MODEL_PATH, {"J_load": truth.values["J_load"],
                                                          **{n: res.values[n] for n in fit}})
     val = [read_measured(tmp_path / "held.csv")]

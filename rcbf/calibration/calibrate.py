@@ -50,7 +50,11 @@ DEFAULT_MAX_ITERS = 30
 # one parameter by its 95 % interval costs (chi2_1(0.95) S / N): the rest of the way is far inside the interval.
 # (The step-size test XTOL alone kept 4 more iterations at an unchanged 4-digit RMS: 40 s of a 5-parameter fit.)
 STOP_FRACTION = 0.01
-ENSEMBLE_MEMBERS = 16  # encoder zero offsets of the interval's ensemble (_encoder_ensemble)
+# Encoder zero offsets of the interval's ensemble (_encoder_ensemble). A spread estimated from M members is itself
+# uncertain by about 1/sqrt(2 (M - 1)) (relative): 16 members left +-18 %, enough to put a half-width 10 % below
+# the converged one (measured, 40 s compliant case: K_scale 0.130 % with 16, 0.117 % with 256). 256 members keep
+# it below 5 %; each member is one projection and one matrix-vector product, no replay.
+ENSEMBLE_MEMBERS = 256
 CHI2_95_1DOF = float(scipy.stats.chi2.ppf(0.95, 1))
 # The regularizer's factor on a rejected step. The toolbox's default, 10^0.1, needs ~140 rejected trials (each
 # a full replay) to go from mu_min to mu_max; near the optimum, where Coulomb friction's stick-slip makes the
@@ -62,7 +66,10 @@ FIT_DT_RIGID_S = 1e-3
 FIT_DT_MESH_S = 2e-4
 # A compliant mesh without play is a smooth load-on-spring mode, omega = sqrt(k / J_load): RK4 at omega dt = 0.7
 # errs by (omega dt)^5 / 120 ~ 1.4e-3 rad of phase per step (frequency, hence stiffness, ~2e-3 relative) and adds
-# a numerical damping ratio of ~1e-3, against the mesh's own MESH_DAMPING_RATIO of 0.05.
+# a numerical damping ratio of ~1e-3, against the mesh's own MESH_DAMPING_RATIO of 0.05. What that costs the fit,
+# measured (40 s, 5 N m/rad, omega dt = 0.27 at 1 ms): the true values replayed at 1 ms and at 0.1 ms differ by
+# 2.3e-6 rad RMS (0.5 % of the encoder floor), and the Gauss-Newton step that difference induces moves damping
+# by 0.02 % and the others by less than 0.01 %, under 2 % of their 95 % half-widths.
 MESH_OMEGA_DT_MAX = 0.7
 MESH_PARAMS = ("backlash", "gear_stiffness")
 SCAN_ROUNDS_PLAY = 2
@@ -246,8 +253,12 @@ def _encoder_ensemble(replay: Replay, pred: Sequence[np.ndarray], jac: np.ndarra
     place of the counts' edges relative to the shaft, which a user's encoder has at random), plus ``noise_rad``;
     each reading gives one Gauss-Newton step from the fit, (J'J)^-1 J' r, with no new replay. Quantisation is a
     deterministic function of the angle, neither white nor stationary: measured on a compliant servo (40 s, 5
-    parameters), the estimate's spread over 16 offsets of the true angle was 1.2x what the white-noise and HAC
-    intervals assume. The report gives the widest of the three.
+    parameters, at the true values), the estimate's spread over the offsets is 1.05-1.12x the white-noise
+    half-width and 1.04-1.07x the HAC one. Checked against what the offset does in a closed loop (the experiment
+    re-run for 49 encoder zeros, the controller acting on each reading, one Gauss-Newton step from the truth for
+    each): the spread of those estimates was 0.85-1.16x this ensemble's half-width per parameter (49 members pin
+    a spread to about +-10 %), their mean within 0.03 of a half-width of the truth (the delay's aside, which that
+    servo's inexact delay biased: rcbf.calibration.truth). The report gives the widest of the three.
     """
     quanta = [replay.runs[sg.run].quantum_rad for sg in replay.segments]
     if max(quanta) <= 0:

@@ -2,6 +2,16 @@
 
 The perturbations are written straight into the model spec (and through the backend's own effects), not
 through :mod:`rcbf.calibration.params`, so a fit checked against them is checked against an independent truth.
+
+The input delay is the drive's one-sample delay stage (the ``delay_samples`` effect), not an MJCF actuator
+``delay``: under RK4, MuJoCo reads a delayed actuator's control at each stage's time, so the edges of a held
+voltage enter a physics step early (the last stage of the step before an edge already sees the new value, with
+weight 1/6) and the actuator is not a pure delay. Measured at the 0.1 ms step: a 5 ms actuator delay, replayed
+by an exact 5 ms delay of the same held voltage, left 7e-5 rad RMS (a sixth of an encoder count's floor) with
+its best fit at 5.005 ms; as the truth of the 40 s benchmark it biased a fitted delay by +0.08 % (1.5 of the
+estimate's standard deviations over encoder offsets) and damping by -0.15 %. The delay stage holds the previous
+command for a whole control period, an exact delay of one sample; the measured voltage of such a servo is the
+command given to the drive (:meth:`Truth.columns`), as a real log records it.
 """
 
 from __future__ import annotations
@@ -11,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 from rcbf.backends.mujoco.srv02 import MODEL_PATH
 from rcbf.core.config import PAPER_TS
@@ -21,7 +32,8 @@ DAMPING_FACTOR = 1.3
 K_SCALE = 0.85  # the amplifier delivers 85 % of the command
 COULOMB_NM = 0.025  # about a 0.19 V dead zone (x Am = 0.128 N m/V), inside the 0.07-0.28 V of public data
 BACKLASH_RAD = math.radians(0.35)
-DELAY_S = PAPER_TS  # one control sample
+DELAY_SAMPLES = 1  # one control sample of input delay (the drive's delay stage)
+DELAY_S = DELAY_SAMPLES * PAPER_TS
 
 
 @dataclass(frozen=True)
@@ -31,6 +43,24 @@ class Truth:
     model_path: str
     effects: dict = field(default_factory=dict)
     values: dict = field(default_factory=dict)
+
+    def columns(self, traj, counts_per_rev: int | None = None, true_angle: bool = False) -> dict:
+        """A run of this servo as measured-run columns (t, u, and counts or theta), u the command the drive got.
+
+        The trajectory's ``u`` is the voltage after the delay stage; the log of a real servo holds the voltage
+        commanded, which reaches the motor DELAY_SAMPLES samples later: u[k] = traj.u[k + DELAY_SAMPLES] (the
+        last samples, whose command is unknown, are left out). ``counts_per_rev``: the measured angle as encoder
+        counts; ``true_angle``: the noise-free load angle as theta instead.
+        """
+        n = int(self.effects.get("delay_samples", 0))
+        m = len(traj.t) - n
+        out = {"t": np.asarray(traj.t)[:m], "u": np.asarray(traj.u)[n:n + m]}
+        angle = np.asarray(traj.theta if true_angle else traj.y)[:m]
+        if counts_per_rev and not true_angle:
+            out["counts"] = np.rint(angle / (2 * math.pi / counts_per_rev)).astype(np.int64)
+        else:
+            out["theta"] = angle
+        return out
 
 
 def write_truth(folder: str | Path, backlash: bool = True, stiffness_Nm_per_rad: float | None = None) -> Truth:
@@ -46,11 +76,9 @@ def write_truth(folder: str | Path, backlash: bool = True, stiffness_Nm_per_rad:
     disc = spec.body("load").geoms[0]
     m0, r0 = float(disc.mass), float(disc.size[0])
     disc.mass = m0 * J_LOAD_FACTOR
-    act = spec.actuator("motor")
-    act.delay, act.nsample, act.interp = DELAY_S, int(round(DELAY_S / 1e-5)) + 2, 0
     path = Path(folder) / "true-srv02.xml"
     path.write_text(spec.to_xml())
-    effects = {"coulomb_Nm": COULOMB_NM, "K_scale": K_SCALE}
+    effects = {"coulomb_Nm": COULOMB_NM, "K_scale": K_SCALE, "delay_samples": DELAY_SAMPLES}
     values = {"J_load": 0.5 * m0 * J_LOAD_FACTOR * r0**2, "damping": damping0 * DAMPING_FACTOR,
               "coulomb": COULOMB_NM, "K_scale": K_SCALE, "delay": DELAY_S}
     if backlash:
