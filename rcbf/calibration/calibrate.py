@@ -9,7 +9,9 @@ because the toolbox's defaults do not fit a servo under a zero-order-hold contro
   projected out; the toolbox resamples the control linearly, which smears every step of a held voltage);
 * the intervals also come heteroskedasticity-and-autocorrelation consistent (Newey-West, lags up to where the
   residual's autocorrelation dies out): encoder quantisation is not white noise (at rest its error is a
-  constant), so the white-noise intervals would be too narrow. The report gives the wider of the two.
+  constant), so the white-noise intervals would be too narrow;
+* and from an encoder-zero ensemble (the fitted angle re-read through the encoder at many zero offsets, one
+  Gauss-Newton step each): quantisation is a deterministic function of the angle. The report gives the widest.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ STOP_FRACTION = 0.01
 # Encoder zero offsets of the interval's ensemble (_encoder_ensemble). A spread estimated from M members is itself
 # uncertain by about 1/sqrt(2 (M - 1)) (relative): 16 members left +-18 %, enough to put a half-width 10 % below
 # the converged one (measured, 40 s compliant case: K_scale 0.130 % with 16, 0.117 % with 256). 256 members keep
-# it below 5 %; each member is one projection and one matrix-vector product, no replay.
+# it below 5 %; each member is one projection and one matrix-vector product, no replay (0.1 s in all for 40 s).
 ENSEMBLE_MEMBERS = 256
 CHI2_95_1DOF = float(scipy.stats.chi2.ppf(0.95, 1))
 # The regularizer's factor on a rejected step. The toolbox's default, 10^0.1, needs ~140 rejected trials (each
@@ -129,7 +131,7 @@ class FitResult:
     start: dict[str, float]  # every parameter in the start model
     initial: dict[str, float]  # where the fitted ones started
     values: dict[str, float]  # fitted values (and the others at their start)
-    half_width: dict[str, float]  # 95 % interval half-widths (the wider of white-noise and HAC)
+    half_width: dict[str, float]  # 95 % interval half-widths (the widest of white-noise, HAC, ensemble)
     half_width_white: dict[str, float]
     bounds: dict[str, tuple[float, float]]
     correlation: np.ndarray
