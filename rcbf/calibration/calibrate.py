@@ -257,10 +257,10 @@ def _encoder_ensemble(replay: Replay, pred: Sequence[np.ndarray], jac: np.ndarra
     deterministic function of the angle, neither white nor stationary: measured on a compliant servo (40 s, 5
     parameters, at the true values), the estimate's spread over the offsets is 1.05-1.12x the white-noise
     half-width and 1.04-1.07x the HAC one. Checked against what the offset does in a closed loop (the experiment
-    re-run for 49 encoder zeros, the controller acting on each reading, one Gauss-Newton step from the truth for
-    each): the spread of those estimates was 0.85-1.16x this ensemble's half-width per parameter (49 members pin
-    a spread to about +-10 %), their mean within 0.03 of a half-width of the truth (the delay's aside, which that
-    servo's inexact delay biased: rcbf.calibration.truth). The report gives the widest of the three.
+    re-run for 32 encoder zeros, the controller acting on each reading, one Gauss-Newton step from the truth for
+    each): the spread of those estimates (1.96 standard deviations) was 0.97-1.12x the widest of the three
+    half-widths per parameter (32 members pin a spread to about +-13 %), their mean within 0.1 of a half-width
+    of the truth; each parameter's interval held the truth in 28-31 of the 32 runs. The report gives the widest.
     """
     quanta = [replay.runs[sg.run].quantum_rad for sg in replay.segments]
     if max(quanta) <= 0:
