@@ -219,13 +219,20 @@ def run_plan(plan: Plan, backend: str = "mujoco", model_path: str | None = None,
     return build(RunSpec(**fields).replace(**options)).simulate()
 
 
-def measured_columns(traj, counts_per_rev: int | None) -> dict:
-    """A trajectory as measured-run columns: t, u (applied), and counts (encoder) or theta (measured y)."""
-    out = {"t": traj.t, "u": traj.u}
-    if counts_per_rev:
-        out["counts"] = np.rint(traj.y / (2 * math.pi / counts_per_rev)).astype(np.int64)
+def measured_columns(traj, counts_per_rev: int | None, delay_samples: int = 0, true_angle: bool = False) -> dict:
+    """A trajectory as measured-run columns: t, u (applied), and counts (encoder) or theta (measured y).
+
+    ``delay_samples``: u is the command, which reached the motor that many samples later (u[k] = traj.u[k + d];
+    the last d samples, whose command is unknown, are left out). ``true_angle``: theta is the noise-free load
+    angle instead of the measured y (no counts).
+    """
+    m = len(traj.t) - delay_samples
+    out = {"t": np.asarray(traj.t)[:m], "u": np.asarray(traj.u)[delay_samples:delay_samples + m]}
+    angle = np.asarray(traj.theta if true_angle else traj.y)[:m]
+    if counts_per_rev and not true_angle:
+        out["counts"] = np.rint(angle / (2 * math.pi / counts_per_rev)).astype(np.int64)
     else:
-        out["theta"] = traj.y
+        out["theta"] = angle
     return out
 
 

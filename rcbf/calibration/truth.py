@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
-import numpy as np
 
 from rcbf.backends.mujoco.srv02 import MODEL_PATH
+from rcbf.calibration.experiment import measured_columns
 from rcbf.core.config import PAPER_TS
 
 # The true servo of the tests: each parameter changed by 10-50 % from the shipped model, a one-sample delay.
@@ -53,15 +53,7 @@ class Truth:
         last samples, whose command is unknown, are left out). ``counts_per_rev``: the measured angle as encoder
         counts; ``true_angle``: the noise-free load angle as theta instead.
         """
-        n = int(self.effects.get("delay_samples", 0))
-        m = len(traj.t) - n
-        out = {"t": np.asarray(traj.t)[:m], "u": np.asarray(traj.u)[n:n + m]}
-        angle = np.asarray(traj.theta if true_angle else traj.y)[:m]
-        if counts_per_rev and not true_angle:
-            out["counts"] = np.rint(angle / (2 * math.pi / counts_per_rev)).astype(np.int64)
-        else:
-            out["theta"] = angle
-        return out
+        return measured_columns(traj, counts_per_rev, int(self.effects.get("delay_samples", 0)), true_angle)
 
 
 def write_truth(folder: str | Path, backlash: bool = True, stiffness_Nm_per_rad: float | None = None) -> Truth:
