@@ -142,17 +142,14 @@ NUMERICS_COLUMNS = ("physics_dt_s", "numerical_spread", "spread_tolerance", "con
 def numerics_columns(spec, traj: Trajectory, dt_check: bool = True) -> dict:
     """A sweep row's numerics: the step used and, with ``dt_check``, the half-step spread (``numerical_spread``,
     the largest difference in rad; ``converged``) and, for a case that does not converge, its ensemble."""
-    from rcbf.builder import simulate
-    from rcbf.robustness.spread import compare
+    from rcbf.robustness.spread import half_step_check
 
     if spec.finer(2) is None:  # an exact backend (linear): no physics step to check
         return {}
-    dt = spec.backend_settings()["physics_dt_s"]
-    row: dict[str, object] = {"physics_dt_s": dt}
+    row: dict[str, object] = {"physics_dt_s": spec.backend_settings()["physics_dt_s"]}
     if not dt_check:
         return row
-    check = simulate(spec.finer(2))
-    spread = compare(traj, check, dt)
+    check, spread = half_step_check(spec, traj)
     row.update(numerical_spread=spread["max_rad"], spread_tolerance=spread["tolerance_rad"],
                converged=spread["within_tolerance"])
     if is_non_smooth(spec.effects) or not (spread["within_tolerance"] or traj.diverged):

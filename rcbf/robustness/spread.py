@@ -70,15 +70,22 @@ def compare(traj: Trajectory, check: Trajectory, physics_dt_s: float) -> dict:
     return spread
 
 
-def numerical_spread(spec, traj: Trajectory) -> dict | None:
-    """Run ``spec`` again at half its physics step and compare with ``traj`` (None for an exact backend)."""
+def half_step_check(spec, traj: Trajectory) -> tuple[Trajectory, dict] | None:
+    """Run ``spec`` again at half its physics step: that run and its :func:`compare` with ``traj`` (None for an
+    exact backend)."""
     from rcbf.builder import simulate
 
     finer = spec.finer(2)
     if finer is None:
         return None
     check = simulate(finer)
-    return compare(traj, check, spec.backend_settings()["physics_dt_s"])
+    return check, compare(traj, check, spec.backend_settings()["physics_dt_s"])
+
+
+def numerical_spread(spec, traj: Trajectory) -> dict | None:
+    """Run ``spec`` again at half its physics step and compare with ``traj`` (None for an exact backend)."""
+    checked = half_step_check(spec, traj)
+    return None if checked is None else checked[1]
 
 
 def describe_spread(spread: dict) -> str:
@@ -164,4 +171,4 @@ def replay_spread(spec, traj: Trajectory) -> dict:
     return compare(traj, replay(spec.finer(2), traj), spec.backend_settings()["physics_dt_s"])
 
 
-__all__ = ["compare", "describe_spread", "numerical_spread", "replay", "replay_spread"]
+__all__ = ["compare", "describe_spread", "half_step_check", "numerical_spread", "replay", "replay_spread"]
