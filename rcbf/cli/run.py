@@ -38,9 +38,7 @@ PROGRESS_MIN_STEPS = 20000
 # the machine's available memory a run may take before it is refused.
 BYTES_PER_STEP = 400
 MEMORY_SHARE = 0.8
-# Wall seconds per simulated second (README, Speed) for the long-run warning: linear rc-cbf about 300x real
-# time, MuJoCo at 0.1 ms about 16x.
-LONG_RUN_S = 600.0
+LONG_RUN_S = 600.0  # warn before a run estimated (from its backend's measured speed) to take longer than this
 
 
 def add_parser(sub) -> None:
@@ -70,12 +68,11 @@ def _check_size(spec: RunSpec, dt_check: bool = True) -> None:
                          f"{need / 2**30:.1f} GiB in memory; {have / 2**30:.1f} GiB are available (shorten "
                          "--duration, or raise --ts)")
     from rcbf.backends import backend_type
+    from rcbf.robustness.spread import estimated_wall_s
 
-    kind, request = backend_type(spec.backend), spec.backend_request()
-    kind.check_request(request)  # a step the backend refuses is its one-line error, not a time estimate first
-    wall = kind.wall_s(request, spec.scenario.duration_s)
-    if spec.finer(2) is not None and dt_check:
-        wall *= 3  # the half-step check: the same run at twice the physics steps
+    # a step the backend refuses is its one-line error, not a time estimate first
+    backend_type(spec.backend).check_request(spec.backend_request())
+    wall = estimated_wall_s(spec, dt_check)
     if wall > LONG_RUN_S:
         warn(f"this run is estimated at {wall / 60:.0f} min; Ctrl-C stops it and keeps what was computed")
 

@@ -20,8 +20,6 @@ from rcbf.cli.common import (
     whole_number,
 )
 
-# Wall seconds per simulated second of one case, measured on a 2-core machine (README, Speed), for the up-front
-# estimate only: linear rc-cbf about 300x real time, MuJoCo at 0.1 ms about 16x.
 LONG_SWEEP_S = 3600.0  # warn before a sweep estimated to take longer than this
 PREPARE_QUIET_S = 1.0  # a preparation stage (expanding, checking the cases) that runs longer says how far it is
 PREPARE_EVERY_S = 2.0  # ... at most this often
@@ -120,21 +118,18 @@ def _violated(row: dict) -> bool:
 
 def _estimate_s(cases: list[dict]) -> float:
     """Sequential wall time of ``cases`` in s from the measured speeds (an estimate, printed up front)."""
-    from rcbf.backends import backend_type
     from rcbf.robustness.cases import case_spec
     from rcbf.robustness.ensemble import is_non_smooth, member_specs
-
-    def wall(spec) -> float:
-        return backend_type(spec.backend).wall_s(spec.backend_request(), spec.scenario.duration_s)
+    from rcbf.robustness.spread import estimated_wall_s
 
     total = 0.0
     for c in cases:  # each case at its own physics step, with its half-step check, or as its ensemble
         spec = case_spec(c)
         checked = spec.finer(2) is not None and c.get("dt_check", True)
         if checked and is_non_smooth(spec.effects):  # the ensemble: its members (the run and its check among them)
-            total += sum(wall(m) for m in member_specs(spec))
+            total += sum(estimated_wall_s(m, dt_check=False) for m in member_specs(spec))
         else:  # a smooth case that turns out not converged also runs its ensemble: not foreseeable here
-            total += wall(spec) * (3 if checked else 1)
+            total += estimated_wall_s(spec, checked)
     return total
 
 

@@ -70,6 +70,20 @@ def compare(traj: Trajectory, check: Trajectory, physics_dt_s: float) -> dict:
     return spread
 
 
+# The half-step check runs the closed loop again at twice the physics steps: the run and its check cost about
+# three times the run alone (the factor the up-front time estimates of rcbf run and rcbf sweep use).
+CHECK_COST_FACTOR = 3
+
+
+def estimated_wall_s(spec, dt_check: bool = True) -> float:
+    """About how many wall seconds ``spec`` takes (its backend's measured speed at its settings), with its
+    half-step check when ``dt_check`` and the backend has a numerical step."""
+    from rcbf.backends import backend_type
+
+    wall = backend_type(spec.backend).wall_s(spec.backend_request(), spec.scenario.duration_s)
+    return wall * (CHECK_COST_FACTOR if dt_check and spec.finer(2) is not None else 1)
+
+
 def half_step_check(spec, traj: Trajectory) -> tuple[Trajectory, dict] | None:
     """Run ``spec`` again at half its physics step: that run and its :func:`compare` with ``traj`` (None for an
     exact backend)."""
@@ -171,4 +185,5 @@ def replay_spread(spec, traj: Trajectory) -> dict:
     return compare(traj, replay(spec.finer(2), traj), spec.backend_settings()["physics_dt_s"])
 
 
-__all__ = ["compare", "describe_spread", "half_step_check", "numerical_spread", "replay", "replay_spread"]
+__all__ = ["CHECK_COST_FACTOR", "compare", "describe_spread", "estimated_wall_s", "half_step_check", "numerical_spread",
+           "replay", "replay_spread"]
