@@ -126,6 +126,10 @@ class BackendType:
         """The effect values the backend's model has built in (empty for the shipped model)."""
         return dict(self.facts(request)) if self.facts is not None else {}
 
+    def note(self, request: BackendRequest) -> str:
+        """Why a run of ``request`` may not converge in its numerical step ("" when nothing is known)."""
+        return self.numerics_note(request) if self.numerics_note is not None else ""
+
     def describe(self, request: BackendRequest) -> dict:
         """The options as a run's settings report them."""
         if self.settings is not None:

@@ -191,8 +191,7 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
         from rcbf.backends import backend_type
         from rcbf.robustness.spread import describe_spread
 
-        note = backend_type(spec.backend).numerics_note
-        why = note(spec.backend_request()) if note is not None else ""
+        why = backend_type(spec.backend).note(spec.backend_request())
         warn(describe_spread(spread) + (f"; {why}" if why else ""))
     status = 0
     if trace_failed is not None:

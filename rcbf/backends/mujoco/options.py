@@ -10,7 +10,7 @@ from rcbf.backends import BackendOption, BackendRequest, BackendType
 from rcbf.backends.mujoco.config import INTEGRATORS, MujocoConfig, model_drive
 from rcbf.backends.mujoco.effects import EDITS
 from rcbf.backends.mujoco.srv02 import INTEGRATOR, PHYSICS_DT_S
-from rcbf.backends.mujoco.timestep import AUTO, parse_physics_dt, resolve_physics_dt
+from rcbf.backends.mujoco.timestep import AUTO, electrical_tau, parse_physics_dt, resolve_physics_dt
 from rcbf.core.config import ConfigError
 
 
@@ -69,20 +69,24 @@ def _factory(req: BackendRequest):
     return MujocoBackend(_config(req))
 
 
+def _drive(req: BackendRequest):
+    """The lumped drive of the request's model file (None for the shipped model: its datasheet values)."""
+    return model_drive(MUJOCO.with_defaults(req.options)["model_path"])
+
+
 def _settings(req: BackendRequest) -> dict:
     """The step the run takes (``auto`` resolved for its model effects), the rule that chose it, integrator, model."""
     opts = MUJOCO.with_defaults(req.options)
     rule = opts["physics_dt_s"]
     dt = float(rule) if not isinstance(rule, str) else resolve_physics_dt(rule, req.effects, req.ts,
-                                                                           opts["integrator"],
-                                                                           model_drive(opts["model_path"]))
+                                                                           opts["integrator"], _drive(req))
     return {"physics_dt_s": dt, "physics_dt_rule": str(rule), "integrator": opts["integrator"],
             "model_path": opts["model_path"]}
 
 
 def _facts(req: BackendRequest) -> dict[str, object]:
     """A model file's own compliant gear, as the stiffness effect a designer would declare (rc-flex reads it)."""
-    drive = model_drive(MUJOCO.with_defaults(req.options)["model_path"])
+    drive = _drive(req)
     if drive is None or not math.isfinite(drive.mesh_stiffness):
         return {}
     return {"gear_stiffness_Nm_per_rad": drive.mesh_stiffness}
@@ -111,8 +115,7 @@ def _finer(options: Mapping[str, object], factor: int) -> dict[str, object]:
 def _numerics_note(req: BackendRequest) -> str:
     """With an armature inductance (the effect's or the model's own): MuJoCo's dcmotor integrates the current at
     first order (rcbf.backends.mujoco.timestep), so the half-step spread halves with the step and stays over it."""
-    drive = model_drive(MUJOCO.with_defaults(req.options)["model_path"])
-    if float(req.effects.get("inductance_H", 0.0) or 0.0) <= 0 and (drive is None or drive.electrical_s <= 0):
+    if electrical_tau(req.effects, _drive(req)) <= 0:
         return ""
     return ("with an armature inductance MuJoCo's dcmotor integrates the current at first order, so the spread "
             "halves with the step and no affordable step is within the tolerance (docs/mujoco-servo.md)")

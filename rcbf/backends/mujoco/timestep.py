@@ -106,6 +106,14 @@ def mesh_omega(effects: Mapping[str, object], drive: Drive | None = None) -> flo
     return math.sqrt(k * (1 / j_load + 1 / j_rest))
 
 
+def electrical_tau(effects: Mapping[str, object], drive: Drive | None = None) -> float:
+    """The armature's electrical time constant L/Rm in s: the inductance effect's, else the model's own dcmotor's
+    (0: no inductance)."""
+    drive = drive or datasheet_drive()
+    inductance = float(effects.get("inductance_H", 0.0))
+    return inductance / P.RM_OHM if inductance > 0 else drive.electrical_s
+
+
 def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4", drive: Drive | None = None) -> list[Bound]:
     """Every bound on the physics step for a model with ``effects`` (MuJoCo effects by name); ``drive``: the
     model's lumped drive (None: the shipped model's)."""
@@ -121,9 +129,8 @@ def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4", drive: Dri
         bounds.append(Bound("gear mesh mode", Z_ACCURACY / w,
                             f"Z_ACCURACY / sqrt(k (1/J_load + 1/J_rest)) = {Z_ACCURACY:.3g} / {w:.4g} rad/s "
                             f"({w / 2 / math.pi:.3g} Hz; {2 * math.pi / Z_ACCURACY:.0f} steps a period)"))
-    inductance = float(effects.get("inductance_H", 0.0))
     limit = EXPLICIT_STABILITY.get(integrator)
-    te = inductance / P.RM_OHM if inductance > 0 else drive.electrical_s  # the effect's, else the model's own
+    te = electrical_tau(effects, drive)
     if te > 0:
         bounds.append(Bound("electrical time constant", Z_ACCURACY * te,
                             f"Z_ACCURACY L/Rm = {Z_ACCURACY:.3g} x {te:.3g} s"))
@@ -174,4 +181,4 @@ def resolve_physics_dt(value: object, effects: Mapping[str, object], ts: float, 
 
 
 __all__ = ["AUTO", "NUMERICAL_TOLERANCE_RAD", "Bound", "choose_physics_dt", "datasheet_drive", "dt_bounds",
-           "mechanical_tau", "mesh_omega", "parse_physics_dt", "resolve_physics_dt"]
+           "electrical_tau", "mechanical_tau", "mesh_omega", "parse_physics_dt", "resolve_physics_dt"]
