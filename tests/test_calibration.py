@@ -283,3 +283,33 @@ def test_backlash_resting_on_few_segments_is_reported_as_not_pinned_down():
     assert any("left out of the fit" in w for w in result(6, 4).warnings())
     assert any("backlash is not identified" in w for w in result(6, 4, structured=True).warnings())
     assert not any("backlash is not identified" in w for w in result(6, 4).warnings())
+
+
+def test_the_replay_delays_a_held_voltage_off_the_physics_grid_exactly():
+    # A delay that does not fall on the 1 ms replay step (5.3 ms: 0.3 of a step): the replay's voltage keeps
+    # the held voltage's impulse and first moment over every step. Against the closed form of the linear servo
+    # (the shipped model is K/(s(tau s + 1)) to 1e-9 rad): the residual at the true delay is RK4's, and the
+    # delay of least residual is the true one. The mean over each step alone left 6.8e-6 rad RMS here and moved
+    # the delay of least residual by +4.3 us (the 40 s bench's 95 % interval is +-6 us).
+    from scipy.optimize import minimize_scalar
+    from test_mujoco_backend import exact_zoh_delayed
+
+    from rcbf.calibration.measured import MeasuredRun
+    from rcbf.calibration.replay import Replay
+    from rcbf.core.config import PAPER_TS
+
+    u = np.random.default_rng(3).uniform(-2.0, 2.0, 400)
+    delay = 5.3e-3
+    t = np.arange(u.size + 1) * PAPER_TS
+    theta = np.concatenate([[0.0], exact_zoh_delayed(u, delay)[:, 0]])
+    run = MeasuredRun(t, np.concatenate([u, [0.0]]), theta, None, "closed form")
+    start = read_start(load_spec(str(MODEL_PATH)))
+    values = {k: v for k, v in start.items() if k != "am_per_volt"}
+    with Replay([run], str(MODEL_PATH), start, 1e-3, 1.0, 1) as rp:
+        def cost(d: float) -> float:
+            return float(np.sum(np.concatenate(rp.residual_by_segment({**values, "delay": d})) ** 2))
+
+        assert math.sqrt(cost(delay) / rp.n_residuals) < 1e-6
+        best = minimize_scalar(cost, bounds=(delay - 2e-4, delay + 2e-4), method="bounded",
+                               options={"xatol": 1e-9}).x
+    assert abs(best - delay) < 1e-6

@@ -27,3 +27,20 @@ def test_replay_at_the_runs_own_step_is_the_run(controller, effects):
     half = replay(spec.finer(2), traj)
     assert 0 < np.max(np.abs(half.theta - traj.theta)) < 1e-6  # RK4 at 1/2 the auto step: a small, nonzero error
     assert replay_spread(spec, traj)["within_tolerance"]
+
+
+def test_the_replay_applies_the_models_own_input_delay(tmp_path):
+    # A model file with a motor delay (as a calibrated twin writes it; 7.33 ms splits a physics step): the
+    # backend applies it, so the replay must too, or the half-step check compares a delayed run with an
+    # undelayed replay.
+    from rcbf.backends.mujoco.config import DEFAULT_MODEL_PATH
+
+    text = DEFAULT_MODEL_PATH.read_text()
+    model = tmp_path / "delayed.xml"
+    model.write_text(text.replace('<dcmotor name="motor"', '<dcmotor name="motor" delay="0.00733" nsample="400"'))
+    spec = RunSpec(controller="pd-cbf", backend="mujoco", backend_options={"model_path": str(model)},
+                   effects={"voltage_limit_V": 10.0}).replace(duration_s=1.0)
+    traj = simulate(spec)
+    same = replay(spec, traj)
+    np.testing.assert_array_equal(same.theta, traj.theta)
+    np.testing.assert_array_equal(same.omega, traj.omega)

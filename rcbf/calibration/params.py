@@ -227,8 +227,10 @@ def apply_values(spec: mujoco.MjSpec, values: Mapping[str, float], start: Mappin
         delay = float(values.get("delay", start["delay"]))
         act.delay = delay
         if delay > 0:
-            # MuJoCo keeps nsample past controls; interp linear makes the delay a continuous quantity
-            # (a fraction of a physics step is interpolated), as the calibration fitted it.
+            # rcbf's MuJoCo backend takes this delay out of the model and applies it as a pure delay of the
+            # held voltage, as the calibration's replay fitted it (rcbf.backends.mujoco.backend.InputDelay).
+            # For other tools: MuJoCo keeps nsample past controls, interpolated linearly (a continuous delay,
+            # though MuJoCo reads it at each RK4 stage, so a held voltage's edges enter up to a step early).
             act.nsample = int(math.ceil(delay / FINEST_PHYSICS_DT_S)) + 2
             act.interp = 1
     else:

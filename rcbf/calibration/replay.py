@@ -11,8 +11,8 @@ start model's time constant (the velocity estimated from encoder counts is the l
 segment's start; this makes the fit insensitive to it to first order).
 
 The input is the measured voltage held from sample to sample (zero-order hold), shifted by the candidate
-input delay, and averaged over each physics step (exact for a held voltage, and continuous in the delay, so
-the delay is fitted as a real number).
+input delay, and over each physics step a voltage with the held voltage's impulse and first moment there
+(:meth:`Replay.controls`; continuous in the delay, so the delay is fitted as a real number).
 """
 
 from __future__ import annotations
@@ -169,14 +169,17 @@ class Replay:
         self.close()
 
     @staticmethod
-    def _cumulative(run: MeasuredRun) -> tuple[np.ndarray, np.ndarray]:
-        """Knots (t, integral of the held voltage) with a flat start (rest before t0) and a held end."""
+    def _cumulative(run: MeasuredRun) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Knots (t, I, Q, u) of the held voltage with a flat start (rest before t0) and a held end: I its
+        integral and Q the integral of I at the knots, u the voltage held from each knot to the next."""
         t, u = run.t, run.u
-        integral = np.concatenate([[0.0], np.cumsum(u[:-1] * np.diff(t))])
         far = 1e3 * max(run.duration_s, 1.0)
         knots = np.concatenate([[t[0] - far], t, [t[-1] + far]])
-        values = np.concatenate([[0.0], integral, [integral[-1] + u[-1] * far]])
-        return knots, values
+        held = np.concatenate([[0.0], u, [u[-1]]])
+        h = np.diff(knots)
+        integral = np.concatenate([[0.0], np.cumsum(held[:-1] * h)])
+        q = np.concatenate([[0.0], np.cumsum(integral[:-1] * h + held[:-1] * h**2 / 2)])
+        return knots, integral, q, held
 
     @staticmethod
     def _time_constant(model: mujoco.MjModel) -> float:
@@ -196,13 +199,31 @@ class Replay:
         return e - q @ (q.T @ e)
 
     def controls(self, delay_s: float) -> np.ndarray:
-        """The voltage over each physics step of each segment, shape (n_segments, n_step, 1)."""
+        """The voltage over each physics step of each segment, shape (n_segments, n_step, 1).
+
+        Each step gets the mean of the delayed held voltage over it, and then its first moment about the
+        step's centre, M, is carried to the next step (M / dt^2 taken from this step's voltage, given to the
+        next one's): the impulse and the first moment of the voltage over the steps are the held voltage's, as
+        the MuJoCo backend applies an input delay (rcbf.backends.mujoco.backend.InputDelay). The mean alone
+        spreads each edge of the held voltage over the step it falls in; measured on the linear servo's closed
+        form with a delay off the 1 ms grid (5.3 and 5.55 ms), it moved the delay of least residual by +4.3 and
+        +5.1 us (the moment: -0.1 us), as much as the 95 % interval of a 40 s fit.
+        """
         out = np.zeros((len(self.segments), self.n_step, 1))
-        k = np.arange(self.n_step + 1) * self.dt
+        dt = self.dt
+        k = np.arange(-1, self.n_step + 1) * dt  # from one step before the segment: its moment carries in
         for j, s in enumerate(self.segments):
-            knots, values = self._cum[s.run]
-            edges = np.interp(s.t0 + k - delay_s, knots, values)
-            out[j, :, 0] = np.diff(edges) / self.dt
+            knots, integral, q, held = self._cum[s.run]
+            x = s.t0 + k - delay_s
+            i = np.clip(np.searchsorted(knots, x, "right") - 1, 0, knots.size - 1)
+            r = x - knots[i]
+            big_i = integral[i] + held[i] * r
+            big_q = q[i] + integral[i] * r + held[i] * r**2 / 2
+            impulse = np.diff(big_i)
+            moment = dt / 2 * (big_i[1:] + big_i[:-1]) - np.diff(big_q)  # about each step's centre
+            volts = impulse / dt - moment / dt**2
+            volts[1:] += moment[:-1] / dt**2
+            out[j, :, 0] = volts[1:]
         return out
 
     def build_model(self, values: Mapping[str, float]) -> mujoco.MjModel:

@@ -3,16 +3,13 @@
 The perturbations are written straight into the model spec (and through the backend's own effects), not
 through :mod:`rcbf.calibration.params`, so a fit checked against them is checked against an independent truth.
 
-The input delay is the drive's one-sample delay stage (the ``delay_samples`` effect), not an MJCF actuator
-``delay``: under RK4, MuJoCo reads a delayed actuator's control at each stage's time (on a bare inertia the
-last stage of the step before an edge of a held voltage already sees the new value: the edge enters a step
-early with weight 1/6), and the actuator is not a pure delay. Measured at the 0.1 ms step on the SRV02: a 5 ms
-actuator delay, replayed by an exact 5 ms delay of the same held voltage, left 7e-5 rad RMS on a test input (a
-sixth of the encoder's floor) with its best fit at 5.005 ms; as the truth of the 40 s benchmark it biased the
-fitted delay by +0.08 % on average over 49 encoder zeros (1.5 of the estimate's standard deviations) and damping
-by -0.15 %. The delay stage holds the previous
-command for a whole control period, an exact delay of one sample; the measured voltage of such a servo is the
-command given to the drive (:meth:`Truth.columns`), as a real log records it.
+The input delay is the drive's one-sample delay stage (the ``delay_samples`` effect): it holds the previous
+command for a whole control period, an exact delay of one sample, and the measured voltage of such a servo is
+the command given to the drive (:meth:`Truth.columns`), as a real log records it. (Before rcbf's MuJoCo
+backend applied a model's actuator delay itself, as a pure delay (rcbf.backends.mujoco.backend.InputDelay),
+MuJoCo integrated an MJCF actuator delay, reading the control's history at each RK4 stage: as the truth of
+the 40 s benchmark it biased the fitted delay by +0.08 %. The two forms are now the same to the bit for a
+whole sample, tests/test_mujoco_backend.py.)
 """
 
 from __future__ import annotations

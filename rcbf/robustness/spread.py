@@ -148,7 +148,8 @@ def replay(spec, traj: Trajectory) -> Trajectory:
         volts = volts + np.asarray(traj.d[:n], float)
     volts = volts * be._K_scale
     ctrl = np.tile(np.asarray(data.ctrl, float), (n * m, 1))
-    ctrl[:, be._actuator] = np.repeat(volts, m)
+    # the model's own input delay as the backend applies it (InputDelay), else each command over its hold
+    ctrl[:, be._actuator] = np.repeat(volts, m) if be.input_delay is None else be.input_delay.per_step(volts)
     what = mujoco.mjtState.mjSTATE_FULLPHYSICS
     state0 = np.empty(mujoco.mj_stateSize(model, what))
     mujoco.mj_getState(model, data, state0, what)

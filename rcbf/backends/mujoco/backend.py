@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import collections
+import math
 from pathlib import Path
 
 import mujoco
@@ -46,6 +48,91 @@ def _load_spec(path: Path) -> mujoco.MjSpec:
         raise ConfigError(f"MuJoCo model {path}: cannot parse ({_one_line(exc)})") from None
 
 
+def _take_motor_delay(spec: mujoco.MjSpec) -> float:
+    """The ``motor`` actuator's input delay in s, taken out of ``spec`` (the backend applies it: see
+    :class:`InputDelay`); 0 when it has none."""
+    act = spec.actuator("motor")
+    if act is None or not act.delay:
+        return 0.0
+    delay = float(act.delay)
+    if not (math.isfinite(delay) and delay > 0):
+        raise ConfigError(f"actuator 'motor': delay must be a finite number >= 0 s (got {delay!r})")
+    act.delay, act.nsample = 0.0, 0
+    return delay
+
+
+class InputDelay:
+    """A pure input delay of ``delay_s`` (any real number >= 0) in front of the motor, for a held voltage.
+
+    The command held over [k Ts, (k+1) Ts) reaches the motor over [k Ts + d, (k+1) Ts + d). With d = m Ts + f
+    (0 <= f < Ts), a hold sees the command of m + 1 periods ago (``old``) until k Ts + f, then the one of m
+    periods ago (``new``). When f falls on a physics step's edge, that is what is stepped. Otherwise the two
+    physics steps around the switch get voltages whose impulse and first moment in time equal the switched
+    voltage's over them (:meth:`weights`): the state after them is then exact for the load's inertia alone (a
+    double integrator) and off by O(dt^3) with damping and back-emf, where a plain average over the one step
+    that f splits is off by up to (Am/J) |dV| dt^2 / 8 in angle.
+
+    An MJCF actuator delay, as MuJoCo integrates it, is not a pure delay of a held voltage (MuJoCo interpolates
+    the control's history at each RK4 stage, and an edge enters up to a physics step early), so the backend
+    takes the ``motor`` actuator's delay out of the model and applies it here; the file keeps it, so that other
+    tools read it as MuJoCo's own.
+    """
+
+    def __init__(self, delay_s: float, ts: float, physics_dt_s: float, n_substeps: int) -> None:
+        self.delay_s = delay_s
+        self._m = int(math.floor(delay_s / ts + 1e-9))
+        self.weight = self.weights(max(delay_s - self._m * ts, 0.0) / physics_dt_s, n_substeps)
+        # the hold as runs of equal weight, each one call of mj_step: [(weight, steps), ...]
+        edges = [0, *(1 + np.flatnonzero(np.diff(self.weight))), n_substeps]
+        self._runs = [(float(self.weight[i]), j - i) for i, j in zip(edges[:-1], edges[1:], strict=True)]
+        self.reset()
+
+    @staticmethod
+    def weights(switch: float, n: int) -> np.ndarray:
+        """The weight of the old command in each of a hold's ``n`` physics steps, the switch ``switch`` steps in.
+
+        On a step's edge: 1 before it, 0 after. Else, on the two steps p, p + 1 around it (p the step it splits,
+        or the one before when that is the hold's last), with s = switch - p in (0, 2): weights a + b = s (the
+        impulse of the old command) and a + 3 b = s^2 (its first moment, in units of dt^2 / 2). One step per hold
+        has only the impulse to match: the average.
+        """
+        w = np.zeros(n)
+        whole = round(switch)
+        if abs(switch - whole) <= 1e-9 * max(1.0, switch):
+            w[: int(whole)] = 1.0
+            return w
+        p = min(int(math.floor(switch)), n - 2)
+        if p < 0:  # one physics step per hold
+            w[0] = switch
+            return w
+        s = switch - p
+        b = (s * s - s) / 2
+        w[:p], w[p], w[p + 1] = 1.0, s - b, b
+        return w
+
+    def reset(self) -> None:
+        """Zeros before the first command (the servo at rest)."""
+        self.queue = collections.deque([0.0] * (self._m + 1))
+
+    def hold(self, model: mujoco.MjModel, data: mujoco.MjData, actuator: int, voltage_V: float) -> None:
+        """Step the physics over one hold with ``voltage_V`` commanded now."""
+        self.queue.append(voltage_V)
+        old, new = self.queue[0], self.queue[1]
+        self.queue.popleft()
+        for w, steps in self._runs:
+            data.ctrl[actuator] = new + w * (old - new) if w != 1.0 else old
+            mujoco.mj_step(model, data, nstep=steps)
+
+    def per_step(self, volts: np.ndarray) -> np.ndarray:
+        """The voltage over every physics step of the holds of ``volts`` (commanded from rest), as :meth:`hold`
+        applies it: shape (len(volts) * n_substeps,), for open-loop replays (``mujoco.rollout``)."""
+        n = len(volts)
+        past = np.concatenate([np.zeros(self._m + 1), np.asarray(volts, float)])
+        old, new = past[:n, None], past[1: n + 1, None]
+        w = self.weight[None, :]
+        return np.where(w == 1.0, old, new + w * (old - new)).reshape(-1)
+
+
 def _add_hold_sensors(spec: mujoco.MjSpec, n_history: int) -> list[str]:
     """Add jointpos/jointvel sensors with an ``n_history``-sample history on the shaft (and mesh) joints."""
     joints = {j.name for j in spec.joints}
@@ -87,6 +174,7 @@ class MujocoBackend:
         spec = _load_spec(self.config.model_path)
         try:
             apply_effects(spec, self.config)
+            delay_s = _take_motor_delay(spec)
             sensors = _add_hold_sensors(spec, self.n_substeps - 1) if self.n_substeps > 1 else []
             self.model = spec.compile()
         except ConfigError:
@@ -111,6 +199,9 @@ class MujocoBackend:
         self._mesh = (int(self.model.jnt_qposadr[mesh]), int(self.model.jnt_dofadr[mesh])) if mesh >= 0 else None
         self.data = mujoco.MjData(self.model)
         self._K_scale = float(self.config.effect("K_scale"))
+        # The model's own input delay (e.g. a calibrated twin's), applied exactly (InputDelay); None: none.
+        self.input_delay = InputDelay(delay_s, self.ts, self.config.physics_dt_s, self.n_substeps) \
+            if delay_s > 0 else None
         self._warnings = [self.data.warning[i] for i in range(len(self.data.warning))]
         self._history = self._history_views(sensors)
         self._times = self._history_views(sensors, times=True)
@@ -140,6 +231,8 @@ class MujocoBackend:
         """Put the servo at rest at theta = 0 and return the measurement at t = 0."""
         mujoco.mj_resetData(self.model, self.data)
         mujoco.mj_forward(self.model, self.data)
+        if self.input_delay is not None:
+            self.input_delay.reset()
         theta, omega = self._state()
         self._start = (theta, omega)
         return at_rest(theta, omega)
@@ -154,8 +247,11 @@ class MujocoBackend:
         """
         data = self.data
         # K_scale scales the voltage reaching the windings (a gain error, tau kept); 1.0 is bit-exact.
-        data.ctrl[self._actuator] = voltage_V * self._K_scale
-        mujoco.mj_step(self.model, data, nstep=self.n_substeps)
+        if self.input_delay is None:
+            data.ctrl[self._actuator] = voltage_V * self._K_scale
+            mujoco.mj_step(self.model, data, nstep=self.n_substeps)
+        else:
+            self.input_delay.hold(self.model, data, self._actuator, voltage_V * self._K_scale)
         for w in self._warnings:
             if w.number:
                 raise UnstableError(self._warning_text())
