@@ -313,3 +313,28 @@ def test_the_replay_delays_a_held_voltage_off_the_physics_grid_exactly():
         best = minimize_scalar(cost, bounds=(delay - 2e-4, delay + 2e-4), method="bounded",
                                options={"xatol": 1e-9}).x
     assert abs(best - delay) < 1e-6
+
+
+def test_a_calibrated_twin_runs_the_delay_it_was_fitted_with(tmp_path):
+    # The chain's two halves agree: a written model (delay 5.3 ms, off the physics grid; gain, damping) run
+    # closed loop by the MuJoCo backend at the replay's 1 ms step, its log replayed through the calibration's
+    # Replay at the written values. The backend's InputDelay and the replay's controls are two implementations
+    # of one pure delay (measured 1.6e-9 rad RMS). No Coulomb friction: from rest, its stick-slip makes the first
+    # segment's start velocity, estimated from the samples, matter beyond first order (2e-4 rad, delay or not).
+    from rcbf.builder import RunSpec, simulate
+    from rcbf.calibration.experiment import measured_columns
+    from rcbf.calibration.replay import Replay
+
+    values = {"delay": 5.3e-3, "K_scale": 0.9, "damping": 0.006}
+    model = write_model(tmp_path / "twin.xml", MODEL_PATH, values)
+    spec = RunSpec(controller="pd-cbf", backend="mujoco",
+                   backend_options={"model_path": str(model), "physics_dt_s": 1e-3}).replace(duration_s=2.0)
+    traj = simulate(spec)
+    cols = measured_columns(traj, None, true_angle=True)
+    write_measured(tmp_path / "log.csv", **cols)
+    run = read_measured(tmp_path / "log.csv")
+    start = read_start(load_spec(str(model)))
+    assert start["delay"] == pytest.approx(5.3e-3)
+    with Replay([run], str(model), start, 1e-3, 1.0, 1) as rp:
+        res = np.concatenate(rp.residual_by_segment({k: v for k, v in start.items() if k != "am_per_volt"}))
+    assert np.sqrt(np.mean(res**2)) < 1e-6
