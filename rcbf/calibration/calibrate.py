@@ -155,6 +155,11 @@ class FitResult:
     candidate_trace: list[list[float]]
     n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
 
+    @property
+    def has_play(self) -> bool:
+        """Whether the fitted model has gear play (fitted, or set above zero)."""
+        return "backlash" in self.names or float(self.values.get("backlash", 0.0)) > 0
+
     def warnings(self) -> list[str]:
         """The plain-words findings about identifiability, bounds and convergence (one line each)."""
         out = []
@@ -171,6 +176,12 @@ class FitResult:
         if not self.converged:
             out.append(f"the fit did not converge in {self.iterations} iterations: raise --max-iters or start "
                        "closer (--start NAME=VALUE)")
+        if self.has_play:
+            out.append("with gear play the values and their intervals cannot be trusted: the impacts make the "
+                       "objective rough in every parameter and tie the play to the delay, so the intervals (from "
+                       "the local slope) can be many times too narrow even when the residual looks like noise "
+                       "(on a synthetic servo with 0.35 deg of play, fitted values came 2-23 % off the truth with "
+                       "intervals of 0.2-1.5 %); treat every fitted value as a guess, set what you know (--set)")
         if "backlash" in self.names and self.structured:
             out.append("backlash is not identified: with it the residual stays structured; the objective is rough "
                        "in the play and the delay together, and the fit can stop in a wrong basin of the two. Set "
@@ -206,7 +217,7 @@ class FitResult:
                          "autocorr_lag1": self.autocorr_lag1, "structured": self.structured},
             "converged": self.converged, "iterations": self.iterations, "at_bound": self.at_bound,
             "indistinct": [list(x) for x in self.indistinct], "not_identified": self.loose,
-            "warnings": self.warnings(), "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
+            "warnings": self.warnings(), "intervals_trusted": not self.has_play, "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
             "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic, "physics_dt_s": self.physics_dt_s,
         }
 
