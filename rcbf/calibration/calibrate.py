@@ -217,7 +217,8 @@ class FitResult:
                          "autocorr_lag1": self.autocorr_lag1, "structured": self.structured},
             "converged": self.converged, "iterations": self.iterations, "at_bound": self.at_bound,
             "indistinct": [list(x) for x in self.indistinct], "not_identified": self.loose,
-            "warnings": self.warnings(), "intervals_trusted": not self.has_play, "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
+            "warnings": self.warnings(), "intervals_trusted": not self.has_play,
+            "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
             "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic, "physics_dt_s": self.physics_dt_s,
         }
 
