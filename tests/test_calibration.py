@@ -346,3 +346,29 @@ def test_a_calibrated_twin_runs_the_delay_it_was_fitted_with(tmp_path):
     with Replay([run], str(model), start, 1e-3, 1.0, 1) as rp:
         res = np.concatenate(rp.residual_by_segment({k: v for k, v in start.items() if k != "am_per_volt"}))
     assert np.sqrt(np.mean(res**2)) < 1e-6
+
+
+def test_the_joint_scan_finds_the_floor_of_a_diagonal_valley():
+    # The residual of a narrow valley in which a later delay trades for less play, with its floor at
+    # (5.1 ms, 6.2e-3 rad), as the gear play's objective has; scans of one parameter at a time, started at
+    # (6.7 ms, 4.4e-3), would zigzag down it. The grid and its parabolas land on the floor to a fraction of
+    # their spacing (0.25 ms; 19 % in the play).
+    from rcbf.calibration.calibrate import scan_delay_and_play
+
+    d_true, b_true = 5.1e-3, 6.2e-3
+
+    class Valley:
+        n_residuals = 1
+
+        def residuals(self, sets):
+            cols = []
+            for v in sets:
+                along = (v["delay"] - d_true) / 1e-3 + math.log(v["backlash"] / b_true) / 0.6
+                across = (v["delay"] - d_true) / 1e-3 - math.log(v["backlash"] / b_true) / 0.6
+                cols.append([1e-4 * math.sqrt(0.05 * along**2 + across**2 + 1e-6)])
+            return np.array(cols).T
+
+    d, b = scan_delay_and_play(Valley(), {"delay": 6.7e-3, "backlash": 4.4e-3}, (0.0, 0.02), (0.0, 0.08),
+                               lambda _: None)
+    assert abs(d - d_true) < 0.1e-3
+    assert abs(math.log(b / b_true)) < 0.1

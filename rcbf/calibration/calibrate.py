@@ -34,9 +34,12 @@ from rcbf.core.config import PAPER_TS, ConfigError
 # Finite-difference step of the Jacobian, as a fraction of each parameter's typical scale: large against the
 # solver's tolerance inside a rollout, small against the curvature of the fit.
 FD_REL_STEP = 1e-3
-# Gear play's own step: the objective is rough in it at the scale of the impacts' timing (the load hitting a
-# tooth a physics step earlier or later), so its secant spans 1 % of the play instead.
-FD_REL_STEP_BY_NAME = {"backlash": 1e-2}
+# With gear play every parameter's secant spans 1 % of its scale: the impacts (the load hitting a tooth a
+# physics step earlier or later) make the objective rough at finer scales in every parameter, not only in the
+# play (measured, 20 s, 0.35 deg of play: the residual along damping is not monotone between 0.9 and 1.1 of the
+# truth). With the 1e-3 step the fit stayed where it started in damping (-22.7 % with the delay set, a 0.34 %
+# interval); with 1e-2 it came to -6.7 %, K_scale, Coulomb and the play within 1.6 % (inside their intervals).
+FD_REL_STEP_PLAY = 1e-2
 CORRELATION_LIMIT = 0.95  # |correlation| above this: the data cannot tell two parameters apart
 Z95 = scipy.stats.norm.ppf(0.975)
 AT_BOUND_REL = 1e-3  # a value this close to a bound (fraction of the range) "ends at a bound"
@@ -79,6 +82,9 @@ STAGE1_MAX_ITERS = 6  # stage 1 (delay and mesh held, so biased) only brings the
 DELAY_SCAN_STEP_S, DELAY_SCAN_BEFORE_S, DELAY_SCAN_AFTER_S = 2.5e-4, 2.5e-3, 5e-4
 # The mesh parameters' scan (scan_parameter): factors on their start, a factor sqrt(2) apart.
 SCAN_FACTORS = tuple(2.0 ** (k / 2) for k in range(-6, 5))
+# The play's axis of the joint scan with the delay (scan_delay_and_play): 0.35x..2x its value, 19 % apart.
+PLAY_GRID_FACTORS = tuple(2.0 ** (k / 4) for k in range(-6, 5))
+HALF_STEP_MAX_ITERS = 8  # the refit at half the physics step (gear play) starts at the answer: a few steps
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
 
@@ -154,6 +160,9 @@ class FitResult:
     objective_trace: list[float]
     candidate_trace: list[list[float]]
     n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
+    # With gear play: how far each value moved when refitted at half the physics step (the impacts' numerics),
+    # included in half_width; empty without play.
+    half_width_numerics: dict[str, float] = field(default_factory=dict)
 
     @property
     def has_play(self) -> bool:
@@ -220,6 +229,7 @@ class FitResult:
             "warnings": self.warnings(), "intervals_trusted": not self.has_play,
             "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
             "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic, "physics_dt_s": self.physics_dt_s,
+            "half_width_95_numerics": self.half_width_numerics,
         }
 
 
@@ -479,10 +489,46 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
             again.iterations += result.iterations
             again.fit_time_s += result.fit_time_s
             result = again
+        if has_play(settings, start):
+            result, replay = _refit_at_half_step(sysid, runs, model_path, replay, result, names, start, bounds,
+                                                 scales, settings, lead, say)
         return result, replay
     except BaseException:
         replay.close()
         raise
+
+
+def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResult, names, start, bounds, scales,
+                        settings: FitSettings, lead: float, say) -> tuple[FitResult, Replay]:
+    """With gear play: the fit resumed at half the physics step, its values reported, each interval widened to
+    at least how far the value moved (returns the finer result and its replay; the coarser replay is closed).
+
+    Impacts do not converge in the physics step (the load reaches a tooth a step earlier or later), so the
+    model with play is a different model at every step: measured on 20 s with 0.35 deg of play, the residual's
+    minimum along damping sits 5 % apart at 0.2 and 0.1 ms. The move between the two steps is the first-order
+    estimate of the finer step's own error; an interval that leaves it out claims a precision the model has not.
+    """
+    say(f"calibrate: gear play: fit resumed at half the physics step ({replay.dt / 2:g} s), to measure how much "
+        "the values depend on it")
+    finer = Replay(runs, model_path, start, replay.dt / 2, settings.segment_s, settings.nthread, lead_s=lead)
+    try:
+        finer.screen(result.values)
+        fine = _fit(sysid, finer, names, start, {n: result.values[n] for n in names}, bounds, scales,
+                    replace(settings, max_iters=min(settings.max_iters, HALF_STEP_MAX_ITERS)), say)
+    except BaseException:
+        finer.close()
+        raise
+    replay.close()
+    moved = {n: abs(fine.values[n] - result.values[n]) for n in names}
+    fine.half_width = {n: max(fine.half_width[n], moved[n]) for n in names}
+    fine.half_width_numerics = moved
+    fine.loose = [n for n in names if not fine.half_width[n] < abs(fine.values[n])]
+    fine.initial, fine.rms_start_rad = result.initial, result.rms_start_rad
+    fine.iterations += result.iterations
+    fine.fit_time_s += result.fit_time_s
+    fine.objective_trace = result.objective_trace + fine.objective_trace
+    fine.candidate_trace = result.candidate_trace + fine.candidate_trace
+    return fine, finer
 
 
 def scan_parameter(replay: Replay, name: str, values: Mapping[str, float], bounds: tuple[float, float],
@@ -538,6 +584,39 @@ def scan_delay(replay: Replay, values: Mapping[str, float], bounds: tuple[float,
     return best
 
 
+def scan_delay_and_play(replay: Replay, values: Mapping[str, float], delay_bounds: tuple[float, float],
+                        play_bounds: tuple[float, float], say: Callable[[str], None]) -> tuple[float, float]:
+    """The (delay, backlash) of least residual on a grid of both (others held): the delay as in
+    :func:`scan_delay`, the play PLAY_GRID_FACTORS x its value; each refined by a parabola through its best
+    three, along its own axis through the best grid point."""
+    d0, b0 = float(values["delay"]), float(values["backlash"])
+    lo, hi = max(delay_bounds[0], d0 - DELAY_SCAN_BEFORE_S), min(delay_bounds[1], d0 + DELAY_SCAN_AFTER_S)
+    delays = np.arange(lo, hi + DELAY_SCAN_STEP_S / 2, DELAY_SCAN_STEP_S)
+    margin = 1e-3 * (play_bounds[1] - play_bounds[0])
+    plays = np.array(sorted({min(max(b0 * f, play_bounds[0] + margin), play_bounds[1]) for f in PLAY_GRID_FACTORS}))
+    cost = np.empty((delays.size, plays.size))
+    for i, d in enumerate(delays):  # a row at a time: the rollout's states of the whole grid would not fit
+        res = replay.residuals([{**values, "delay": float(d), "backlash": float(b)} for b in plays])
+        cost[i] = np.sum(res**2, axis=0)
+    i, j = np.unravel_index(int(np.argmin(cost)), cost.shape)
+
+    def refine(grid: np.ndarray, c: np.ndarray, k: int, log: bool) -> float:
+        if not 0 < k < grid.size - 1:
+            return float(grid[k])
+        x = np.log(grid[k - 1: k + 2]) if log else grid[k - 1: k + 2]
+        coef = np.polyfit(x, c[k - 1: k + 2], 2)
+        if coef[0] <= 0:
+            return float(grid[k])
+        best = min(max(-coef[1] / (2 * coef[0]), x[0]), x[2])
+        return float(np.exp(best) if log else best)
+
+    delay, play = refine(delays, cost[:, j], i, False), refine(plays, cost[i], j, True)
+    say(f"calibrate: delay and backlash scanned together ({delays.size} x {plays.size}: {lo * 1e3:.2f}..{hi * 1e3:.2f}"
+        f" ms, {plays[0]:.3g}..{plays[-1]:.3g} rad): best near {delay * 1e3:.3f} ms, {play:.4g} rad "
+        f"(RMS {math.sqrt(cost[i, j] / replay.n_residuals):.3g} rad)")
+    return delay, play
+
+
 def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings,
                 say) -> FitResult:
     """The fit in stages: the delay and the gear mesh held first, the mesh scanned, then everything together.
@@ -571,9 +650,25 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
         candidate_trace = [[dict(zip(free, c, strict=True)).get(n, held.get(n)) for n in names]
                            for c in first.candidate_trace]
         current.update({n: first.values[n] for n in free})
+    joint = "backlash" in names and "delay" in names and not {"backlash", "delay"} & set(settings.start)
+    if joint:
+        # The play and the delay trade along a narrow diagonal valley of the residual (a later delay and less
+        # play: measured, 20 s, 0.35 deg, -15 % of play per +0.25 ms), in which scans of one at a time zigzag
+        # (two rounds went 5.85 -> 5.50 ms for a true 5) and the fit stopped. A grid of both finds its floor;
+        # the others are refitted at it (they were fitted at the biased start), and the grid repeated once.
+        for rnd in range(SCAN_ROUNDS_PLAY):
+            current["delay"], current["backlash"] = scan_delay_and_play(
+                replay, {**fixed_all, **current}, bounds["delay"], bounds["backlash"], say)
+            if free and rnd < SCAN_ROUNDS_PLAY - 1:
+                held = {n: current[n] for n in held_names}
+                stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held},
+                                max_iters=min(settings.max_iters, STAGE1_MAX_ITERS))
+                again = _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
+                iterations += again.iterations
+                current.update({n: again.values[n] for n in free})
     # With play, the scans alternate twice: the play scanned at the delay's biased start comes out low (measured,
     # 20 s: 3.8e-3 rad for a true 6.1e-3, then the delay 5.6 ms for a true 5), and stage 2 stopped there.
-    for _round in range(SCAN_ROUNDS_PLAY if has_play(settings, start) else 1):
+    for _round in range(0 if joint else SCAN_ROUNDS_PLAY if has_play(settings, start) else 1):
         scanned = False
         for n in names:
             if n in MESH_PARAMS and n not in settings.start:
@@ -604,6 +699,7 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
 
 
 def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
+    play = has_play(settings, start)
     params = sysid.ParameterDict({n: sysid.Parameter(n, initial[n], bounds[n][0], bounds[n][1]) for n in names})
     scale = np.array([scales[n] for n in names])
     lo = np.array([bounds[n][0] for n in names])
@@ -621,7 +717,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
 
     def jacobian(x, r):
         x = np.asarray(x, float).reshape(-1)
-        h = np.array([FD_REL_STEP_BY_NAME.get(n, FD_REL_STEP) for n in names]) * scale
+        h = (FD_REL_STEP_PLAY if play else FD_REL_STEP) * scale
         h = np.where(x + h > hi, -h, h)  # step inward at the upper bound
         cols = x[:, None] + np.diag(h)
         rh = replay.residuals(value_sets(cols))
