@@ -36,7 +36,7 @@ from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
 from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
 from rcbf.calibration.measured import read_measured, write_measured
 from rcbf.calibration.params import PARAMS, lumped_plant, write_model
-from rcbf.calibration.truth import StribeckMujoco, write_truth
+from rcbf.calibration.truth import PLAY_TRUTH_DT_S, StribeckMujoco, write_truth
 from rcbf.core.config import Scenario
 
 ENCODER = {"encoder_cpr": 4096}
@@ -48,10 +48,6 @@ DURATION_S, HELD_OUT_S = 40.0, 10.0
 # Gear play's case on half the data: its replay steps at 0.2 ms with a lead-in (about 6x the rigid work), and
 # 40 s of it took over 10 minutes on this machine.
 PLAY_DURATION_S = 20.0
-# The gear-play servo is simulated at a step neither replay of the fit uses (0.2 ms, then 0.1 ms): impacts do
-# not converge in the physics step, so a truth at a replay's own step would be the one model that step can
-# follow exactly, which no real servo is.
-PLAY_TRUTH_DT_S = 5e-5
 
 
 def _say(text: str) -> None:

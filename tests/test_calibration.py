@@ -353,7 +353,7 @@ def test_the_joint_scan_finds_the_floor_of_a_diagonal_valley():
     # (5.1 ms, 6.2e-3 rad), as the gear play's objective has; scans of one parameter at a time, started at
     # (6.7 ms, 4.4e-3), would zigzag down it. The grid and its parabolas land on the floor to a fraction of
     # their spacing (0.25 ms; 19 % in the play).
-    from rcbf.calibration.calibrate import scan_delay_and_play
+    from rcbf.calibration.calibrate import scan_delay_and_mesh
 
     d_true, b_true = 5.1e-3, 6.2e-3
 
@@ -368,7 +368,7 @@ def test_the_joint_scan_finds_the_floor_of_a_diagonal_valley():
                 cols.append([1e-4 * math.sqrt(0.05 * along**2 + across**2 + 1e-6)])
             return np.array(cols).T
 
-    d, b = scan_delay_and_play(Valley(), {"delay": 6.7e-3, "backlash": 4.4e-3}, (0.0, 0.02), (0.0, 0.08),
-                               lambda _: None)
+    d, b = scan_delay_and_mesh(Valley(), {"delay": 6.7e-3, "backlash": 4.4e-3}, "backlash", (0.0, 0.02),
+                               (0.0, 0.08), lambda _: None)
     assert abs(d - d_true) < 0.1e-3
     assert abs(math.log(b / b_true)) < 0.1

@@ -12,7 +12,7 @@ from rcbf.calibration.calibrate import FitSettings, calibrate, replay_rms
 from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
 from rcbf.calibration.measured import read_measured, write_measured
 from rcbf.calibration.params import lumped_plant, write_model
-from rcbf.calibration.truth import StribeckMujoco, write_truth
+from rcbf.calibration.truth import PLAY_TRUTH_DT_S, StribeckMujoco, write_truth
 from rcbf.cli.main import main
 from rcbf.core.config import PAPER_K, Scenario
 
@@ -22,12 +22,12 @@ ENC = {"encoder_cpr": 4096}
 TOLERANCE_REL, DELAY_TOLERANCE_S = 0.03, 2.5e-4
 
 
-def _experiment(tmp_path, truth, duration, extra=None, name="exp"):
+def _experiment(tmp_path, truth, duration, extra=None, name="exp", truth_dt_s=PHYSICS_DT_S):
     plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=duration))
     # The "real" servo simulated at the fine 0.1 ms step (the default before --physics-dt auto): at the auto
     # step, Coulomb friction's soft constraint behaves differently enough to bias K_scale by 0.5 %.
     traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENC, **(extra or {})},
-                    physics_dt_s=PHYSICS_DT_S)
+                    physics_dt_s=truth_dt_s)
     write_measured(tmp_path / f"{name}.csv", **truth.columns(traj, 4096))
     return read_measured(tmp_path / f"{name}.csv")
 
@@ -75,19 +75,34 @@ def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
     assert not res.structured and res.converged and not res.at_bound
 
 
-@pytest.mark.xfail(run=False, reason="not met (docs/calibration.md, 'Gear play: not validated'): on these 20 s the "
-                   "joint fit ended at backlash -9 %, damping +15 %, Coulomb -14 %, all outside their intervals, "
-                   "residual structured; 17 minutes")
+@pytest.mark.xfail(run=False, reason="not met for damping and Coulomb friction (docs/calibration.md, 'Gear play'): "
+                   "the viscous damping absorbs the impacts' numerical dissipation (-12.6 %, outside its interval; "
+                   "the truth's own values fit the kept segments worse), Coulomb +1.8 % against a 1.2 % interval; "
+                   "test_fit_recovers_gear_play_and_its_delay holds the rest")
 def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
     # damping, friction, delay and backlash fitted on 20 s, the segments whose replay is chaotic left out.
     truth = write_truth(tmp_path, backlash=True)
-    run = _experiment(tmp_path, truth, 20)
+    run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
     fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
     rp.close()
     _check_fit(res, truth, fit)
     assert res.converged and not res.at_bound
+
+
+def test_fit_recovers_gear_play_and_its_delay(tmp_path):
+    # The same fit (about 6 minutes): the play, the delay and the gain inside their intervals and within the
+    # stated tolerance; damping and Coulomb friction are the expected failure above, and the report must not
+    # call any of the values trusted.
+    truth = write_truth(tmp_path, backlash=True)
+    run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
+    fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    _check_fit(res, truth, ("K_scale", "delay", "backlash"))
+    assert res.half_width_numerics and not res.to_dict()["intervals_trusted"]
+    assert any("cannot be trusted" in w for w in res.warnings())
 
 
 def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):

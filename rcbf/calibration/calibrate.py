@@ -82,8 +82,11 @@ STAGE1_MAX_ITERS = 6  # stage 1 (delay and mesh held, so biased) only brings the
 DELAY_SCAN_STEP_S, DELAY_SCAN_BEFORE_S, DELAY_SCAN_AFTER_S = 2.5e-4, 2.5e-3, 5e-4
 # The mesh parameters' scan (scan_parameter): factors on their start, a factor sqrt(2) apart.
 SCAN_FACTORS = tuple(2.0 ** (k / 2) for k in range(-6, 5))
-# The play's axis of the joint scan with the delay (scan_delay_and_play): 0.35x..2x its value, 19 % apart.
-PLAY_GRID_FACTORS = tuple(2.0 ** (k / 4) for k in range(-6, 5))
+# The joint scan of the delay and a mesh parameter (scan_delay_and_mesh), two rounds: the delay scan's span
+# times SCAN_FACTORS, then +-JOINT_REPEAT_SPAN_S of delay times MESH_GRID_FACTORS (0.6x..1.7x, 19 % apart).
+MESH_GRID_FACTORS = tuple(2.0 ** (k / 4) for k in range(-3, 4))
+JOINT_SCAN_ROUNDS = 2
+JOINT_REPEAT_SPAN_S = 7.5e-4
 HALF_STEP_MAX_ITERS = 8  # the refit at half the physics step (gear play) starts at the answer: a few steps
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
@@ -186,11 +189,11 @@ class FitResult:
             out.append(f"the fit did not converge in {self.iterations} iterations: raise --max-iters or start "
                        "closer (--start NAME=VALUE)")
         if self.has_play:
-            out.append("with gear play the values and their intervals cannot be trusted: the impacts make the "
-                       "objective rough in every parameter and tie the play to the delay, so the intervals (from "
-                       "the local slope) can be many times too narrow even when the residual looks like noise "
-                       "(on a synthetic servo with 0.35 deg of play, fitted values came 2-23 % off the truth with "
-                       "intervals of 0.2-1.5 %); treat every fitted value as a guess, set what you know (--set)")
+            out.append("with gear play the values and their intervals cannot be fully trusted: the impacts make "
+                       "the objective rough and are simulated with a dissipation of their own, which the viscous "
+                       "damping absorbs (on a synthetic servo with 0.35 deg of play, 20 s: the play, the delay and "
+                       "the gain came inside their intervals, damping 13 % low and Coulomb friction 2 % high, "
+                       "outside theirs); treat damping and friction as effective values, set what you know (--set)")
         if "backlash" in self.names and self.structured:
             out.append("backlash is not identified: with it the residual stays structured; the objective is rough "
                        "in the play and the delay together, and the fit can stop in a wrong basin of the two. Set "
@@ -584,19 +587,22 @@ def scan_delay(replay: Replay, values: Mapping[str, float], bounds: tuple[float,
     return best
 
 
-def scan_delay_and_play(replay: Replay, values: Mapping[str, float], delay_bounds: tuple[float, float],
-                        play_bounds: tuple[float, float], say: Callable[[str], None]) -> tuple[float, float]:
-    """The (delay, backlash) of least residual on a grid of both (others held): the delay as in
-    :func:`scan_delay`, the play PLAY_GRID_FACTORS x its value; each refined by a parabola through its best
-    three, along its own axis through the best grid point."""
-    d0, b0 = float(values["delay"]), float(values["backlash"])
-    lo, hi = max(delay_bounds[0], d0 - DELAY_SCAN_BEFORE_S), min(delay_bounds[1], d0 + DELAY_SCAN_AFTER_S)
+def scan_delay_and_mesh(replay: Replay, values: Mapping[str, float], name: str, delay_bounds: tuple[float, float],
+                        mesh_bounds: tuple[float, float], say: Callable[[str], None],
+                        before_s: float = DELAY_SCAN_BEFORE_S, after_s: float = DELAY_SCAN_AFTER_S,
+                        factors: Sequence[float] = SCAN_FACTORS) -> tuple[float, float]:
+    """The (delay, ``name``) of least residual on a grid of both (others held): the delay from ``before_s``
+    before its value to ``after_s`` after, DELAY_SCAN_STEP_S apart; the mesh parameter (backlash or
+    gear_stiffness) ``factors`` x its value; each refined by a parabola through its best three, along its own
+    axis through the best grid point."""
+    d0, m0 = float(values["delay"]), float(values[name])
+    lo, hi = max(delay_bounds[0], d0 - before_s), min(delay_bounds[1], d0 + after_s)
     delays = np.arange(lo, hi + DELAY_SCAN_STEP_S / 2, DELAY_SCAN_STEP_S)
-    margin = 1e-3 * (play_bounds[1] - play_bounds[0])
-    plays = np.array(sorted({min(max(b0 * f, play_bounds[0] + margin), play_bounds[1]) for f in PLAY_GRID_FACTORS}))
-    cost = np.empty((delays.size, plays.size))
+    margin = 1e-3 * (mesh_bounds[1] - mesh_bounds[0])
+    mesh = np.array(sorted({min(max(m0 * f, mesh_bounds[0] + margin), mesh_bounds[1]) for f in factors}))
+    cost = np.empty((delays.size, mesh.size))
     for i, d in enumerate(delays):  # a row at a time: the rollout's states of the whole grid would not fit
-        res = replay.residuals([{**values, "delay": float(d), "backlash": float(b)} for b in plays])
+        res = replay.residuals([{**values, "delay": float(d), name: float(m)} for m in mesh])
         cost[i] = np.sum(res**2, axis=0)
     i, j = np.unravel_index(int(np.argmin(cost)), cost.shape)
 
@@ -610,11 +616,11 @@ def scan_delay_and_play(replay: Replay, values: Mapping[str, float], delay_bound
         best = min(max(-coef[1] / (2 * coef[0]), x[0]), x[2])
         return float(np.exp(best) if log else best)
 
-    delay, play = refine(delays, cost[:, j], i, False), refine(plays, cost[i], j, True)
-    say(f"calibrate: delay and backlash scanned together ({delays.size} x {plays.size}: {lo * 1e3:.2f}..{hi * 1e3:.2f}"
-        f" ms, {plays[0]:.3g}..{plays[-1]:.3g} rad): best near {delay * 1e3:.3f} ms, {play:.4g} rad "
+    delay, value = refine(delays, cost[:, j], i, False), refine(mesh, cost[i], j, True)
+    say(f"calibrate: delay and {name} scanned together ({delays.size} x {mesh.size}: {lo * 1e3:.2f}..{hi * 1e3:.2f}"
+        f" ms, {mesh[0]:.3g}..{mesh[-1]:.3g}): best near {delay * 1e3:.3f} ms, {value:.4g} "
         f"(RMS {math.sqrt(cost[i, j] / replay.n_residuals):.3g} rad)")
-    return delay, play
+    return delay, value
 
 
 def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings,
@@ -650,16 +656,21 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
         candidate_trace = [[dict(zip(free, c, strict=True)).get(n, held.get(n)) for n in names]
                            for c in first.candidate_trace]
         current.update({n: first.values[n] for n in free})
-    joint = "backlash" in names and "delay" in names and not {"backlash", "delay"} & set(settings.start)
+    meshes = [n for n in MESH_PARAMS if n in names and n not in settings.start]
+    joint = len(meshes) == 1 and "delay" in names and "delay" not in settings.start
     if joint:
-        # The play and the delay trade along a narrow diagonal valley of the residual (a later delay and less
-        # play: measured, 20 s, 0.35 deg, -15 % of play per +0.25 ms), in which scans of one at a time zigzag
-        # (two rounds went 5.85 -> 5.50 ms for a true 5) and the fit stopped. A grid of both finds its floor;
-        # the others are refitted at it (they were fitted at the biased start), and the grid repeated once.
-        for rnd in range(SCAN_ROUNDS_PLAY):
-            current["delay"], current["backlash"] = scan_delay_and_play(
-                replay, {**fixed_all, **current}, bounds["delay"], bounds["backlash"], say)
-            if free and rnd < SCAN_ROUNDS_PLAY - 1:
+        # The mesh parameter and the delay trade along a narrow diagonal valley of the residual (a later delay,
+        # less play or a stiffer mesh: measured, 20 s, 0.35 deg, -15 % of play per +0.25 ms), in which scans of
+        # one at a time zigzag (two rounds went 5.85 -> 5.50 ms for a true 5) and the fit stopped. Both are
+        # scanned on a grid, wide in the mesh parameter; the others are refitted at its best (they were fitted
+        # at the biased start), and the grid repeated, narrower in both.
+        name = meshes[0]
+        for rnd in range(JOINT_SCAN_ROUNDS):
+            span = (DELAY_SCAN_BEFORE_S, DELAY_SCAN_AFTER_S, SCAN_FACTORS) if rnd == 0 else \
+                (JOINT_REPEAT_SPAN_S, JOINT_REPEAT_SPAN_S, MESH_GRID_FACTORS)
+            current["delay"], current[name] = scan_delay_and_mesh(
+                replay, {**fixed_all, **current}, name, bounds["delay"], bounds[name], say, *span)
+            if free and rnd < JOINT_SCAN_ROUNDS - 1:
                 held = {n: current[n] for n in held_names}
                 stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held},
                                 max_iters=min(settings.max_iters, STAGE1_MAX_ITERS))

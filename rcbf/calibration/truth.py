@@ -32,6 +32,10 @@ COULOMB_NM = 0.025  # about a 0.19 V dead zone (x Am = 0.128 N m/V), inside the 
 BACKLASH_RAD = math.radians(0.35)
 DELAY_SAMPLES = 1  # one control sample of input delay (the drive's delay stage)
 DELAY_S = DELAY_SAMPLES * PAPER_TS
+# The physics step at which a servo with gear play is simulated as the truth: one that neither replay of the
+# fit uses (0.2 ms, then 0.1 ms). Impacts do not converge in the step, so a truth at a replay's own step would
+# be the one model that replay can follow exactly, which no real servo is.
+PLAY_TRUTH_DT_S = 5e-5
 
 
 @dataclass(frozen=True)
@@ -109,4 +113,4 @@ class StribeckMujoco:
             self._module.mj_step(model, data)
 
 
-__all__ = ["StribeckMujoco", "Truth", "write_truth"]
+__all__ = ["PLAY_TRUTH_DT_S", "StribeckMujoco", "Truth", "write_truth"]
