@@ -285,11 +285,11 @@ def test_backlash_resting_on_few_segments_is_reported_as_not_pinned_down():
     assert not any("backlash is not identified" in w for w in result(6, 4).warnings())
     # the play's values are never reported as trusted, even with a residual at the noise floor (measured: from
     # the pipeline at the truth's own physics step, damping 9 % off with a 0.2 % interval, the residual white)
-    assert any("cannot be trusted" in w for w in result(6, 4).warnings())
+    assert any("cannot be fully trusted" in w for w in result(6, 4).warnings())
     assert result(6, 4).to_dict()["intervals_trusted"] is False
     from dataclasses import replace
     rigid = replace(result(6, 0), names=["damping"], values={"damping": 5e-3, "backlash": 0.0})
-    assert not rigid.has_play and not any("cannot be trusted" in w for w in rigid.warnings())
+    assert not rigid.has_play and not any("cannot be fully trusted" in w for w in rigid.warnings())
     assert replace(rigid, values={"damping": 5e-3, "backlash": 6e-3}).has_play  # play set, not fitted
 
 

@@ -75,10 +75,9 @@ def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
     assert not res.structured and res.converged and not res.at_bound
 
 
-@pytest.mark.xfail(run=False, reason="not met for damping and Coulomb friction (docs/calibration.md, 'Gear play'): "
-                   "the viscous damping absorbs the impacts' numerical dissipation (-12.6 %, outside its interval; "
-                   "the truth's own values fit the kept segments worse), Coulomb +1.8 % against a 1.2 % interval; "
-                   "test_fit_recovers_gear_play_and_its_delay holds the rest")
+@pytest.mark.xfail(run=False, reason="not met for Coulomb friction (docs/calibration.md, 'Gear play'): -2.7 % against "
+                   "a 1.9 % interval; damping came inside (+0.5 %) but an earlier fit of the same data ended 13 % "
+                   "off at the same residual; test_fit_recovers_gear_play_and_its_delay holds the rest")
 def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
     # damping, friction, delay and backlash fitted on 20 s, the segments whose replay is chaotic left out.
@@ -92,9 +91,9 @@ def test_fit_recovers_gear_play(tmp_path):
 
 
 def test_fit_recovers_gear_play_and_its_delay(tmp_path):
-    # The same fit (about 6 minutes): the play, the delay and the gain inside their intervals and within the
-    # stated tolerance; damping and Coulomb friction are the expected failure above, and the report must not
-    # call any of the values trusted.
+    # The same fit (about 7 minutes): the play, the delay and the gain inside their intervals and within the
+    # stated tolerance (inside in every version of the fit measured; damping was not, and Coulomb friction is
+    # the expected failure above), and the report must not call the intervals trusted.
     truth = write_truth(tmp_path, backlash=True)
     run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
     fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
@@ -102,7 +101,7 @@ def test_fit_recovers_gear_play_and_its_delay(tmp_path):
     rp.close()
     _check_fit(res, truth, ("K_scale", "delay", "backlash"))
     assert res.half_width_numerics and not res.to_dict()["intervals_trusted"]
-    assert any("cannot be trusted" in w for w in res.warnings())
+    assert any("cannot be fully trusted" in w for w in res.warnings())
 
 
 def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
