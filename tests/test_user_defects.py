@@ -148,3 +148,20 @@ def test_a_barrier_axis_without_a_filter_is_refused(tmp_path):
 
     with pytest.raises(ConfigError, match=r"params lambda set the safety filter, and this case has none"):
         expand(_sweep_file(tmp_path, "pd", axis="lambda = [30.0, 60.0]", filters='filters = ["none"]\n'))
+
+
+def test_a_remedy_with_no_delay_to_act_on_says_it_changed_nothing(tmp_path, capsys):
+    # Before: --remedy predictive on a loop without a delay stage ran as the paper's filter, silently; a
+    # calibrated twin's delay sits in its MJCF, inside the backend, where the remedy cannot see it.
+    from rcbf.backends.mujoco.config import DEFAULT_MODEL_PATH
+
+    twin = tmp_path / "twin.xml"
+    twin.write_text(DEFAULT_MODEL_PATH.read_text().replace('<dcmotor name="motor"',
+                                                          '<dcmotor name="motor" delay="0.005" nsample="60"'))
+    assert main(["run", "--duration", "0.1", "--backend", "mujoco", "--model", str(twin),
+                 "--remedy", "predictive+delay-rc"]) == 0
+    err = capsys.readouterr().err
+    assert "--remedy predictive changed nothing" in err and "--remedy delay-rc changed nothing" in err
+    assert "5 ms, its motor's MJCF delay" in err and "--effect delay_samples=N" in err
+    assert main(["run", "--duration", "0.1", "--remedy", "predictive", "--effect", "delay_samples=1"]) == 0
+    assert "changed nothing" not in capsys.readouterr().err

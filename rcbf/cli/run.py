@@ -232,6 +232,32 @@ def _report(args, spec: RunSpec, traj: Trajectory, recorder, failure, stack: con
     return status
 
 
+def idle_remedies(spec: RunSpec) -> list[str]:
+    """One line for each remedy of ``spec`` that has nothing to act on (it ran, and changed nothing)."""
+    from rcbf.parts.effects import build_effects
+    from rcbf.parts.remedies import parse_remedy
+
+    remedies = parse_remedy(spec.remedy)
+    if not remedies:
+        return []
+    fx = build_effects(spec.effects, spec.backend, seed=spec.seed, plant=spec.plant, ts=spec.scenario.ts)
+    own = ""
+    if spec.backend == "mujoco" and not fx.delay_samples:
+        from rcbf.backends.mujoco.backend import model_input_delay_s
+        from rcbf.backends.mujoco.config import DEFAULT_MODEL_PATH
+
+        delay_s = model_input_delay_s(spec.backend_options.get("model_path") or DEFAULT_MODEL_PATH)
+        if delay_s > 0:
+            own = (f"; the model's own input delay ({delay_s * 1e3:.4g} ms, its motor's MJCF delay) is applied "
+                   "inside the backend, where no remedy sees it: give it as --effect delay_samples=N instead")
+    out = []
+    for remedy in remedies:
+        reason = remedy.idle_reason(fx)
+        if reason:
+            out.append(f"--remedy {remedy.name} changed nothing: {reason}{own}")
+    return out
+
+
 def _warnings(spec: RunSpec, traj: Trajectory, metrics: dict) -> None:
     """Say loudly what makes a run untrustworthy or unlike the hardware."""
     if traj.stop_reason and traj.stop_reason not in ("interrupted", "error") \
@@ -245,6 +271,8 @@ def _warnings(spec: RunSpec, traj: Trajectory, metrics: dict) -> None:
         warn(f"the safety constraints could not all hold at {metrics['qp_infeasible']} steps "
              "(qp_infeasible): the filter's guarantee does not cover this run")
     warn_amplifier(metrics.get("peak_u_V"))
+    for text in idle_remedies(spec):
+        warn(text)
     if metrics.get("rms_ess_note"):
         warn(f"rms_ess_deg is null: {metrics['rms_ess_note']}")
 

@@ -99,6 +99,9 @@ class FreezeOnFilter:
             self._rc.forget_last()
 
 
+NO_LOOP_DELAY = "the loop has no delay stage (--effect delay_samples=N)"
+
+
 class Remedy:
     """A fix beyond the paper. Each stage returns its input unchanged unless the remedy acts there."""
 
@@ -116,6 +119,10 @@ class Remedy:
 
     def filter(self, flt: SafetyFilter | None, ctx: Context, fx: EffectSet) -> SafetyFilter | None:
         return flt
+
+    def idle_reason(self, fx: EffectSet) -> str:
+        """Why this remedy changes nothing in a loop with effects ``fx`` ("" when it acts)."""
+        return ""
 
 
 class Margin(Remedy):
@@ -135,6 +142,9 @@ class DelayRC(Remedy):
 
     def context(self, ctx: Context, fx: EffectSet) -> Context:
         return replace(ctx, design_delay_samples=fx.delay_samples) if fx.delay_samples else ctx
+
+    def idle_reason(self, fx: EffectSet) -> str:
+        return "" if fx.delay_samples else NO_LOOP_DELAY
 
 
 class RCFreeze(Remedy):
@@ -160,6 +170,9 @@ class Predictive(Remedy):
             return flt
         sat = fx.actuator.find(Saturation)
         return PredictiveFilter(flt, delay, ctx.plant, ctx.ts, sat.limit_V if sat is not None else math.inf)
+
+    def idle_reason(self, fx: EffectSet) -> str:
+        return "" if fx.actuator is not None and fx.actuator.find(Delay) is not None else NO_LOOP_DELAY
 
 
 # The remedy registry (base names); a run's remedy is "none" or base names joined by "+".

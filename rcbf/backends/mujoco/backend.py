@@ -61,6 +61,15 @@ def _take_motor_delay(spec: mujoco.MjSpec) -> float:
     return delay
 
 
+def model_input_delay_s(model_path: str | Path) -> float:
+    """The ``motor`` actuator's delay in the MJCF at ``model_path``, s (0 when none or unreadable)."""
+    try:
+        act = mujoco.MjSpec.from_file(str(model_path)).actuator("motor")
+    except Exception:  # a bad model is reported by the run itself
+        return 0.0
+    return float(act.delay) if act is not None and act.delay else 0.0
+
+
 class InputDelay:
     """A pure input delay of ``delay_s`` (any real number >= 0) in front of the motor, for a held voltage.
 
