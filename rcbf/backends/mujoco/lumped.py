@@ -30,6 +30,7 @@ class Drive:
     electrical_s : the dcmotor's own inductance time constant L/R (0 without one), s.
     mesh_stiffness : the spring of the model's own gear-mesh hinge (a calibrated compliant gear), N m/rad; inf
         without one.
+    input_delay_s : the ``motor`` actuator's own input delay (a calibrated twin's), s; 0 without one.
     """
 
     Jeq: float
@@ -38,6 +39,7 @@ class Drive:
     Am: float
     electrical_s: float
     mesh_stiffness: float = math.inf
+    input_delay_s: float = 0.0
 
     @property
     def K(self) -> float:
@@ -81,7 +83,8 @@ def drive_of_model(model) -> Drive:
     except KeyError:  # no mesh hinge: a rigid gear
         k = 0.0
     return Drive(Jeq=float(full.sum()), J_load=load_inertia_about_shaft(model), Bv=b_v, Am=gear * km / resistance,
-                 electrical_s=float(act.dynprm[0]) if dcmotor else 0.0, mesh_stiffness=k if k > 0 else math.inf)
+                 electrical_s=float(act.dynprm[0]) if dcmotor else 0.0, mesh_stiffness=k if k > 0 else math.inf,
+                 input_delay_s=float(model.actuator_delay[act.id]))
 
 
 def lumped_of_model(model) -> tuple[float, float]:

@@ -153,11 +153,25 @@ def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4", drive: Dri
     return bounds
 
 
+# A model's own input delay whose switch falls inside a physics step (rcbf.backends.mujoco.backend.InputDelay,
+# its impulse and first moment kept over the two steps around it) leaves, on +-10 V random holds against the
+# closed form (measured as in tests/test_mujoco_backend.py): 1.3e-6 rad at 1.25 ms (the rigid servo's step,
+# above the tolerance: a calibrated twin's runs were reported not converged), 1.8e-7 at 0.5 ms, 1.7e-9 at 0.1 ms.
+DELAY_SPLIT_DT_S = 5e-4
+
+
 def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str = "RK4",
                       drive: Drive | None = None) -> float:
-    """The largest step that divides ``ts`` into whole steps and meets every bound of :func:`dt_bounds`."""
+    """The largest step that divides ``ts`` into whole steps and meets every bound of :func:`dt_bounds`; with a
+    model input delay (``drive.input_delay_s``) whose switch falls inside a step, also DELAY_SPLIT_DT_S."""
     bound = min(b.dt_s for b in dt_bounds(effects, integrator, drive))
-    return ts / max(1, math.ceil(ts / bound * (1 - 1e-12)))
+    dt = ts / max(1, math.ceil(ts / bound * (1 - 1e-12)))
+    delay = drive.input_delay_s if drive is not None else 0.0
+    if delay > 0 and dt > DELAY_SPLIT_DT_S:
+        switch = (delay - math.floor(delay / ts + 1e-9) * ts) / dt  # where it falls, in steps
+        if abs(switch - round(switch)) > 1e-9 * max(1.0, switch):
+            dt = ts / max(1, math.ceil(ts / DELAY_SPLIT_DT_S * (1 - 1e-12)))
+    return dt
 
 
 def parse_physics_dt(value: object) -> tuple[str | float, int]:
