@@ -264,11 +264,11 @@ def test_auto_resolves_the_step_from_a_user_models_own_drive(tmp_path):
         pytest.approx(expected, rel=1e-12)
 
 
-@pytest.mark.parametrize("delay, expected_s", [("0.0053", 5e-4), ("0.005", 1.25e-3), ("0.00625", 1.25e-3)])
+@pytest.mark.parametrize("delay, expected_s", [("0.0053", 2.5e-4), ("0.005", 1.25e-3), ("0.00625", 1.25e-3)])
 def test_auto_resolves_a_model_delay_that_splits_a_step(tmp_path, delay, expected_s):
     # A calibrated twin's delay (5.3 ms) falls inside the rigid servo's 1.25 ms step: auto takes
-    # DELAY_SPLIT_DT_S, where the switch's error is 1.8e-7 rad (1.3e-6 at 1.25 ms, over the tolerance). A delay on
-    # the step's grid (5 ms, 6.25 ms) keeps the step: it is applied exactly there.
+    # DELAY_SPLIT_DT_S (the switch's error: 1.3e-6 rad at 1.25 ms, over the tolerance). A delay on the step's
+    # grid (5 ms, 6.25 ms) keeps the step: it is applied exactly there.
     from rcbf.backends.mujoco.backend import MujocoBackend
     from rcbf.backends.mujoco.config import DEFAULT_MODEL_PATH, MujocoConfig
 

@@ -156,8 +156,11 @@ def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4", drive: Dri
 # A model's own input delay whose switch falls inside a physics step (rcbf.backends.mujoco.backend.InputDelay,
 # its impulse and first moment kept over the two steps around it) leaves, on +-10 V random holds against the
 # closed form (measured as in tests/test_mujoco_backend.py): 1.3e-6 rad at 1.25 ms (the rigid servo's step,
-# above the tolerance: a calibrated twin's runs were reported not converged), 1.8e-7 at 0.5 ms, 1.7e-9 at 0.1 ms.
-DELAY_SPLIT_DT_S = 5e-4
+# above the tolerance: a calibrated twin's runs were reported not converged), 1.8e-7 at 0.5 ms, 1.7e-9 at
+# 0.1 ms. The angle between the two steps is off at second order, and with it a hold's extremes: measured, an
+# RC-CBF behind the +-10 V amplifier on a 5.3 ms twin at 0.5 ms was 3.2e-6 rad from its half step in the hold
+# extremes; at 0.25 ms, six twins (5.0023-6.1 ms, RC-CBF and PD-CBF) were within 1e-7.
+DELAY_SPLIT_DT_S = 2.5e-4
 
 
 def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str = "RK4",
