@@ -534,6 +534,19 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
     return fine, finer
 
 
+def _parabola_min(grid: np.ndarray, cost: np.ndarray, k: int, log: bool) -> float:
+    """The vertex of the parabola through the grid's best point ``k`` and its two neighbours (in log(grid) when
+    ``log``), kept between them; the grid point itself at an end of the grid or without an upward curvature."""
+    if not 0 < k < grid.size - 1 or (log and grid[k - 1] <= 0):
+        return float(grid[k])
+    x = np.log(grid[k - 1: k + 2]) if log else grid[k - 1: k + 2]
+    coef = np.polyfit(x, cost[k - 1: k + 2], 2)
+    if coef[0] <= 0:
+        return float(grid[k])
+    best = min(max(-coef[1] / (2 * coef[0]), x[0]), x[2])
+    return float(np.exp(best) if log else best)
+
+
 def scan_parameter(replay: Replay, name: str, values: Mapping[str, float], bounds: tuple[float, float],
                    say: Callable[[str], None]) -> float:
     """The value of ``name`` of least residual on a geometric grid around ``values[name]`` (others held).
@@ -549,13 +562,7 @@ def scan_parameter(replay: Replay, name: str, values: Mapping[str, float], bound
     res = replay.residuals([{**values, name: g} for g in grid])
     cost = np.sum(res**2, axis=0)
     k = int(np.argmin(cost))
-    best = grid[k]
-    if 0 < k < len(grid) - 1 and grid[k - 1] > 0:
-        x = np.log(grid[k - 1: k + 2])
-        c = cost[k - 1: k + 2]
-        coef = np.polyfit(x, c, 2)
-        if coef[0] > 0:
-            best = float(np.exp(min(max(-coef[1] / (2 * coef[0]), x[0]), x[2])))
+    best = _parabola_min(np.asarray(grid), cost, k, log=True)
     say(f"calibrate: {name} scanned over {grid[0]:.3g}..{grid[-1]:.3g}: best near {best:.4g} "
         f"(RMS {math.sqrt(cost[k] / replay.n_residuals):.3g} rad)")
     return best
@@ -605,18 +612,7 @@ def scan_delay_and_mesh(replay: Replay, values: Mapping[str, float], name: str, 
         res = replay.residuals([{**values, "delay": float(d), name: float(m)} for m in mesh])
         cost[i] = np.sum(res**2, axis=0)
     i, j = np.unravel_index(int(np.argmin(cost)), cost.shape)
-
-    def refine(grid: np.ndarray, c: np.ndarray, k: int, log: bool) -> float:
-        if not 0 < k < grid.size - 1:
-            return float(grid[k])
-        x = np.log(grid[k - 1: k + 2]) if log else grid[k - 1: k + 2]
-        coef = np.polyfit(x, c[k - 1: k + 2], 2)
-        if coef[0] <= 0:
-            return float(grid[k])
-        best = min(max(-coef[1] / (2 * coef[0]), x[0]), x[2])
-        return float(np.exp(best) if log else best)
-
-    delay, value = refine(delays, cost[:, j], i, False), refine(mesh, cost[i], j, True)
+    delay, value = _parabola_min(delays, cost[:, j], i, log=False), _parabola_min(mesh, cost[i], j, log=True)
     say(f"calibrate: delay and {name} scanned together ({delays.size} x {mesh.size}: {lo * 1e3:.2f}..{hi * 1e3:.2f}"
         f" ms, {mesh[0]:.3g}..{mesh[-1]:.3g}): best near {delay * 1e3:.3f} ms, {value:.4g} "
         f"(RMS {math.sqrt(cost[i, j] / replay.n_residuals):.3g} rad)")
@@ -644,12 +640,18 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
     free = [n for n in names if n not in held_names]
     fixed_all = {k: v for k, v in start.items() if k != "am_per_volt"}
     fixed_all.update({k: float(v) for k, v in settings.fixed.items()})
+
+    def fit_held() -> FitResult:
+        """The free parameters fitted from ``current`` with the delay and the mesh held there (stage 1)."""
+        held = {n: current[n] for n in held_names}
+        stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held},
+                        max_iters=min(settings.max_iters, STAGE1_MAX_ITERS))
+        return _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
+
     if free and held_names:
         held = {n: current[n] for n in held_names}
         say("calibrate: stage 1, held: " + ", ".join(f"{n} {v:.4g}" for n, v in held.items()))
-        stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held},
-                        max_iters=min(settings.max_iters, STAGE1_MAX_ITERS))
-        first = _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
+        first = fit_held()
         iterations += first.iterations
         rms_start = first.rms_start_rad
         objective_trace = list(first.objective_trace)
@@ -671,10 +673,7 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
             current["delay"], current[name] = scan_delay_and_mesh(
                 replay, {**fixed_all, **current}, name, bounds["delay"], bounds[name], say, *span)
             if free and rnd < JOINT_SCAN_ROUNDS - 1:
-                held = {n: current[n] for n in held_names}
-                stage = replace(settings, fit=tuple(free), fixed={**settings.fixed, **held},
-                                max_iters=min(settings.max_iters, STAGE1_MAX_ITERS))
-                again = _fit(sysid, replay, free, start, {n: current[n] for n in free}, bounds, scales, stage, say)
+                again = fit_held()
                 iterations += again.iterations
                 current.update({n: again.values[n] for n in free})
     # With play, the scans alternate twice: the play scanned at the delay's biased start comes out low (measured,
