@@ -243,10 +243,10 @@ def idle_remedies(spec: RunSpec) -> list[str]:
     fx = build_effects(spec.effects, spec.backend, seed=spec.seed, plant=spec.plant, ts=spec.scenario.ts)
     own = ""
     if spec.backend == "mujoco" and not fx.delay_samples:
-        from rcbf.backends.mujoco.backend import model_input_delay_s
-        from rcbf.backends.mujoco.config import DEFAULT_MODEL_PATH
+        from rcbf.backends.mujoco.config import model_drive  # None for the shipped model, which has no delay
 
-        delay_s = model_input_delay_s(spec.backend_options.get("model_path") or DEFAULT_MODEL_PATH)
+        drive = model_drive(spec.backend_options.get("model_path"))
+        delay_s = drive.input_delay_s if drive is not None else 0.0
         if delay_s > 0:
             own = (f"; the model's own input delay ({delay_s * 1e3:.4g} ms, its motor's MJCF delay) is applied "
                    "inside the backend, where no remedy sees it: give it as --effect delay_samples=N instead")

@@ -11,6 +11,7 @@ import numpy as np
 
 from rcbf.backends.mujoco.config import MESH_JOINT, MujocoConfig
 from rcbf.backends.mujoco.edits import apply_effects
+from rcbf.backends.mujoco.timestep import delay_switch, on_step_edge
 from rcbf.core.config import ConfigError, one_line
 from rcbf.core.protocols import Measurement, UnstableError, at_rest
 
@@ -61,15 +62,6 @@ def _take_motor_delay(spec: mujoco.MjSpec) -> float:
     return delay
 
 
-def model_input_delay_s(model_path: str | Path) -> float:
-    """The ``motor`` actuator's delay in the MJCF at ``model_path``, s (0 when none or unreadable)."""
-    try:
-        act = mujoco.MjSpec.from_file(str(model_path)).actuator("motor")
-    except Exception:  # a bad model is reported by the run itself
-        return 0.0
-    return float(act.delay) if act is not None and act.delay else 0.0
-
-
 class InputDelay:
     """A pure input delay of ``delay_s`` (any real number >= 0) in front of the motor, for a held voltage.
 
@@ -89,8 +81,8 @@ class InputDelay:
 
     def __init__(self, delay_s: float, ts: float, physics_dt_s: float, n_substeps: int) -> None:
         self.delay_s = delay_s
-        self._m = int(math.floor(delay_s / ts + 1e-9))
-        self.weight = self.weights(max(delay_s - self._m * ts, 0.0) / physics_dt_s, n_substeps)
+        self._m, switch = delay_switch(delay_s, ts, physics_dt_s)
+        self.weight = self.weights(switch, n_substeps)
         # the hold as runs of equal weight, each one call of mj_step: [(weight, steps), ...]
         edges = [0, *(1 + np.flatnonzero(np.diff(self.weight))), n_substeps]
         self._runs = [(float(self.weight[i]), j - i) for i, j in zip(edges[:-1], edges[1:], strict=True)]
@@ -106,9 +98,8 @@ class InputDelay:
         has only the impulse to match: the average.
         """
         w = np.zeros(n)
-        whole = round(switch)
-        if abs(switch - whole) <= 1e-9 * max(1.0, switch):
-            w[: int(whole)] = 1.0
+        if on_step_edge(switch):
+            w[: round(switch)] = 1.0
             return w
         p = min(int(math.floor(switch)), n - 2)
         if p < 0:  # one physics step per hold

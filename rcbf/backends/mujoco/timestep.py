@@ -163,6 +163,18 @@ def dt_bounds(effects: Mapping[str, object], integrator: str = "RK4", drive: Dri
 DELAY_SPLIT_DT_S = 2.5e-4
 
 
+def delay_switch(delay_s: float, ts: float, physics_dt_s: float) -> tuple[int, float]:
+    """An input delay d = m ts + f as (m, f / physics_dt_s): the whole control periods, and where within a hold
+    the delayed command switches, in physics steps (rcbf.backends.mujoco.backend.InputDelay)."""
+    m = int(math.floor(delay_s / ts + 1e-9))
+    return m, max(delay_s - m * ts, 0.0) / physics_dt_s
+
+
+def on_step_edge(switch: float) -> bool:
+    """Whether a switch ``switch`` physics steps into a hold falls on a step's edge (to rounding)."""
+    return abs(switch - round(switch)) <= 1e-9 * max(1.0, switch)
+
+
 def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str = "RK4",
                       drive: Drive | None = None) -> float:
     """The largest step that divides ``ts`` into whole steps and meets every bound of :func:`dt_bounds`; with a
@@ -170,10 +182,8 @@ def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str 
     bound = min(b.dt_s for b in dt_bounds(effects, integrator, drive))
     dt = ts / max(1, math.ceil(ts / bound * (1 - 1e-12)))
     delay = drive.input_delay_s if drive is not None else 0.0
-    if delay > 0 and dt > DELAY_SPLIT_DT_S:
-        switch = (delay - math.floor(delay / ts + 1e-9) * ts) / dt  # where it falls, in steps
-        if abs(switch - round(switch)) > 1e-9 * max(1.0, switch):
-            dt = ts / max(1, math.ceil(ts / DELAY_SPLIT_DT_S * (1 - 1e-12)))
+    if delay > 0 and dt > DELAY_SPLIT_DT_S and not on_step_edge(delay_switch(delay, ts, dt)[1]):
+        dt = ts / max(1, math.ceil(ts / DELAY_SPLIT_DT_S * (1 - 1e-12)))
     return dt
 
 
@@ -197,5 +207,6 @@ def resolve_physics_dt(value: object, effects: Mapping[str, object], ts: float, 
     return float(base)
 
 
-__all__ = ["AUTO", "NUMERICAL_TOLERANCE_RAD", "Bound", "choose_physics_dt", "datasheet_drive", "dt_bounds",
-           "electrical_tau", "mechanical_tau", "mesh_omega", "parse_physics_dt", "resolve_physics_dt"]
+__all__ = ["AUTO", "NUMERICAL_TOLERANCE_RAD", "Bound", "choose_physics_dt", "datasheet_drive", "delay_switch",
+           "dt_bounds", "electrical_tau", "mechanical_tau", "mesh_omega", "on_step_edge", "parse_physics_dt",
+           "resolve_physics_dt"]
