@@ -81,12 +81,8 @@ def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
 def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
     # damping, friction, delay and backlash fitted on 20 s, the segments whose replay is chaotic left out.
-    truth = write_truth(tmp_path, backlash=True)
-    run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
-    fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
-    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
-    rp.close()
-    _check_fit(res, truth, fit)
+    res, truth = _gear_play_fit(tmp_path)
+    _check_fit(res, truth, PLAY_FIT)
     assert res.converged and not res.at_bound
 
 
@@ -94,14 +90,22 @@ def test_fit_recovers_gear_play_and_its_delay(tmp_path):
     # The same fit (about 7 minutes): the play, the delay and the gain inside their intervals and within the
     # stated tolerance (inside in every version of the fit measured; damping was not, and Coulomb friction is
     # the expected failure above), and the report must not call the intervals trusted.
-    truth = write_truth(tmp_path, backlash=True)
-    run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
-    fit = ("K_scale", "damping", "coulomb", "delay", "backlash")
-    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=fit, fixed={"J_load": truth.values["J_load"]}))
-    rp.close()
+    res, truth = _gear_play_fit(tmp_path)
     _check_fit(res, truth, ("K_scale", "delay", "backlash"))
     assert res.half_width_numerics and not res.to_dict()["intervals_trusted"]
     assert any("cannot be fully trusted" in w for w in res.warnings())
+
+
+PLAY_FIT = ("K_scale", "damping", "coulomb", "delay", "backlash")
+
+
+def _gear_play_fit(tmp_path):
+    """The gear-play servo's 20 s experiment (simulated at PLAY_TRUTH_DT_S) and its fit: (result, truth)."""
+    truth = write_truth(tmp_path, backlash=True)
+    run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
+    res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=PLAY_FIT, fixed={"J_load": truth.values["J_load"]}))
+    rp.close()
+    return res, truth
 
 
 def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
