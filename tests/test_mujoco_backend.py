@@ -222,7 +222,7 @@ def test_a_model_delay_of_one_period_is_the_command_shifted_by_one_hold(tmp_path
     assert np.array_equal(delayed, shifted)
 
 
-@pytest.mark.parametrize("delay", ["-0.001", "nan"])
+@pytest.mark.parametrize("delay", ["-0.001", "nan", "1e9"])
 def test_a_bad_model_delay_is_a_config_error(tmp_path, delay: str) -> None:
     with pytest.raises(ConfigError, match="delay") as err:
         MujocoBackend(MujocoConfig(model_path=model_with_delay(tmp_path, delay)))

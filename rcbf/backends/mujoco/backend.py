@@ -49,6 +49,11 @@ def _load_spec(path: Path) -> mujoco.MjSpec:
         raise ConfigError(f"MuJoCo model {path}: cannot parse ({_one_line(exc)})") from None
 
 
+# A model's own input delay is held as a queue of that many control periods: a servo's is milliseconds (the
+# calibration fits at most 4 periods); a second is 200 periods, and a typo's 1e9 s would not fit in memory.
+MAX_MODEL_DELAY_S = 1.0
+
+
 def _take_motor_delay(spec: mujoco.MjSpec) -> float:
     """The ``motor`` actuator's input delay in s, taken out of ``spec`` (the backend applies it: see
     :class:`InputDelay`); 0 when it has none."""
@@ -56,8 +61,8 @@ def _take_motor_delay(spec: mujoco.MjSpec) -> float:
     if act is None or not act.delay:
         return 0.0
     delay = float(act.delay)
-    if not (math.isfinite(delay) and delay > 0):
-        raise ConfigError(f"actuator 'motor': delay must be a finite number >= 0 s (got {delay!r})")
+    if not (math.isfinite(delay) and 0 < delay <= MAX_MODEL_DELAY_S):
+        raise ConfigError(f"actuator 'motor': delay must be a number from 0 to {MAX_MODEL_DELAY_S:g} s (got {delay!r})")
     act.delay, act.nsample = 0.0, 0
     return delay
 
