@@ -93,6 +93,8 @@ def test_fit_recovers_gear_play_and_its_delay(tmp_path):
     res, truth = _gear_play_fit(tmp_path)
     _check_fit(res, truth, ("K_scale", "delay", "backlash"))
     assert res.half_width_numerics and not res.to_dict()["intervals_trusted"]
+    for n in PLAY_FIT:  # the interval: the widest statistical half-width, the numerics' move added to it
+        assert res.half_width[n] >= res.half_width_jackknife[n] + res.half_width_numerics[n] > 0
     assert any("cannot be fully trusted" in w for w in res.warnings())
 
 

@@ -88,6 +88,10 @@ MESH_GRID_FACTORS = tuple(2.0 ** (k / 4) for k in range(-3, 4))
 JOINT_SCAN_ROUNDS = 2
 JOINT_REPEAT_SPAN_S = 7.5e-4
 HALF_STEP_MAX_ITERS = 8  # the refit at half the physics step (gear play) starts at the answer: a few steps
+# With gear play the intervals also come from a delete-one-segment jackknife (_segment_jackknife): each replicate
+# resumes the fit from its values for at most this many steps.
+JACKKNIFE_MAX_ITERS = 3
+JACKKNIFE_MIN_SEGMENTS = 5
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
 
@@ -164,8 +168,9 @@ class FitResult:
     candidate_trace: list[list[float]]
     n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
     # With gear play: how far each value moved when refitted at half the physics step (the impacts' numerics),
-    # included in half_width; empty without play.
+    # added to half_width; and the delete-one-segment jackknife's half-widths, included in it. Empty without play.
     half_width_numerics: dict[str, float] = field(default_factory=dict)
+    half_width_jackknife: dict[str, float] = field(default_factory=dict)
 
     @property
     def has_play(self) -> bool:
@@ -233,6 +238,7 @@ class FitResult:
             "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
             "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic, "physics_dt_s": self.physics_dt_s,
             "half_width_95_numerics": self.half_width_numerics,
+            "half_width_95_jackknife": self.half_width_jackknife,
         }
 
 
@@ -493,6 +499,12 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
             again.fit_time_s += result.fit_time_s
             result = again
         if has_play(settings, start):
+            say(f"calibrate: gear play: the fit resumed without each of its {len(replay.segments)} segments in turn "
+                "(a jackknife), for intervals that see how far its end moves with the data")
+            t_jackknife = time.perf_counter()
+            result.half_width_jackknife = _segment_jackknife(sysid, replay, result, names, start, bounds, scales,
+                                                             settings, say)
+            result.fit_time_s += time.perf_counter() - t_jackknife
             result, replay = _refit_at_half_step(sysid, runs, model_path, replay, result, names, start, bounds,
                                                  scales, settings, lead, say)
         return result, replay
@@ -503,13 +515,16 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
 
 def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResult, names, start, bounds, scales,
                         settings: FitSettings, lead: float, say) -> tuple[FitResult, Replay]:
-    """With gear play: the fit resumed at half the physics step, its values reported, each interval widened to
-    at least how far the value moved (returns the finer result and its replay; the coarser replay is closed).
+    """With gear play: the fit resumed at half the physics step and its values reported, each interval the
+    statistical half-width (the widest of the local ones and ``result``'s jackknife) plus how far the value moved
+    (returns the finer result and its replay; the coarser replay is closed).
 
     Impacts do not converge in the physics step (the load reaches a tooth a step earlier or later), so the
     model with play is a different model at every step: measured on 20 s with 0.35 deg of play, the residual's
     minimum along damping sits 5 % apart at 0.2 and 0.1 ms. The move between the two steps is the first-order
-    estimate of the finer step's own error; an interval that leaves it out claims a precision the model has not.
+    estimate of the finer step's own error. It is a bias, not noise: it shifts where the interval is centred,
+    so it is added to the statistical half-width (a 95 % interval for an estimate with a bias up to B and a
+    random error of 95 % half-width H), not compared with it.
     """
     say(f"calibrate: gear play: fit resumed at half the physics step ({replay.dt / 2:g} s), to measure how much "
         "the values depend on it")
@@ -523,8 +538,9 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
         raise
     replay.close()
     moved = {n: abs(fine.values[n] - result.values[n]) for n in names}
-    fine.half_width = {n: max(fine.half_width[n], moved[n]) for n in names}
-    fine.half_width_numerics = moved
+    jackknife = result.half_width_jackknife
+    fine.half_width = {n: max(fine.half_width[n], jackknife.get(n, 0.0)) + moved[n] for n in names}
+    fine.half_width_numerics, fine.half_width_jackknife = moved, jackknife
     fine.loose = [n for n in names if not fine.half_width[n] < abs(fine.values[n])]
     fine.initial, fine.rms_start_rad = result.initial, result.rms_start_rad
     fine.iterations += result.iterations
@@ -532,6 +548,35 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
     fine.objective_trace = result.objective_trace + fine.objective_trace
     fine.candidate_trace = result.candidate_trace + fine.candidate_trace
     return fine, finer
+
+
+def _segment_jackknife(sysid, replay: Replay, result: FitResult, names, start, bounds, scales,
+                       settings: FitSettings, say, max_iters: int = JACKKNIFE_MAX_ITERS) -> dict[str, float]:
+    """95 % half-widths from a delete-one-segment jackknife: the fit resumed without each segment in turn.
+
+    Each replicate starts at ``result``'s values and takes at most ``max_iters`` steps; the half-width is
+    t(0.975, n - 1) times the jackknife's standard error, sqrt((n - 1) / n * sum (v_j - mean v)^2). Unlike an
+    interval from the local slope, this one sees how far the fit's end moves with the data, the roughness of the
+    objective included. Empty with fewer than JACKKNIFE_MIN_SEGMENTS segments.
+    """
+    n = len(replay.segments)
+    if n < JACKKNIFE_MIN_SEGMENTS:
+        return {}
+    settings = replace(settings, max_iters=max_iters)
+    t0 = time.perf_counter()
+    rows = []
+    for j in range(n):
+        with replay.leaving_out(j):
+            opt = _optimize(sysid, replay, names, start, {k: result.values[k] for k in names}, bounds, scales,
+                            settings, lambda text: None)
+        rows.append(opt.x)
+        say(f"calibrate: jackknife {j + 1}/{n} (segment {j + 1} left out): "
+            + ", ".join(f"{k} {v:.4g}" for k, v in zip(names, opt.x, strict=True))
+            + f" ({time.perf_counter() - t0:.0f} s)")
+    rows = np.array(rows)
+    spread = np.sqrt((n - 1) / n * np.sum((rows - rows.mean(axis=0)) ** 2, axis=0))
+    t95 = float(scipy.stats.t.ppf(0.975, n - 1))
+    return {k: float(t95 * spread[i]) for i, k in enumerate(names)}
 
 
 def _parabola_min(grid: np.ndarray, cost: np.ndarray, k: int, log: bool) -> float:
@@ -638,8 +683,7 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
     candidate_trace: list[list[float]] = []
     held_names = [n for n in names if n == "delay" or n in MESH_PARAMS]
     free = [n for n in names if n not in held_names]
-    fixed_all = {k: v for k, v in start.items() if k != "am_per_volt"}
-    fixed_all.update({k: float(v) for k, v in settings.fixed.items()})
+    fixed_all = _fixed_values(start, settings)
 
     def fit_held() -> FitResult:
         """The free parameters fitted from ``current`` with the delay and the mesh held there (stage 1)."""
@@ -708,14 +752,27 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
     return result
 
 
-def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
-    play = has_play(settings, start)
-    params = sysid.ParameterDict({n: sysid.Parameter(n, initial[n], bounds[n][0], bounds[n][1]) for n in names})
-    scale = np.array([scales[n] for n in names])
-    lo = np.array([bounds[n][0] for n in names])
-    hi = np.array([bounds[n][1] for n in names])
+def _fixed_values(start, settings: FitSettings) -> dict[str, float]:
+    """Every parameter's value where it is not fitted: the start model's, then what ``settings.fixed`` sets."""
     fixed = {k: v for k, v in start.items() if k != "am_per_volt"}
     fixed.update({k: float(v) for k, v in settings.fixed.items()})
+    return fixed
+
+
+@dataclass
+class _Optimum:
+    """Where the toolbox's least squares ended: the scaled vector and its trace."""
+
+    x: np.ndarray
+    iterations: int
+    rms_start_rad: float
+    fit_time_s: float
+    objective_trace: list[float]
+    candidate_trace: list[list[float]]
+
+
+def _residual_fns(replay: Replay, names, fixed, scale, hi, play: bool):
+    """The residual of one or many candidate vectors, and the finite-difference Jacobian, for ``replay``."""
 
     def value_sets(x: np.ndarray) -> list[dict[str, float]]:
         x = x.reshape(len(names), -1)
@@ -733,6 +790,17 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         rh = replay.residuals(value_sets(cols))
         return (rh - np.asarray(r).reshape(-1, 1)) / h[None, :]
 
+    return value_sets, residual_fn, jacobian
+
+
+def _optimize(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings,
+              say) -> _Optimum:
+    """The toolbox's bounded least squares from ``initial``, stopped when it has settled (STOP_FRACTION)."""
+    params = sysid.ParameterDict({n: sysid.Parameter(n, initial[n], bounds[n][0], bounds[n][1]) for n in names})
+    scale = np.array([scales[n] for n in names])
+    hi = np.array([bounds[n][1] for n in names])
+    value_sets, residual_fn, jacobian = _residual_fns(replay, names, _fixed_values(start, settings), scale, hi,
+                                                      has_play(settings, start))
     r0 = replay.residuals(value_sets(np.array([initial[n] for n in names])))[:, 0]
     rms0 = float(np.sqrt(np.mean(r0**2)))
     say(f"calibrate: {len(names)} parameters ({', '.join(names)}), {replay.n_residuals} samples in "
@@ -759,13 +827,26 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     absl_logging.set_verbosity(absl_logging.ERROR)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
-            opt_params, result = sysid.optimize(
+            opt_params, _result = sysid.optimize(
                 params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
                 x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL, mu_factor=MU_FACTOR)
         x = opt_params.as_vector()
     except _Settled:  # the last two steps each gained less than STOP_FRACTION of an interval's worth
         x = np.asarray(candidate_trace[-1], float)
-    fit_time = time.perf_counter() - t_start
+    return _Optimum(np.asarray(x, float), iters[0], rms0, time.perf_counter() - t_start, objective_trace,
+                    candidate_trace)
+
+
+def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
+    """The least squares from ``initial`` and its statistics: intervals, correlations, residual tests."""
+    opt = _optimize(sysid, replay, names, start, initial, bounds, scales, settings, say)
+    x, iters, rms0, fit_time = opt.x, opt.iterations, opt.rms_start_rad, opt.fit_time_s
+    objective_trace, candidate_trace = opt.objective_trace, opt.candidate_trace
+    scale = np.array([scales[n] for n in names])
+    lo = np.array([bounds[n][0] for n in names])
+    hi = np.array([bounds[n][1] for n in names])
+    fixed = _fixed_values(start, settings)
+    jacobian = _residual_fns(replay, names, fixed, scale, hi, has_play(settings, start))[2]
     values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
     pred = replay.predict([values])[0]
     by_seg = [replay._project(j, p - sg.theta) for j, (sg, p) in enumerate(zip(replay.segments, pred, strict=True))]
@@ -794,14 +875,14 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     indistinct = [(names[i], names[j], float(corr[i, j])) for i in range(len(names)) for j in range(i + 1, len(names))
                   if abs(corr[i, j]) > CORRELATION_LIMIT]
     loose = [n for i, n in enumerate(names) if not half[i] < abs(x[i])]
-    converged = iters[0] < settings.max_iters
+    converged = iters < settings.max_iters
     return FitResult(
         names=names, start=fixed, initial=dict(initial), values=values,
         half_width={n: float(half[i]) for i, n in enumerate(names)},
         half_width_white={n: float(white[i]) for i, n in enumerate(names)},
         bounds=bounds, correlation=corr, rms_rad=rms, rms_start_rad=rms0,
         rms_rel=rms / float(np.sqrt(np.mean(signal**2))), noise_floor_rad=floor, whiteness_p=p_white,
-        autocorr_lag1=rho1, structured=bool(structured), iterations=iters[0], converged=converged,
+        autocorr_lag1=rho1, structured=bool(structured), iterations=iters, converged=converged,
         at_bound=at_bound, indistinct=indistinct, loose=loose, fit_time_s=fit_time,
         n_residuals=int(res.size), n_segments=len(replay.segments), physics_dt_s=replay.dt,
         objective_trace=objective_trace, candidate_trace=candidate_trace, n_chaotic=len(replay.excluded),
