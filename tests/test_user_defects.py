@@ -165,3 +165,14 @@ def test_a_remedy_with_no_delay_to_act_on_says_it_changed_nothing(tmp_path, caps
     assert "5 ms, its motor's MJCF delay" in err and "--effect delay_samples=N" in err
     assert main(["run", "--duration", "0.1", "--remedy", "predictive", "--effect", "delay_samples=1"]) == 0
     assert "changed nothing" not in capsys.readouterr().err
+
+
+def test_a_sweep_counts_the_cases_where_a_remedy_changed_nothing(tmp_path, capsys):
+    # The sweep's counterpart of the test above: one note per idle remedy, with how many cases it covers (the
+    # delayed cases are left out of the count; a sweep may cross a remedy with cases it cannot help).
+    path = tmp_path / "s.toml"
+    path.write_text('[sweep]\nbackend = "linear"\nduration_s = 0.05\ncontrollers = ["pd-cbf"]\n'
+                    'remedies = ["predictive"]\n[[grid]]\neffects = { delay_samples = [1, 2] }\n')
+    assert main(["sweep", str(path), "--workers", "1", "--out", str(tmp_path / "s.csv")]) == 0
+    err = capsys.readouterr().err
+    assert "--remedy predictive changed nothing" in err and "(in 1 of 3 cases)" in err

@@ -168,6 +168,22 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
+def _idle_remedies(cases: list[dict]) -> list[str]:
+    """One line per remedy that has nothing to act on in some cases (as ``rcbf run`` says it for one run),
+    with how many: a sweep may cross a remedy with cases it cannot help on purpose, so this is a note, not an
+    error."""
+    from collections import Counter
+
+    from rcbf.cli.run import idle_remedies
+    from rcbf.robustness.cases import case_spec
+
+    counts: Counter[str] = Counter()
+    for case in cases:
+        if case.get("remedy"):
+            counts.update(idle_remedies(case_spec(case)))
+    return [f"{text} (in {n} of {len(cases)} cases)" for text, n in counts.items()]
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     """0 when every case ran, 1 when some case raised or crashed (its row holds the message) or --out could not
     be written, 130 on Ctrl-C, 143 on SIGTERM."""
@@ -213,6 +229,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if estimate > LONG_SWEEP_S:
         warn(f"this sweep is estimated at {_duration(estimate)}; Ctrl-C keeps every finished row "
              "(continue with --resume)")
+    for text in _idle_remedies(cases):
+        warn(text)
     stops = _Stops()
     previous = signal.signal(signal.SIGTERM, stops), signal.signal(signal.SIGINT, stops)
     n_err = n_crash = n_viol = 0
