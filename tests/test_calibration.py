@@ -376,9 +376,10 @@ def test_the_joint_scan_finds_the_floor_of_a_diagonal_valley():
 
 def test_segment_jackknife_matches_the_closed_form_of_a_linear_fit():
     # A linear least-squares problem in segments (r = X_j b - y_j): each replicate of the jackknife is then the
-    # least-squares solution without segment j, known in closed form (numpy's lstsq), and the half-width is
-    # t(0.975, n - 1) sqrt((n - 1) / n sum (b_j - mean b)^2). The jackknife resumes the toolbox's fit from the
-    # full solution; it must land on the closed form.
+    # least-squares solution without group j of segments, known in closed form (numpy's lstsq), and with g
+    # groups the half-width is t(0.975, g - 1) sqrt((g - 1) / g sum (b_j - mean b)^2). The jackknife resumes
+    # the toolbox's fit from the full solution; it must land on the closed form, one segment per group and
+    # grouped.
     import contextlib
 
     import mujoco.sysid as sysid
@@ -402,9 +403,9 @@ def test_segment_jackknife_matches_the_closed_form_of_a_linear_fit():
             return m * len(self.segments)
 
         @contextlib.contextmanager
-        def leaving_out(self, j):
+        def leaving_out(self, drop):
             saved = self.segments
-            self.segments = saved[:j] + saved[j + 1:]
+            self.segments = [k for k in saved if k not in drop]
             try:
                 yield self
             finally:
@@ -426,14 +427,16 @@ def test_segment_jackknife_matches_the_closed_form_of_a_linear_fit():
                        rms_rel=0, noise_floor_rad=0, whiteness_p=1, autocorr_lag1=0, structured=False, iterations=0,
                        converged=True, at_bound=[], indistinct=[], loose=[], fit_time_s=0, n_residuals=0,
                        n_segments=n_seg, physics_dt_s=1e-3, objective_trace=[], candidate_trace=[])
-    half = _segment_jackknife(sysid, Linear(), result, names, start, {"K_scale": (0.0, 2.0), "damping": (-1.0, 1.0)},
-                              {"K_scale": 1.0, "damping": 0.01}, FitSettings(fit=tuple(names)), lambda _: None,
-                              max_iters=10)
-    reps = np.array([lstsq([k for k in range(n_seg) if k != j]) for j in range(n_seg)])
-    expected = scipy.stats.t.ppf(0.975, n_seg - 1) * np.sqrt(
-        (n_seg - 1) / n_seg * np.sum((reps - reps.mean(axis=0)) ** 2, axis=0))
-    assert half["K_scale"] == pytest.approx(expected[0], rel=1e-3)
-    assert half["damping"] == pytest.approx(expected[1], rel=1e-3)
+    for max_groups, groups in ((10, [[k] for k in range(n_seg)]), (3, [[0, 1, 2], [3, 4], [5, 6]])):
+        half = _segment_jackknife(sysid, Linear(), result, names, start,
+                                  {"K_scale": (0.0, 2.0), "damping": (-1.0, 1.0)}, {"K_scale": 1.0, "damping": 0.01},
+                                  FitSettings(fit=tuple(names)), lambda _: None, max_iters=10, max_groups=max_groups)
+        reps = np.array([lstsq([k for k in range(n_seg) if k not in g]) for g in groups])
+        g = len(groups)
+        expected = scipy.stats.t.ppf(0.975, g - 1) * np.sqrt((g - 1) / g * np.sum((reps - reps.mean(axis=0)) ** 2,
+                                                                                  axis=0))
+        assert half["K_scale"] == pytest.approx(expected[0], rel=1e-3), max_groups
+        assert half["damping"] == pytest.approx(expected[1], rel=1e-3), max_groups
 
 
 def test_leaving_out_a_segment_is_the_replay_without_it_and_restores_it(tmp_path):
@@ -447,7 +450,7 @@ def test_leaving_out_a_segment_is_the_replay_without_it_and_restores_it(tmp_path
     with Replay([run], MODEL_PATH, start, 1e-3, 1.0) as rp:
         whole = rp.residual_by_segment(values)
         n_res = rp.n_residuals
-        with rp.leaving_out(1) as fewer:
+        with rp.leaving_out([1]) as fewer:
             part = fewer.residual_by_segment(values)
             assert fewer.n_residuals == n_res - whole[1].size
         assert len(part) == len(whole) - 1

@@ -92,6 +92,9 @@ HALF_STEP_MAX_ITERS = 8  # the refit at half the physics step (gear play) starts
 # resumes the fit from its values for at most this many steps.
 JACKKNIFE_MAX_ITERS = 3
 JACKKNIFE_MIN_SEGMENTS = 5
+# At most this many replicates (groups of neighbouring segments): 20 s of data keeps about 11 segments, one
+# replicate each (~13 s apiece at the 0.2 ms step); longer logs do not multiply the cost.
+JACKKNIFE_MAX_GROUPS = 12
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
 
@@ -551,31 +554,37 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
 
 
 def _segment_jackknife(sysid, replay: Replay, result: FitResult, names, start, bounds, scales,
-                       settings: FitSettings, say, max_iters: int = JACKKNIFE_MAX_ITERS) -> dict[str, float]:
-    """95 % half-widths from a delete-one-segment jackknife: the fit resumed without each segment in turn.
+                       settings: FitSettings, say, max_iters: int = JACKKNIFE_MAX_ITERS,
+                       max_groups: int = JACKKNIFE_MAX_GROUPS) -> dict[str, float]:
+    """95 % half-widths from a delete-one-group jackknife: the fit resumed without each group of segments.
 
-    Each replicate starts at ``result``'s values and takes at most ``max_iters`` steps; the half-width is
-    t(0.975, n - 1) times the jackknife's standard error, sqrt((n - 1) / n * sum (v_j - mean v)^2). Unlike an
-    interval from the local slope, this one sees how far the fit's end moves with the data, the roughness of the
-    objective included. Empty with fewer than JACKKNIFE_MIN_SEGMENTS segments.
+    The segments are cut into at most ``max_groups`` groups of neighbours (one segment each when there are no
+    more); each replicate leaves one group out, starts at ``result``'s values and takes at most ``max_iters``
+    steps. With g groups the half-width is t(0.975, g - 1) times the jackknife's standard error,
+    sqrt((g - 1) / g * sum (v_j - mean v)^2). Unlike an interval from the local slope, this one sees how far
+    the fit's end moves with the data, the roughness of the objective included. Empty with fewer than
+    JACKKNIFE_MIN_SEGMENTS segments.
     """
     n = len(replay.segments)
     if n < JACKKNIFE_MIN_SEGMENTS:
         return {}
+    groups = [list(g) for g in np.array_split(np.arange(n), min(n, max_groups))]
     settings = replace(settings, max_iters=max_iters)
     t0 = time.perf_counter()
     rows = []
-    for j in range(n):
-        with replay.leaving_out(j):
+    for j, group in enumerate(groups):
+        with replay.leaving_out(group):
             opt = _optimize(sysid, replay, names, start, {k: result.values[k] for k in names}, bounds, scales,
                             settings, lambda text: None)
         rows.append(opt.x)
-        say(f"calibrate: jackknife {j + 1}/{n} (segment {j + 1} left out): "
+        which = f"segment {group[0] + 1}" if len(group) == 1 else f"segments {group[0] + 1}-{group[-1] + 1}"
+        say(f"calibrate: jackknife {j + 1}/{len(groups)} ({which} left out): "
             + ", ".join(f"{k} {v:.4g}" for k, v in zip(names, opt.x, strict=True))
             + f" ({time.perf_counter() - t0:.0f} s)")
     rows = np.array(rows)
-    spread = np.sqrt((n - 1) / n * np.sum((rows - rows.mean(axis=0)) ** 2, axis=0))
-    t95 = float(scipy.stats.t.ppf(0.975, n - 1))
+    g = len(groups)
+    spread = np.sqrt((g - 1) / g * np.sum((rows - rows.mean(axis=0)) ** 2, axis=0))
+    t95 = float(scipy.stats.t.ppf(0.975, g - 1))
     return {k: float(t95 * spread[i]) for i, k in enumerate(names)}
 
 

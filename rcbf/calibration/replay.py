@@ -161,11 +161,13 @@ class Replay:
         return dropped if len(dropped) < len(keep) else []  # all chaotic: kept (the residual will say)
 
     @contextlib.contextmanager
-    def leaving_out(self, j: int) -> Iterator[Replay]:
-        """This replay without its segment ``j`` inside the ``with`` block (a jackknife's replicate)."""
+    def leaving_out(self, drop: Sequence[int]) -> Iterator[Replay]:
+        """This replay without the segments at the indices ``drop`` inside the ``with`` block (a jackknife's
+        replicate)."""
         saved = self.segments, self._basis, self.n_step, self.n_residuals
-        self.segments = saved[0][:j] + saved[0][j + 1:]
-        self._basis = saved[1][:j] + saved[1][j + 1:]
+        keep = [j for j in range(len(saved[0])) if j not in set(drop)]
+        self.segments = [saved[0][j] for j in keep]
+        self._basis = [saved[1][j] for j in keep]
         self.n_step = max(s.n_step for s in self.segments)
         self.n_residuals = sum(s.theta.size for s in self.segments)
         try:
