@@ -75,39 +75,24 @@ def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
     assert not res.structured and res.converged and not res.at_bound
 
 
-@pytest.mark.xfail(run=False, reason="not met for Coulomb friction (docs/calibration.md, 'Gear play'): -2.7 % against "
-                   "a 1.9 % interval; damping came inside (+0.5 %) but an earlier fit of the same data ended 13 % "
-                   "off at the same residual; test_fit_recovers_gear_play_and_its_delay holds the rest")
 def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
-    # damping, friction, delay and backlash fitted on 20 s, the segments whose replay is chaotic left out.
-    res, truth = _gear_play_fit(tmp_path)
-    _check_fit(res, truth, PLAY_FIT)
-    assert res.converged and not res.at_bound
-
-
-def test_fit_recovers_gear_play_and_its_delay(tmp_path):
-    # The same fit (about 7 minutes): the play, the delay and the gain inside their intervals and within the
-    # stated tolerance (inside in every version of the fit measured; damping was not, and Coulomb friction is
-    # the expected failure above), and the report must not call the intervals trusted.
-    res, truth = _gear_play_fit(tmp_path)
-    _check_fit(res, truth, ("K_scale", "delay", "backlash"))
-    assert res.half_width_numerics and not res.to_dict()["intervals_trusted"]
-    for n in PLAY_FIT:  # the interval: the widest statistical half-width, the numerics' move added to it
-        assert res.half_width[n] >= res.half_width_jackknife[n] + res.half_width_numerics[n] > 0
-    assert any("cannot be fully trusted" in w for w in res.warnings())
-
-
-PLAY_FIT = ("K_scale", "damping", "coulomb", "delay", "backlash")
-
-
-def _gear_play_fit(tmp_path):
-    """The gear-play servo's 20 s experiment (simulated at PLAY_TRUTH_DT_S) and its fit: (result, truth)."""
+    # damping, friction, delay and backlash fitted on 20 s (about 9 minutes), the segments whose replay is
+    # chaotic left out. Each value inside its interval and within the stated tolerance; each interval at least
+    # the jackknife's half-width plus the numerics' move; the report still says the intervals are approximate.
     truth = write_truth(tmp_path, backlash=True)
     run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=PLAY_FIT, fixed={"J_load": truth.values["J_load"]}))
     rp.close()
-    return res, truth
+    _check_fit(res, truth, PLAY_FIT)
+    assert res.converged and not res.at_bound
+    for n in PLAY_FIT:
+        assert res.half_width[n] >= res.half_width_jackknife[n] + res.half_width_numerics[n] > 0
+    assert not res.to_dict()["intervals_trusted"]
+    assert any("cannot be fully trusted" in w for w in res.warnings())
+
+
+PLAY_FIT = ("K_scale", "damping", "coulomb", "delay", "backlash")
 
 
 def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
