@@ -457,3 +457,28 @@ def test_leaving_out_a_segment_is_the_replay_without_it_and_restores_it(tmp_path
         for a, b in zip(part, whole[:1] + whole[2:], strict=True):
             np.testing.assert_array_equal(a, b)
         assert rp.n_residuals == n_res and len(rp.residual_by_segment(values)) == len(whole)
+
+
+@pytest.mark.parametrize("values", [
+    {"K_scale": 0.850541236123, "damping": 0.0062244957123, "coulomb": 0.024323237123, "delay": 0.0049876995123,
+     "backlash": 0.0060376367123, "J_load": 5.1234567123e-5},
+    {"gear_stiffness": 5.02151234567, "J_rotor": 3.8311912345e-07, "K_scale": 1.0123456789},
+])
+def test_a_written_twin_holds_its_values_to_full_precision(tmp_path, values):
+    # MuJoCo's XML writer keeps 6 significant digits; the twin must compile to the same numbers as the spec it
+    # was written from (the fitted values), not to their 6-digit roundings.
+    import mujoco
+
+    from rcbf.calibration.params import apply_values
+
+    path = write_model(tmp_path / "twin.xml", MODEL_PATH, values)
+    spec = load_spec(str(MODEL_PATH))
+    apply_values(spec, values, read_start(spec), with_delay=True)
+    want, got = spec.compile(), mujoco.MjModel.from_xml_path(str(path))
+    for field in ("dof_damping", "dof_frictionloss", "dof_armature", "body_mass", "body_inertia", "jnt_range",
+                  "jnt_stiffness", "actuator_gainprm", "actuator_biasprm", "actuator_gear"):
+        np.testing.assert_array_max_ulp(getattr(got, field), getattr(want, field), maxulp=4)
+    written = read_start(load_spec(str(path)))
+    for name, v in values.items():
+        if name != "K_scale":  # K_scale reads back as 1: it is relative to the file it is read from
+            assert written[name] == pytest.approx(v, rel=1e-14), name

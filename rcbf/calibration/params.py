@@ -32,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 if TYPE_CHECKING:
     import mujoco
 
@@ -278,12 +280,66 @@ def write_model(path: str | Path, model_path: str | Path, values: Mapping[str, f
     spec = load_spec(str(model_path))
     start = read_start(spec)
     apply_values(spec, values, start, with_delay=True)
-    xml = spec.to_xml()
+    xml = _full_precision(spec, spec.to_xml())
     comment = "<!-- Calibrated by rcbf calibrate from " + Path(model_path).name + ": " + ", ".join(
         f"{k}={v:.6g}" for k, v in values.items()) + " -->\n"
     with atomic_path(path) as tmp, open(tmp, "w") as f:
         f.write(comment + xml)
     return Path(path)
+
+
+# The MJCF elements whose numbers _full_precision restores, by tag: how to find the spec's element of a name.
+_FINDERS = {"body": "body", "joint": "joint", "geom": "geom", "site": "site",
+            **{tag: "actuator" for tag in ("general", "motor", "position", "velocity", "damper", "dcmotor")}}
+
+
+def _full_precision(spec: mujoco.MjSpec, xml: str) -> str:
+    """``xml`` (``spec.to_xml()``) with the numbers of its named elements written to full precision.
+
+    MuJoCo's writer keeps 6 significant digits, so a twin written from a fit would be ~1e-6 relative off the
+    values fitted, and off every number of the model it came from. For each named body, joint, geom, site and
+    actuator (and a body's ``inertial``), each number of an attribute that the spec's element has under the same
+    name is replaced by the spec's own value (the shortest repr that reads back exactly) where the two agree to
+    the writer's digits; anything else is left as written.
+    """
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(xml)
+
+    def restore(element, obj, attrs=None) -> None:
+        for attr, text in element.attrib.items():
+            name = (attrs or {}).get(attr, attr)
+            try:
+                raw = np.asarray(getattr(obj, name))
+                tokens = text.split()
+                numbers = [float(t) for t in tokens]
+            except (AttributeError, TypeError, ValueError):
+                continue
+            if raw.dtype != np.float64:  # float32 (rgba) and integer fields are written as they are
+                continue
+            vector = np.atleast_1d(raw)
+            for i, x in enumerate(numbers[: vector.size]):
+                v = float(vector[i])
+                if math.isfinite(v) and x != v and math.isclose(x, v, rel_tol=1e-5, abs_tol=0.0):
+                    tokens[i] = repr(v)
+            element.set(attr, " ".join(tokens))
+
+    for element in root.iter():
+        kind, name = _FINDERS.get(element.tag), element.get("name")
+        if kind is None or not name:
+            continue
+        try:
+            obj = getattr(spec, kind)(name)
+        except (KeyError, ValueError):
+            continue
+        if obj is None:
+            continue
+        restore(element, obj)
+        inertial = element.find("inertial") if kind == "body" else None
+        if inertial is not None:
+            restore(inertial, obj, {"diaginertia": "inertia", "pos": "ipos", "quat": "iquat"})
+    ET.indent(root, "  ")
+    return ET.tostring(root, encoding="unicode") + "\n"
 
 
 def lumped_plant(model_path: str | Path):

@@ -128,7 +128,7 @@ class Replay:
         self.segments = make_segments(self.runs, segment_s, physics_dt_s, lead_s)
         self.n_step = max(s.n_step for s in self.segments)
         self.n_residuals = sum(s.theta.size for s in self.segments)
-        self._spec_xml = load_spec(self.model_path).to_xml()
+        self._spec = load_spec(self.model_path)  # copied for each candidate (to_xml would round it to 6 digits)
         self.tau_s = self._time_constant(self.build_model(self.start))
         self._basis = [self._nuisance_basis(s.t_rel) for s in self.segments]
         self._cum = [self._cumulative(run) for run in self.runs]
@@ -244,7 +244,7 @@ class Replay:
 
     def build_model(self, values: Mapping[str, float]) -> mujoco.MjModel:
         """The start model with ``values`` written in, delay left to the replay, stepped by RK4 at ``dt``."""
-        spec = mujoco.MjSpec.from_string(self._spec_xml)
+        spec = self._spec.copy()
         apply_values(spec, values, self.start, with_delay=False)
         model = spec.compile()
         model.opt.timestep = self.dt
