@@ -268,8 +268,8 @@ def _set_mesh(spec: mujoco.MjSpec, backlash: float, stiffness: float) -> None:
             raise ConfigError("gear_stiffness must be finite, or backlash > 0")
 
 
-__all__ = ["PARAMS", "CalibParam", "apply_values", "check_names", "load_inertia_about_shaft", "lumped_plant",
-           "read_start", "write_model",
+__all__ = ["PARAMS", "CalibParam", "apply_values", "check_names", "full_precision_xml", "load_inertia_about_shaft",
+           "lumped_plant", "read_start", "write_model",
            "start_value"]
 
 
@@ -280,7 +280,7 @@ def write_model(path: str | Path, model_path: str | Path, values: Mapping[str, f
     spec = load_spec(str(model_path))
     start = read_start(spec)
     apply_values(spec, values, start, with_delay=True)
-    xml = _full_precision(spec, spec.to_xml())
+    xml = full_precision_xml(spec, spec.to_xml())
     comment = "<!-- Calibrated by rcbf calibrate from " + Path(model_path).name + ": " + ", ".join(
         f"{k}={v:.6g}" for k, v in values.items()) + " -->\n"
     with atomic_path(path) as tmp, open(tmp, "w") as f:
@@ -293,8 +293,8 @@ _FINDERS = {"body": "body", "joint": "joint", "geom": "geom", "site": "site",
             **{tag: "actuator" for tag in ("general", "motor", "position", "velocity", "damper", "dcmotor")}}
 
 
-def _full_precision(spec: mujoco.MjSpec, xml: str) -> str:
-    """``xml`` (``spec.to_xml()``) with the numbers of its named elements written to full precision.
+def full_precision_xml(spec: mujoco.MjSpec, xml: str) -> str:
+    """``spec.to_xml()`` (passed as ``xml``) with the numbers of its named elements written to full precision.
 
     MuJoCo's writer keeps 6 significant digits, so a twin written from a fit would be ~1e-6 relative off the
     values fitted, and off every number of the model it came from. For each named body, joint, geom, site and
