@@ -5,8 +5,9 @@ simulated at PLAY_TRUTH_DT_S and read through the 4096-count encoder. Each draw 
 plan: the first with its default multisine (the results file's case; its Schroeder phases are fixed, so it is
 one draw), the others with a PRBS broadband phase of seed 1, 2, ... (`--excitation prbs --seed N`: the voltage,
 the impacts and the encoder's readings all differ). Each fits K_scale, damping, coulomb, delay and backlash with
-J_load set, and records each value with its half-widths: the reported one, the statistical part (the widest of
-the local ones and the jackknife) and the numerics' part (how far the value moved at half the physics step).
+J_load set, and records each value with its half-widths: the reported one, its statistical part (the widest of
+the local ones and the jackknife), the optimiser's part (the Gauss-Newton step left at the fit's end) and the
+numerics' part (how far the value moved at half the physics step).
 
 One row per draw is appended to the CSV as soon as the draw is done, so an interrupted run keeps what it
 computed and a rerun skips the seeds already there. The summary (a markdown table) is written from the CSV.
@@ -35,8 +36,8 @@ from rcbf.calibration.truth import PLAY_TRUTH_DT_S, write_truth
 
 PLAY = ("K_scale", "damping", "coulomb", "delay", "backlash")
 DURATION_S = 20.0
-FIELDS = ["seed", "excitation", "param", "true", "value", "half_width", "statistical", "jackknife", "numerics", "rms_rad",
-          "n_segments", "wall_s"]
+FIELDS = ["seed", "excitation", "param", "true", "value", "half_width", "statistical", "jackknife", "optimizer",
+          "numerics", "rms_rad", "n_segments", "wall_s"]
 
 
 def _say(text: str) -> None:
@@ -62,10 +63,12 @@ def draw(seed: int, folder: Path) -> list[dict]:
     wall = time.perf_counter() - t0
     rows = []
     for n in PLAY:
-        numerics = res.half_width_numerics.get(n, 0.0)
-        rows.append({"seed": seed, "excitation": excitation(seed), "param": n, "true": truth.values[n], "value": res.values[n],
-                     "half_width": res.half_width[n], "statistical": res.half_width[n] - numerics,
-                     "jackknife": res.half_width_jackknife.get(n, float("nan")), "numerics": numerics,
+        numerics, optimizer = res.half_width_numerics.get(n, 0.0), res.half_width_optimizer.get(n, 0.0)
+        rows.append({"seed": seed, "excitation": excitation(seed), "param": n, "true": truth.values[n],
+                     "value": res.values[n], "half_width": res.half_width[n],
+                     "statistical": res.half_width[n] - numerics - optimizer,
+                     "jackknife": res.half_width_jackknife.get(n, float("nan")), "optimizer": optimizer,
+                     "numerics": numerics,
                      "rms_rad": res.rms_rad, "n_segments": res.n_segments, "wall_s": wall})
     return rows
 
@@ -77,7 +80,7 @@ def summary(rows: list[dict]) -> list[str]:
              "draw on the same true servo (0.35 deg of play): draw 0 the default multisine (the results file's "
              "case), the others PRBS of seed 1, 2, ... Per parameter: the error of each draw in % of the truth "
              "(in draw order), and in how many draws each interval held the truth: the reported one (statistical "
-             "+ numerics), the statistical part alone, the jackknife alone.", "",
+             "+ optimiser + numerics), the statistical part alone, the jackknife alone.", "",
              "| parameter | errors, % of truth (per seed) | reported half-width, % | held: reported | "
              "statistical | jackknife |", "|---|---|---|---|---|---|"]
     for n in PLAY:

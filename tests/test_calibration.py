@@ -374,89 +374,35 @@ def test_the_joint_scan_finds_the_floor_of_a_diagonal_valley():
     assert abs(math.log(b / b_true)) < 0.1
 
 
-def test_segment_jackknife_matches_the_closed_form_of_a_linear_fit():
-    # A linear least-squares problem in segments (r = X_j b - y_j): each replicate of the jackknife is then the
-    # least-squares solution without group j of segments, known in closed form (numpy's lstsq), and with g
-    # groups the half-width is t(0.975, g - 1) sqrt((g - 1) / g sum (b_j - mean b)^2). The jackknife resumes
-    # the toolbox's fit from the full solution; it must land on the closed form, one segment per group and
-    # grouped.
-    import contextlib
-
-    import mujoco.sysid as sysid
+def test_jackknife_matches_the_closed_form_of_a_linear_fit():
+    # A linear least-squares problem in segments (r = X_j b - y_j, so J = X): each replicate of the jackknife is
+    # then the least-squares solution without group j of segments, known in closed form (numpy's lstsq), and
+    # with g groups the half-width is t(0.975, g - 1) sqrt((g - 1) / g sum (b_j - mean b)^2); one segment per
+    # group, and grouped.
     import scipy.stats
 
-    from rcbf.calibration.calibrate import FitResult, FitSettings, _segment_jackknife
+    from rcbf.calibration.calibrate import _linear_jackknife
 
     rng = np.random.default_rng(3)
     n_seg, m = 7, 40
     xs = [np.stack([np.ones(m), rng.normal(size=m)], axis=1) * [1.0, 2.0] for _ in range(n_seg)]
     ys = [x @ [0.8, 0.006] + rng.normal(scale=0.05, size=m) + rng.normal(scale=0.05) for x in xs]
 
-    class Linear:
-        dt = 1e-3
-
-        def __init__(self):
-            self.segments = list(range(n_seg))
-
-        @property
-        def n_residuals(self):
-            return m * len(self.segments)
-
-        @contextlib.contextmanager
-        def leaving_out(self, drop):
-            saved = self.segments
-            self.segments = [k for k in saved if k not in drop]
-            try:
-                yield self
-            finally:
-                self.segments = saved
-
-        def residuals(self, sets):
-            return np.stack([np.concatenate([xs[k] @ [v["K_scale"], v["damping"]] - ys[k] for k in self.segments])
-                             for v in sets], axis=1)
-
     def lstsq(keep):
         return np.linalg.lstsq(np.concatenate([xs[k] for k in keep]), np.concatenate([ys[k] for k in keep]),
                                rcond=None)[0]
 
     full = lstsq(range(n_seg))
-    names = ["K_scale", "damping"]  # two of rcbf's names for the two coefficients
-    start = {"K_scale": 1.0, "damping": 0.01, "backlash": 0.0}
-    result = FitResult(names=names, start=start, initial={}, values=dict(zip(names, full, strict=True)),
-                       half_width={}, half_width_white={}, bounds={}, correlation=np.eye(2), rms_rad=0, rms_start_rad=0,
-                       rms_rel=0, noise_floor_rad=0, whiteness_p=1, autocorr_lag1=0, structured=False, iterations=0,
-                       converged=True, at_bound=[], indistinct=[], loose=[], fit_time_s=0, n_residuals=0,
-                       n_segments=n_seg, physics_dt_s=1e-3, objective_trace=[], candidate_trace=[])
+    jac = np.concatenate(xs)
+    res = jac @ full - np.concatenate(ys)
     for max_groups, groups in ((10, [[k] for k in range(n_seg)]), (3, [[0, 1, 2], [3, 4], [5, 6]])):
-        half = _segment_jackknife(sysid, Linear(), result, names, start,
-                                  {"K_scale": (0.0, 2.0), "damping": (-1.0, 1.0)}, {"K_scale": 1.0, "damping": 0.01},
-                                  FitSettings(fit=tuple(names)), lambda _: None, max_iters=10, max_groups=max_groups)
+        half = _linear_jackknife(jac, res, [m] * n_seg, max_groups=max_groups)
         reps = np.array([lstsq([k for k in range(n_seg) if k not in g]) for g in groups])
         g = len(groups)
         expected = scipy.stats.t.ppf(0.975, g - 1) * np.sqrt((g - 1) / g * np.sum((reps - reps.mean(axis=0)) ** 2,
                                                                                   axis=0))
-        assert half["K_scale"] == pytest.approx(expected[0], rel=1e-3), max_groups
-        assert half["damping"] == pytest.approx(expected[1], rel=1e-3), max_groups
-
-
-def test_leaving_out_a_segment_is_the_replay_without_it_and_restores_it(tmp_path):
-    from rcbf.calibration.measured import MeasuredRun
-    from rcbf.calibration.replay import Replay
-
-    t, u, counts = _good(n=800)
-    run = MeasuredRun(t=t, u=u, theta=counts * 2 * math.pi / 4096, omega=None, source="x")
-    start = read_start(load_spec(str(MODEL_PATH)))
-    values = {k: v for k, v in start.items() if k != "am_per_volt"}
-    with Replay([run], MODEL_PATH, start, 1e-3, 1.0) as rp:
-        whole = rp.residual_by_segment(values)
-        n_res = rp.n_residuals
-        with rp.leaving_out([1]) as fewer:
-            part = fewer.residual_by_segment(values)
-            assert fewer.n_residuals == n_res - whole[1].size
-        assert len(part) == len(whole) - 1
-        for a, b in zip(part, whole[:1] + whole[2:], strict=True):
-            np.testing.assert_array_equal(a, b)
-        assert rp.n_residuals == n_res and len(rp.residual_by_segment(values)) == len(whole)
+        np.testing.assert_allclose(half, expected, rtol=1e-9)
+    assert _linear_jackknife(jac[:4 * m], res[:4 * m], [m] * 4) is None  # too few segments to say anything
 
 
 @pytest.mark.parametrize("values", [

@@ -79,7 +79,8 @@ def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
     # damping, friction, delay and backlash fitted on 20 s (about 9 minutes), the segments whose replay is
     # chaotic left out. Each value inside its interval and within the stated tolerance; each interval at least
-    # the jackknife's half-width plus the numerics' move; the report still says the intervals are approximate.
+    # the jackknife's half-width plus the optimiser's and the numerics' parts; the report still says the
+    # intervals are approximate.
     truth = write_truth(tmp_path, backlash=True)
     run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=PLAY_FIT, fixed={"J_load": truth.values["J_load"]}))
@@ -87,7 +88,8 @@ def test_fit_recovers_gear_play(tmp_path):
     _check_fit(res, truth, PLAY_FIT)
     assert res.converged and not res.at_bound
     for n in PLAY_FIT:
-        assert res.half_width[n] >= res.half_width_jackknife[n] + res.half_width_numerics[n] > 0
+        parts = res.half_width_jackknife[n] + res.half_width_optimizer[n] + res.half_width_numerics[n]
+        assert res.half_width[n] >= parts > 0
     assert not res.to_dict()["intervals_trusted"]
     assert any("cannot be fully trusted" in w for w in res.warnings())
 

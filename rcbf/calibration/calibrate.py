@@ -88,13 +88,10 @@ MESH_GRID_FACTORS = tuple(2.0 ** (k / 4) for k in range(-3, 4))
 JOINT_SCAN_ROUNDS = 2
 JOINT_REPEAT_SPAN_S = 7.5e-4
 HALF_STEP_MAX_ITERS = 8  # the refit at half the physics step (gear play) starts at the answer: a few steps
-# With gear play the intervals also come from a delete-one-segment jackknife (_segment_jackknife): each replicate
-# resumes the fit from its values for at most this many steps.
-JACKKNIFE_MAX_ITERS = 3
-JACKKNIFE_MIN_SEGMENTS = 5
-# At most this many replicates (groups of neighbouring segments): 20 s of data keeps about 11 segments, one
-# replicate each (~13 s apiece at the 0.2 ms step); longer logs do not multiply the cost.
+# With gear play the intervals also come from a delete-one-group jackknife of segments (_linear_jackknife), at
+# most this many groups of neighbouring segments, and none with fewer segments than JACKKNIFE_MIN_SEGMENTS.
 JACKKNIFE_MAX_GROUPS = 12
+JACKKNIFE_MIN_SEGMENTS = 5
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
 
@@ -170,10 +167,12 @@ class FitResult:
     objective_trace: list[float]
     candidate_trace: list[list[float]]
     n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
-    # With gear play: how far each value moved when refitted at half the physics step (the impacts' numerics),
-    # added to half_width; and the delete-one-segment jackknife's half-widths, included in it. Empty without play.
-    half_width_numerics: dict[str, float] = field(default_factory=dict)
+    # With gear play (empty without): the jackknife's half-widths (the statistical part is the widest of it and
+    # the local ones), the Gauss-Newton step left at the fit's end (the optimiser's error) and how far each value
+    # moved when refitted at half the physics step (the impacts' numerics); the last two are added to it.
     half_width_jackknife: dict[str, float] = field(default_factory=dict)
+    half_width_optimizer: dict[str, float] = field(default_factory=dict)
+    half_width_numerics: dict[str, float] = field(default_factory=dict)
 
     @property
     def has_play(self) -> bool:
@@ -242,6 +241,7 @@ class FitResult:
             "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic, "physics_dt_s": self.physics_dt_s,
             "half_width_95_numerics": self.half_width_numerics,
             "half_width_95_jackknife": self.half_width_jackknife,
+            "half_width_95_optimizer": self.half_width_optimizer,
         }
 
 
@@ -502,12 +502,6 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
             again.fit_time_s += result.fit_time_s
             result = again
         if has_play(settings, start):
-            say(f"calibrate: gear play: the fit resumed without each of its {len(replay.segments)} segments in turn "
-                "(a jackknife), for intervals that see how far its end moves with the data")
-            t_jackknife = time.perf_counter()
-            result.half_width_jackknife = _segment_jackknife(sysid, replay, result, names, start, bounds, scales,
-                                                             settings, say)
-            result.fit_time_s += time.perf_counter() - t_jackknife
             result, replay = _refit_at_half_step(sysid, runs, model_path, replay, result, names, start, bounds,
                                                  scales, settings, lead, say)
         return result, replay
@@ -518,9 +512,9 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
 
 def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResult, names, start, bounds, scales,
                         settings: FitSettings, lead: float, say) -> tuple[FitResult, Replay]:
-    """With gear play: the fit resumed at half the physics step and its values reported, each interval the
-    statistical half-width (the widest of the local ones and ``result``'s jackknife) plus how far the value moved
-    (returns the finer result and its replay; the coarser replay is closed).
+    """With gear play: the fit resumed at half the physics step and its values reported, each interval its own
+    (statistical and optimiser's parts, :func:`_fit`) plus how far the value moved (returns the finer result and
+    its replay; the coarser replay is closed).
 
     Impacts do not converge in the physics step (the load reaches a tooth a step earlier or later), so the
     model with play is a different model at every step: measured on 20 s with 0.35 deg of play, the residual's
@@ -541,9 +535,8 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
         raise
     replay.close()
     moved = {n: abs(fine.values[n] - result.values[n]) for n in names}
-    jackknife = result.half_width_jackknife
-    fine.half_width = {n: max(fine.half_width[n], jackknife.get(n, 0.0)) + moved[n] for n in names}
-    fine.half_width_numerics, fine.half_width_jackknife = moved, jackknife
+    fine.half_width = {n: fine.half_width[n] + moved[n] for n in names}
+    fine.half_width_numerics = moved
     fine.loose = [n for n in names if not fine.half_width[n] < abs(fine.values[n])]
     fine.initial, fine.rms_start_rad = result.initial, result.rms_start_rad
     fine.iterations += result.iterations
@@ -553,39 +546,37 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
     return fine, finer
 
 
-def _segment_jackknife(sysid, replay: Replay, result: FitResult, names, start, bounds, scales,
-                       settings: FitSettings, say, max_iters: int = JACKKNIFE_MAX_ITERS,
-                       max_groups: int = JACKKNIFE_MAX_GROUPS) -> dict[str, float]:
-    """95 % half-widths from a delete-one-group jackknife: the fit resumed without each group of segments.
+def _linear_jackknife(jac: np.ndarray, res: np.ndarray, sizes: Sequence[int],
+                      max_groups: int = JACKKNIFE_MAX_GROUPS) -> np.ndarray | None:
+    """95 % half-widths from a delete-one-group jackknife of segments, each replicate one Gauss-Newton step.
 
     The segments are cut into at most ``max_groups`` groups of neighbours (one segment each when there are no
-    more); each replicate leaves one group out, starts at ``result``'s values and takes at most ``max_iters``
-    steps. With g groups the half-width is t(0.975, g - 1) times the jackknife's standard error,
-    sqrt((g - 1) / g * sum (v_j - mean v)^2). Unlike an interval from the local slope, this one sees how far
-    the fit's end moves with the data, the roughness of the objective included. Empty with fewer than
-    JACKKNIFE_MIN_SEGMENTS segments.
+    more); replicate j is the Gauss-Newton step from the fit on the residual without group j,
+    -(J_j' J_j)^-1 J_j' r_j, with J the fit's secant Jacobian. With g groups the half-width is t(0.975, g - 1)
+    times sqrt((g - 1) / g * sum (v_j - mean v)^2). For a linear model each step lands on that replicate's least
+    squares exactly. It sees how much each part of the data pulls the fit, with no assumption on how the
+    residual is correlated within a segment. None with fewer than JACKKNIFE_MIN_SEGMENTS segments.
+
+    Not a refit from the fit's values: with gear play such refits mostly did not move (measured: 10 of 11
+    replicates of one 20 s fit stayed on its values to 4 digits), the rough objective rejecting every step, so
+    their spread said nothing.
     """
-    n = len(replay.segments)
+    n = len(sizes)
     if n < JACKKNIFE_MIN_SEGMENTS:
-        return {}
-    groups = [list(g) for g in np.array_split(np.arange(n), min(n, max_groups))]
-    settings = replace(settings, max_iters=max_iters)
-    t0 = time.perf_counter()
-    rows = []
-    for j, group in enumerate(groups):
-        with replay.leaving_out(group):
-            opt = _optimize(sysid, replay, names, start, {k: result.values[k] for k in names}, bounds, scales,
-                            settings, lambda text: None)
-        rows.append(opt.x)
-        which = f"segment {group[0] + 1}" if len(group) == 1 else f"segments {group[0] + 1}-{group[-1] + 1}"
-        say(f"calibrate: jackknife {j + 1}/{len(groups)} ({which} left out): "
-            + ", ".join(f"{k} {v:.4g}" for k, v in zip(names, opt.x, strict=True))
-            + f" ({time.perf_counter() - t0:.0f} s)")
-    rows = np.array(rows)
+        return None
+    edges = np.concatenate([[0], np.cumsum(sizes)])
+    groups = np.array_split(np.arange(n), min(n, max_groups))
+    steps = []
+    for group in groups:
+        keep = np.ones(res.size, bool)
+        for j in group:
+            keep[edges[j]:edges[j + 1]] = False
+        jk, rk = jac[keep], res[keep]
+        steps.append(-np.linalg.lstsq(jk.T @ jk, jk.T @ rk, rcond=None)[0])
+    steps = np.array(steps)
     g = len(groups)
-    spread = np.sqrt((g - 1) / g * np.sum((rows - rows.mean(axis=0)) ** 2, axis=0))
-    t95 = float(scipy.stats.t.ppf(0.975, g - 1))
-    return {k: float(t95 * spread[i]) for i, k in enumerate(names)}
+    spread = np.sqrt((g - 1) / g * np.sum((steps - steps.mean(axis=0)) ** 2, axis=0))
+    return float(scipy.stats.t.ppf(0.975, g - 1)) * spread
 
 
 def _parabola_min(grid: np.ndarray, cost: np.ndarray, k: int, log: bool) -> float:
@@ -868,6 +859,19 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     ens = _encoder_ensemble(replay, pred, jac, settings.noise_rad)
     if ens is not None:
         half = np.maximum(half, ens)
+    jackknife, optimizer = {}, {}
+    if has_play(settings, start):
+        # With play the impacts make the objective rough: an interval from its local slope is too narrow, and the
+        # fit stops where no step lowers it, not at the least squares of the smooth trend that the secants see.
+        # The jackknife takes in how unevenly the segments pull; the Gauss-Newton step left at the end,
+        # -(J'J)^-1 J'r, is how far the fit stopped from that trend's minimum: added, as a bias.
+        jk = _linear_jackknife(jac, res, [e.size for e in by_seg])
+        if jk is not None:
+            half = np.maximum(half, jk)
+            jackknife = {n: float(jk[i]) for i, n in enumerate(names)}
+        gn = np.abs(np.linalg.lstsq(jac.T @ jac, jac.T @ res, rcond=None)[0])
+        half = half + gn
+        optimizer = {n: float(gn[i]) for i, n in enumerate(names)}
     sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     corr = cov / np.outer(sd, sd)
     rms = float(np.sqrt(np.mean(res**2)))
@@ -895,6 +899,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         at_bound=at_bound, indistinct=indistinct, loose=loose, fit_time_s=fit_time,
         n_residuals=int(res.size), n_segments=len(replay.segments), physics_dt_s=replay.dt,
         objective_trace=objective_trace, candidate_trace=candidate_trace, n_chaotic=len(replay.excluded),
+        half_width_jackknife=jackknife, half_width_optimizer=optimizer,
     )
 
 

@@ -17,9 +17,8 @@ input delay, and over each physics step a voltage with the held voltage's impuls
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -159,21 +158,6 @@ class Replay:
             self.n_step = max(s.n_step for s in self.segments)
             self.n_residuals = sum(s.theta.size for s in self.segments)
         return dropped if len(dropped) < len(keep) else []  # all chaotic: kept (the residual will say)
-
-    @contextlib.contextmanager
-    def leaving_out(self, drop: Sequence[int]) -> Iterator[Replay]:
-        """This replay without the segments at the indices ``drop`` inside the ``with`` block (a jackknife's
-        replicate)."""
-        saved = self.segments, self._basis, self.n_step, self.n_residuals
-        keep = [j for j in range(len(saved[0])) if j not in set(drop)]
-        self.segments = [saved[0][j] for j in keep]
-        self._basis = [saved[1][j] for j in keep]
-        self.n_step = max(s.n_step for s in self.segments)
-        self.n_residuals = sum(s.theta.size for s in self.segments)
-        try:
-            yield self
-        finally:
-            self.segments, self._basis, self.n_step, self.n_residuals = saved
 
     def close(self) -> None:
         self._pool.close()
