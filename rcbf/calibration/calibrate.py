@@ -196,11 +196,11 @@ class FitResult:
             out.append(f"the fit did not converge in {self.iterations} iterations: raise --max-iters or start "
                        "closer (--start NAME=VALUE)")
         if self.has_play:
-            out.append("with gear play the intervals cannot be fully trusted: the impacts make the objective rough, "
-                       "so an interval from its local slope can be several times too narrow, and damping and "
-                       "friction are weakly pinned down (on a synthetic servo with 0.35 deg of play, 20 s: "
-                       "Coulomb friction came 2.7 % off with a 1.9 % interval; two fits of the same data at the "
-                       "same residual put damping 0.5 % and 13 % off); set what you know (--set)")
+            out.append("with gear play the intervals cannot be fully trusted: the impacts make the objective rough "
+                       "and the model differs with the physics step, so each interval adds a jackknife over the "
+                       "segments, the step the optimiser left and the move at half the step, and is still "
+                       "approximate (how often it held a synthetic servo's truth: docs/calibration.md, 'Gear "
+                       "play'); damping and friction are the weakest; set what you know (--set)")
         if "backlash" in self.names and self.structured:
             out.append("backlash is not identified: with it the residual stays structured; the objective is rough "
                        "in the play and the delay together, and the fit can stop in a wrong basin of the two. Set "
