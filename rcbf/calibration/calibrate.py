@@ -199,8 +199,10 @@ class FitResult:
             out.append("with gear play the intervals cannot be fully trusted: the impacts make the objective rough "
                        "and the model differs with the physics step, so each interval adds a jackknife over the "
                        "segments, the step the optimiser left and the move at half the step, and is still "
-                       "approximate (how often it held a synthetic servo's truth: docs/calibration.md, 'Gear "
-                       "play'); damping and friction are the weakest; set what you know (--set)")
+                       "approximate; damping is not identified (over six synthetic 20 s experiments it came up to "
+                       "24 % off, its interval holding the truth in 2; K_scale, which trades with it, in 4), the "
+                       "delay, the play and Coulomb friction are (docs/calibration.md, 'Gear play'); set damping "
+                       "if you know it (--set damping=...)")
         if "backlash" in self.names and self.structured:
             out.append("backlash is not identified: with it the residual stays structured; the objective is rough "
                        "in the play and the delay together, and the fit can stop in a wrong basin of the two. Set "
