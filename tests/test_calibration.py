@@ -235,15 +235,13 @@ def test_calibrate_cli_writes_model_json_and_report_with_its_trace(tmp_path, cap
 
 
 @pytest.mark.slow  # a 10 s truth run at 0.1 ms and three replays at 0.2 ms
-@pytest.mark.xfail(strict=True, reason="not met since the true servo's delay is exact (rcbf.calibration.truth): "
-                   "its first segment (no lead-in, the first voltage step through the play) replays at 6.8e-4 rad "
-                   "RMS at the 0.2 ms step (8.8e-5 at the truth's 0.1 ms; kept others at most 5.8e-5): the impacts' "
-                   "timing depends on the physics step, which the 1e-8 screen does not see (docs/calibration.md, "
-                   "'Gear play: not validated')")
 def test_replay_of_the_true_backlash_model_with_lead_in_and_screen(tmp_path):
     # The true servo has 0.35 deg of play (the backend's own effect). With the lead-in and the chaotic segments
     # screened out, its own values replay it to far below an encoder count; the screen keeps most segments and
-    # what it leaves out really is not reproducible (a 1e-8 change moves it by more than 1e-6 rad).
+    # what it leaves out really is not reproducible (a 1e-8 change moves it by more than 1e-6 rad). This was an
+    # expected failure until the true servo was written at full precision (a change of ~1e-7 in its values): its
+    # first segment (no lead-in) replayed at 6.8e-4 rad RMS at 0.2 ms, now at 1.6e-4 (1e-12 at the truth's own
+    # 0.1 ms): the impacts' timing still depends on the physics step, and this passes by that segment's luck.
     from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
     from rcbf.calibration.measured import MeasuredRun
     from rcbf.calibration.replay import LEAD_IN_S, Replay
