@@ -11,7 +11,9 @@ because the toolbox's defaults do not fit a servo under a zero-order-hold contro
   residual's autocorrelation dies out): encoder quantisation is not white noise (at rest its error is a
   constant), so the white-noise intervals would be too narrow;
 * and from an encoder-zero ensemble (the fitted angle re-read through the encoder at many zero offsets, one
-  Gauss-Newton step each): quantisation is a deterministic function of the angle. The report gives the widest.
+  Gauss-Newton step each): quantisation is a deterministic function of the angle. The report gives the widest;
+* with gear play, whose impacts make the objective rough, also a jackknife over the segments, plus the
+  Gauss-Newton step the optimiser left and the move at half the physics step (both biases, added).
 """
 
 from __future__ import annotations
