@@ -763,20 +763,15 @@ def _fixed_values(start, settings: FitSettings) -> dict[str, float]:
     return fixed
 
 
-@dataclass
-class _Optimum:
-    """Where the toolbox's least squares ended: the scaled vector and its trace."""
-
-    x: np.ndarray
-    iterations: int
-    rms_start_rad: float
-    fit_time_s: float
-    objective_trace: list[float]
-    candidate_trace: list[list[float]]
-
-
-def _residual_fns(replay: Replay, names, fixed, scale, hi, play: bool):
-    """The residual of one or many candidate vectors, and the finite-difference Jacobian, for ``replay``."""
+def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
+    """The toolbox's bounded least squares from ``initial``, stopped when it has settled (STOP_FRACTION), and its
+    statistics: intervals, correlations, residual tests."""
+    play = has_play(settings, start)
+    params = sysid.ParameterDict({n: sysid.Parameter(n, initial[n], bounds[n][0], bounds[n][1]) for n in names})
+    scale = np.array([scales[n] for n in names])
+    lo = np.array([bounds[n][0] for n in names])
+    hi = np.array([bounds[n][1] for n in names])
+    fixed = _fixed_values(start, settings)
 
     def value_sets(x: np.ndarray) -> list[dict[str, float]]:
         x = x.reshape(len(names), -1)
@@ -794,17 +789,6 @@ def _residual_fns(replay: Replay, names, fixed, scale, hi, play: bool):
         rh = replay.residuals(value_sets(cols))
         return (rh - np.asarray(r).reshape(-1, 1)) / h[None, :]
 
-    return value_sets, residual_fn, jacobian
-
-
-def _optimize(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings,
-              say) -> _Optimum:
-    """The toolbox's bounded least squares from ``initial``, stopped when it has settled (STOP_FRACTION)."""
-    params = sysid.ParameterDict({n: sysid.Parameter(n, initial[n], bounds[n][0], bounds[n][1]) for n in names})
-    scale = np.array([scales[n] for n in names])
-    hi = np.array([bounds[n][1] for n in names])
-    value_sets, residual_fn, jacobian = _residual_fns(replay, names, _fixed_values(start, settings), scale, hi,
-                                                      has_play(settings, start))
     r0 = replay.residuals(value_sets(np.array([initial[n] for n in names])))[:, 0]
     rms0 = float(np.sqrt(np.mean(r0**2)))
     say(f"calibrate: {len(names)} parameters ({', '.join(names)}), {replay.n_residuals} samples in "
@@ -831,26 +815,13 @@ def _optimize(sysid, replay: Replay, names, start, initial, bounds, scales, sett
     absl_logging.set_verbosity(absl_logging.ERROR)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
-            opt_params, _result = sysid.optimize(
+            opt_params, result = sysid.optimize(
                 params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
                 x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL, mu_factor=MU_FACTOR)
         x = opt_params.as_vector()
     except _Settled:  # the last two steps each gained less than STOP_FRACTION of an interval's worth
         x = np.asarray(candidate_trace[-1], float)
-    return _Optimum(np.asarray(x, float), iters[0], rms0, time.perf_counter() - t_start, objective_trace,
-                    candidate_trace)
-
-
-def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
-    """The least squares from ``initial`` and its statistics: intervals, correlations, residual tests."""
-    opt = _optimize(sysid, replay, names, start, initial, bounds, scales, settings, say)
-    x, iters, rms0, fit_time = opt.x, opt.iterations, opt.rms_start_rad, opt.fit_time_s
-    objective_trace, candidate_trace = opt.objective_trace, opt.candidate_trace
-    scale = np.array([scales[n] for n in names])
-    lo = np.array([bounds[n][0] for n in names])
-    hi = np.array([bounds[n][1] for n in names])
-    fixed = _fixed_values(start, settings)
-    jacobian = _residual_fns(replay, names, fixed, scale, hi, has_play(settings, start))[2]
+    fit_time = time.perf_counter() - t_start
     values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
     pred = replay.predict([values])[0]
     by_seg = [replay._project(j, p - sg.theta) for j, (sg, p) in enumerate(zip(replay.segments, pred, strict=True))]
@@ -864,7 +835,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     if ens is not None:
         half = np.maximum(half, ens)
     jackknife, optimizer = {}, {}
-    if has_play(settings, start):
+    if play:
         # With play the impacts make the objective rough: an interval from its local slope is too narrow, and the
         # fit stops where no step lowers it, not at the least squares of the smooth trend that the secants see.
         # The jackknife takes in how unevenly the segments pull; the Gauss-Newton step left at the end,
@@ -892,14 +863,14 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     indistinct = [(names[i], names[j], float(corr[i, j])) for i in range(len(names)) for j in range(i + 1, len(names))
                   if abs(corr[i, j]) > CORRELATION_LIMIT]
     loose = [n for i, n in enumerate(names) if not half[i] < abs(x[i])]
-    converged = iters < settings.max_iters
+    converged = iters[0] < settings.max_iters
     return FitResult(
         names=names, start=fixed, initial=dict(initial), values=values,
         half_width={n: float(half[i]) for i, n in enumerate(names)},
         half_width_white={n: float(white[i]) for i, n in enumerate(names)},
         bounds=bounds, correlation=corr, rms_rad=rms, rms_start_rad=rms0,
         rms_rel=rms / float(np.sqrt(np.mean(signal**2))), noise_floor_rad=floor, whiteness_p=p_white,
-        autocorr_lag1=rho1, structured=bool(structured), iterations=iters, converged=converged,
+        autocorr_lag1=rho1, structured=bool(structured), iterations=iters[0], converged=converged,
         at_bound=at_bound, indistinct=indistinct, loose=loose, fit_time_s=fit_time,
         n_residuals=int(res.size), n_segments=len(replay.segments), physics_dt_s=replay.dt,
         objective_trace=objective_trace, candidate_trace=candidate_trace, n_chaotic=len(replay.excluded),

@@ -280,7 +280,7 @@ def write_model(path: str | Path, model_path: str | Path, values: Mapping[str, f
     spec = load_spec(str(model_path))
     start = read_start(spec)
     apply_values(spec, values, start, with_delay=True)
-    xml = full_precision_xml(spec, spec.to_xml())
+    xml = full_precision_xml(spec)
     comment = "<!-- Calibrated by rcbf calibrate from " + Path(model_path).name + ": " + ", ".join(
         f"{k}={v:.6g}" for k, v in values.items()) + " -->\n"
     with atomic_path(path) as tmp, open(tmp, "w") as f:
@@ -288,13 +288,13 @@ def write_model(path: str | Path, model_path: str | Path, values: Mapping[str, f
     return Path(path)
 
 
-# The MJCF elements whose numbers _full_precision restores, by tag: how to find the spec's element of a name.
+# The MJCF elements whose numbers full_precision_xml restores, by tag: how to find the spec's element of a name.
 _FINDERS = {"body": "body", "joint": "joint", "geom": "geom", "site": "site",
             **{tag: "actuator" for tag in ("general", "motor", "position", "velocity", "damper", "dcmotor")}}
 
 
-def full_precision_xml(spec: mujoco.MjSpec, xml: str) -> str:
-    """``spec.to_xml()`` (passed as ``xml``) with the numbers of its named elements written to full precision.
+def full_precision_xml(spec: mujoco.MjSpec) -> str:
+    """``spec.to_xml()`` with the numbers of its named elements written to full precision.
 
     MuJoCo's writer keeps 6 significant digits, so a twin written from a fit would be ~1e-6 relative off the
     values fitted, and off every number of the model it came from. For each named body, joint, geom, site and
@@ -304,7 +304,7 @@ def full_precision_xml(spec: mujoco.MjSpec, xml: str) -> str:
     """
     import xml.etree.ElementTree as ET
 
-    root = ET.fromstring(xml)
+    root = ET.fromstring(spec.to_xml())
 
     def restore(element, obj, attrs=None) -> None:
         for attr, text in element.attrib.items():

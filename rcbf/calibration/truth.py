@@ -72,7 +72,7 @@ def write_truth(folder: str | Path, backlash: bool = True, stiffness_Nm_per_rad:
     m0, r0 = float(disc.mass), float(disc.size[0])
     disc.mass = m0 * J_LOAD_FACTOR
     path = Path(folder) / "true-srv02.xml"
-    path.write_text(full_precision_xml(spec, spec.to_xml()))  # the values below, not 6-digit roundings
+    path.write_text(full_precision_xml(spec))  # the values below, not 6-digit roundings
     effects = {"coulomb_Nm": COULOMB_NM, "K_scale": K_SCALE, "delay_samples": DELAY_SAMPLES}
     values = {"J_load": 0.5 * m0 * J_LOAD_FACTOR * r0**2, "damping": damping0 * DAMPING_FACTOR,
               "coulomb": COULOMB_NM, "K_scale": K_SCALE, "delay": DELAY_S}

@@ -97,10 +97,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         physics_dt_s=args.physics_dt, segment_s=args.segment, max_iters=args.max_iters, noise_rad=args.noise_rad)
     runs = [read_measured(f, args.counts_per_rev) for f in args.files]
     held = [read_measured(f, args.counts_per_rev) for f in args.validate]
-    def say(text: str) -> None:  # the fit's messages start with "calibrate: " already
+    def say(text: str) -> None:  # every message of the fit starts with "calibrate: "
         if not args.quiet:
-            print(f"rcbf: {text}" if text.startswith("calibrate: ") else f"rcbf: calibrate: {text}",
-                  file=sys.stderr, flush=True)
+            print(f"rcbf: {text}", file=sys.stderr, flush=True)
 
     result, replay = calibrate(runs, model, settings, say)
     try:

@@ -179,11 +179,13 @@ def choose_physics_dt(effects: Mapping[str, object], ts: float, integrator: str 
                       drive: Drive | None = None) -> float:
     """The largest step that divides ``ts`` into whole steps and meets every bound of :func:`dt_bounds`; with a
     model input delay (``drive.input_delay_s``) whose switch falls inside a step, also DELAY_SPLIT_DT_S."""
-    bound = min(b.dt_s for b in dt_bounds(effects, integrator, drive))
-    dt = ts / max(1, math.ceil(ts / bound * (1 - 1e-12)))
+    def dividing(bound: float) -> float:  # the largest ts / n at most ``bound``
+        return ts / max(1, math.ceil(ts / bound * (1 - 1e-12)))
+
+    dt = dividing(min(b.dt_s for b in dt_bounds(effects, integrator, drive)))
     delay = drive.input_delay_s if drive is not None else 0.0
     if delay > 0 and dt > DELAY_SPLIT_DT_S and not on_step_edge(delay_switch(delay, ts, dt)[1]):
-        dt = ts / max(1, math.ceil(ts / DELAY_SPLIT_DT_S * (1 - 1e-12)))
+        dt = dividing(DELAY_SPLIT_DT_S)
     return dt
 
 
