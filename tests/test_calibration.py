@@ -426,3 +426,33 @@ def test_a_written_twin_holds_its_values_to_full_precision(tmp_path, values):
     for name, v in values.items():
         if name != "K_scale":  # K_scale reads back as 1: it is relative to the file it is read from
             assert written[name] == pytest.approx(v, rel=1e-14), name
+
+
+def test_place_mesh_starts_a_resting_load_where_it_sits_in_the_play(tmp_path):
+    # A load held at rest through a segment's lead-in (the experiment's voltage steps: Coulomb friction and the
+    # PD hold) keeps its place in the gear play, which the encoder cannot see. Replayed at the truth's own values
+    # and physics step, a segment started at that place follows the true angle exactly (to the solver's
+    # rounding); started centred, a resting one does not. place_mesh must find the place for each. (20 s PRBS of
+    # seed 2: three of its step-phase segments rest through their lead-in and are not chaotic.)
+    from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
+    from rcbf.calibration.measured import MeasuredRun
+    from rcbf.calibration.replay import LEAD_IN_S, Replay
+    from rcbf.calibration.truth import write_truth
+
+    truth = write_truth(tmp_path, backlash=True)
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=20, excitation="prbs", seed=2))
+    traj = run_plan(plan, "mujoco", truth.model_path, dict(truth.effects), physics_dt_s=1e-4)
+    run = MeasuredRun(**truth.columns(traj, true_angle=True), omega=None, source="x")
+    start = read_start(load_spec(str(MODEL_PATH)))
+    values = {**{k: v for k, v in start.items() if k != "am_per_volt"}, **truth.values}
+    with Replay([run], MODEL_PATH, start, 1e-4, 1.0, lead_s=LEAD_IN_S) as rp:
+        rp.screen(values)
+        centred = np.array([np.sqrt(np.mean(r**2)) for r in rp.residual_by_segment(values)])
+        moved = rp.place_mesh(values)
+        placed = np.array([np.sqrt(np.mean(r**2)) for r in rp.residual_by_segment(values)])
+        again = rp.place_mesh(values)
+    count = 2 * math.pi / 4096
+    assert np.max(centred) > 0.1 * count  # some segment starts off-centre and its centred replay misses
+    assert moved >= 1 and again == 0
+    assert np.all(placed <= centred * (1 + 1e-9))
+    assert np.max(placed) < 1e-3 * count

@@ -95,6 +95,16 @@ HALF_STEP_MAX_ITERS = 8  # the refit at half the physics step (gear play) starts
 JACKKNIFE_MAX_GROUPS = 12
 JACKKNIFE_MIN_SEGMENTS = 5
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
+# With gear play the optimiser can stop in the damping-gain valley short of its floor: measured, 20 s PRBS of seed 2,
+# it stopped at damping -23 % (RMS 6.14e-4 rad at 0.1 ms) where the truth replays at 5.69e-4, and the cost fell
+# monotonically along the least-determined direction for 12 % more of damping. So when it stops, the cost is
+# scanned along the VALLEY_DIRECTIONS least-determined directions of the scaled J'J (VALLEY_POINTS each, until the
+# largest relative component moves +-VALLEY_SPAN), and the fit resumed from the best point if it gains more than
+# moving one parameter by its 95 % interval costs (chi2_1(0.95) S / N); at most VALLEY_ROUNDS times.
+VALLEY_DIRECTIONS = 2
+VALLEY_POINTS = 16
+VALLEY_SPAN = 0.4
+VALLEY_ROUNDS = 3
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
 
 
@@ -169,6 +179,7 @@ class FitResult:
     objective_trace: list[float]
     candidate_trace: list[list[float]]
     n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
+    n_mesh_placed: int = 0  # segments whose load starts off-centre in the play (Replay.place_mesh)
     # With gear play (empty without): the jackknife's half-widths (the statistical part is the widest of it and
     # the local ones), the Gauss-Newton step left at the fit's end (the optimiser's error) and how far each value
     # moved when refitted at half the physics step (the impacts' numerics); the last two are added to it.
@@ -242,7 +253,8 @@ class FitResult:
             "indistinct": [list(x) for x in self.indistinct], "not_identified": self.loose,
             "warnings": self.warnings(), "intervals_trusted": not self.has_play,
             "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
-            "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic, "physics_dt_s": self.physics_dt_s,
+            "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic,
+            "n_segments_mesh_placed": self.n_mesh_placed, "physics_dt_s": self.physics_dt_s,
             "half_width_95_numerics": self.half_width_numerics,
             "half_width_95_jackknife": self.half_width_jackknife,
             "half_width_95_optimizer": self.half_width_optimizer,
@@ -488,6 +500,7 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
             n_all = len(replay.segments)
             at_start = {**{k: v for k, v in start.items() if k != "am_per_volt"},
                         **{k: float(v) for k, v in settings.fixed.items()}, **initial}
+            replay.place_mesh(at_start)
             dropped = replay.screen(at_start)
             if dropped:
                 say(f"calibrate: {len(dropped)} of {n_all} segments left out: their replay is chaotic (the load "
@@ -531,9 +544,10 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
         "the values depend on it")
     finer = Replay(runs, model_path, start, replay.dt / 2, settings.segment_s, settings.nthread, lead_s=lead)
     try:
+        finer.place_mesh(result.values)
         finer.screen(result.values)
         fine = _fit(sysid, finer, names, start, {n: result.values[n] for n in names}, bounds, scales,
-                    replace(settings, max_iters=min(settings.max_iters, HALF_STEP_MAX_ITERS)), say)
+                    replace(settings, max_iters=min(settings.max_iters, HALF_STEP_MAX_ITERS)), say, valley=True)
     except BaseException:
         finer.close()
         raise
@@ -737,17 +751,23 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
     if len(names) > 1:
         say("calibrate: stage 2, all parameters")
     for _ in range(MAX_RESCREENS + 1):
-        result = _fit(sysid, replay, names, start, current, bounds, scales, settings, say)
+        result = _fit(sysid, replay, names, start, current, bounds, scales, settings, say,
+                      valley=has_play(settings, start))
         iterations += result.iterations
         objective_trace += result.objective_trace
         candidate_trace += result.candidate_trace
         current = {n: result.values[n] for n in names}
         if not has_play(settings, start):
             break
+        moved = replay.place_mesh(result.values)
         dropped = replay.screen(result.values)
-        if not dropped or len(replay.segments) == 0:
+        if (not dropped and not moved) or len(replay.segments) == 0:
             break
-        say(f"calibrate: {len(dropped)} more segments chaotic at the fitted values: left out, fit resumed")
+        if moved:
+            say(f"calibrate: {moved} segments start better with the load elsewhere in the play (at rest through "
+                "their lead-in): placed, fit resumed")
+        if dropped:
+            say(f"calibrate: {len(dropped)} more segments chaotic at the fitted values: left out, fit resumed")
     result.initial = dict(initial)
     result.objective_trace, result.candidate_trace = objective_trace, candidate_trace
     result.rms_start_rad = result.rms_start_rad if rms_start is None else rms_start
@@ -763,9 +783,11 @@ def _fixed_values(start, settings: FitSettings) -> dict[str, float]:
     return fixed
 
 
-def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say) -> FitResult:
+def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings: FitSettings, say,
+         valley: bool = False) -> FitResult:
     """The toolbox's bounded least squares from ``initial``, stopped when it has settled (STOP_FRACTION), and its
-    statistics: intervals, correlations, residual tests."""
+    statistics: intervals, correlations, residual tests. ``valley``: when it stops, look along the
+    least-determined directions for lower ground and resume from there (:func:`_valley_point`)."""
     play = has_play(settings, start)
     params = sysid.ParameterDict({n: sysid.Parameter(n, initial[n], bounds[n][0], bounds[n][1]) for n in names})
     scale = np.array([scales[n] for n in names])
@@ -794,18 +816,16 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     say(f"calibrate: {len(names)} parameters ({', '.join(names)}), {replay.n_residuals} samples in "
         f"{len(replay.segments)} segments, physics step {replay.dt:g} s; start RMS {rms0:.3g} rad")
     t_start = time.perf_counter()
-    iters = [0]
 
     objective_trace: list[float] = []
     candidate_trace: list[list[float]] = []
 
     def on_iter(trace) -> None:
-        iters[0] = len(trace)
         last = trace[-1]
         objective_trace.append(float(last.objective))
         candidate_trace.append([float(v) for v in np.asarray(last.candidate).reshape(-1)])
         rms = math.sqrt(2 * float(last.objective) / replay.n_residuals)
-        say(f"calibrate: iteration {len(trace)}: RMS {rms:.4g} rad ({time.perf_counter() - t_start:.0f} s)")
+        say(f"calibrate: iteration {len(objective_trace)}: RMS {rms:.4g} rad ({time.perf_counter() - t_start:.0f} s)")
         small = STOP_FRACTION * CHI2_95_1DOF / replay.n_residuals * float(last.objective)
         if len(trace) >= 2 and all(float(t.reduction) < small for t in trace[-2:]):
             raise _Settled
@@ -813,14 +833,31 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     from absl import logging as absl_logging  # the toolbox logs through absl; its warnings are ours to word
 
     absl_logging.set_verbosity(absl_logging.ERROR)
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):
-            opt_params, result = sysid.optimize(
-                params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
-                x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL, mu_factor=MU_FACTOR)
-        x = opt_params.as_vector()
-    except _Settled:  # the last two steps each gained less than STOP_FRACTION of an interval's worth
-        x = np.asarray(candidate_trace[-1], float)
+
+    def descend(x_from: np.ndarray) -> tuple[np.ndarray, int]:
+        """The toolbox's least squares from ``x_from``; its end and its iteration count."""
+        for n, v in zip(names, x_from, strict=True):
+            params[n].value = np.atleast_1d(v)
+        done = len(objective_trace)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                opt_params, _ = sysid.optimize(
+                    params, residual_fn, optimizer="mujoco", verbose=False, max_iters=settings.max_iters,
+                    x_scale=scale, jacobian=jacobian, iter_callback=on_iter, xtol=XTOL, mu_factor=MU_FACTOR)
+            x_end = opt_params.as_vector()
+        except _Settled:  # the last two steps each gained less than STOP_FRACTION of an interval's worth
+            x_end = np.asarray(candidate_trace[-1], float)
+        return np.asarray(x_end, float), len(objective_trace) - done
+
+    x, n_iter = descend(np.array([initial[n] for n in names], float))
+    iterations, converged = n_iter, n_iter < settings.max_iters
+    for _round in range(VALLEY_ROUNDS if valley else 0):
+        lower = _valley_point(replay, names, x, value_sets, jacobian, scale, lo, hi, say)
+        if lower is None:
+            break
+        x, n_iter = descend(lower)
+        iterations += n_iter
+        converged = converged and n_iter < settings.max_iters
     fit_time = time.perf_counter() - t_start
     values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
     pred = replay.predict([values])[0]
@@ -863,19 +900,63 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
     indistinct = [(names[i], names[j], float(corr[i, j])) for i in range(len(names)) for j in range(i + 1, len(names))
                   if abs(corr[i, j]) > CORRELATION_LIMIT]
     loose = [n for i, n in enumerate(names) if not half[i] < abs(x[i])]
-    converged = iters[0] < settings.max_iters
     return FitResult(
         names=names, start=fixed, initial=dict(initial), values=values,
         half_width={n: float(half[i]) for i, n in enumerate(names)},
         half_width_white={n: float(white[i]) for i, n in enumerate(names)},
         bounds=bounds, correlation=corr, rms_rad=rms, rms_start_rad=rms0,
         rms_rel=rms / float(np.sqrt(np.mean(signal**2))), noise_floor_rad=floor, whiteness_p=p_white,
-        autocorr_lag1=rho1, structured=bool(structured), iterations=iters[0], converged=converged,
+        autocorr_lag1=rho1, structured=bool(structured), iterations=iterations, converged=converged,
         at_bound=at_bound, indistinct=indistinct, loose=loose, fit_time_s=fit_time,
         n_residuals=int(res.size), n_segments=len(replay.segments), physics_dt_s=replay.dt,
         objective_trace=objective_trace, candidate_trace=candidate_trace, n_chaotic=len(replay.excluded),
         half_width_jackknife=jackknife, half_width_optimizer=optimizer,
+        n_mesh_placed=int(np.count_nonzero(replay.mesh_start)),
     )
+
+
+def _valley_point(replay: Replay, names, x: np.ndarray, value_sets, jacobian, scale: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray, say) -> np.ndarray | None:
+    """A point of lower cost than ``x`` along the least-determined directions (VALLEY_*), or None.
+
+    The directions are the eigenvectors of the smallest eigenvalues of the scaled J'J at ``x`` (the secant
+    Jacobian of the fit): along them the cost changes least, so a rough objective stops the optimiser there
+    first. Each is scanned on one batched replay, within the bounds; the best point is refined by a parabola.
+    """
+    r0 = replay.residuals(value_sets(x))[:, 0]
+    cost0 = float(r0 @ r0)
+    jac = jacobian(x, r0) * scale[None, :]
+    _w, vecs = np.linalg.eigh(jac.T @ jac)
+    gain_needed = CHI2_95_1DOF / r0.size * cost0
+    best_x, best_cost = None, cost0 - gain_needed
+    for k in range(min(VALLEY_DIRECTIONS, len(names))):
+        d = vecs[:, k] * scale
+        d = d / np.max(np.abs(d) / np.maximum(np.abs(x), scale))  # largest relative component: 1
+        ts = np.linspace(-VALLEY_SPAN, VALLEY_SPAN, VALLEY_POINTS + 1)
+        ts = np.array([t for t in ts if t != 0 and np.all(x + t * d >= lo) and np.all(x + t * d <= hi)])
+        if ts.size == 0:
+            continue
+        pts = x[:, None] + d[:, None] * ts[None, :]
+        res = replay.residuals(value_sets(pts))
+        cost = np.sum(res**2, axis=0)
+        grid, costs = np.append(ts, 0.0), np.append(cost, cost0)
+        order = np.argsort(grid)
+        grid, costs = grid[order], costs[order]
+        j = int(np.argmin(costs))
+        t_best = _parabola_min(grid, costs, j, log=False)
+        cand = [(float(costs[j]), x + grid[j] * d)]
+        if t_best != grid[j]:
+            r = replay.residuals(value_sets(x + t_best * d))[:, 0]
+            cand.append((float(r @ r), x + t_best * d))
+        c, p = min(cand, key=lambda a: a[0])
+        if c < best_cost:
+            best_cost, best_x = c, p
+    if best_x is None:
+        return None
+    say("calibrate: the fit stopped in a valley; resumed from lower along it (RMS "
+        f"{math.sqrt(cost0 / r0.size):.4g} -> {math.sqrt(best_cost / r0.size):.4g} rad): "
+        + ", ".join(f"{n} {v:.4g}" for n, v in zip(names, best_x, strict=True)))
+    return best_x
 
 
 def replay_rms(runs: Sequence[MeasuredRun], model_path: str, physics_dt_s: float | None = None,
@@ -889,6 +970,7 @@ def replay_rms(runs: Sequence[MeasuredRun], model_path: str, physics_dt_s: float
     dt = physics_dt_s or (FIT_DT_MESH_S if mesh else FIT_DT_RIGID_S)
     replay = Replay(runs, model_path, start, dt, segment_s, lead_s=LEAD_IN_S if mesh else 0.0)
     values = {k: v for k, v in start.items() if k != "am_per_volt"}
+    replay.place_mesh(values)  # where the load starts in any play: a nuisance of each segment (Replay.place_mesh)
     res = np.concatenate(replay.residual_by_segment(values))
     return float(np.sqrt(np.mean(res**2))), replay
 

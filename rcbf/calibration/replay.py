@@ -3,7 +3,8 @@
 Open loop, the servo is an integrator: a replay of a long log drifts on any model error (a stick-slip event of
 Coulomb friction shifts the angle for good), so each measured run is cut into segments of ``segment_s``
 (multiple shooting). Each segment starts at the measured angle with the velocity estimated from the samples
-around its start (or the logged ``omega``), the gear mesh centred. Its residual is the predicted minus the
+around its start (or the logged ``omega``), the load centred in the gear play or where :meth:`Replay.place_mesh`
+put it. Its residual is the predicted minus the
 measured angle at the measured instants, with two nuisances projected out (least squares, per segment): a
 constant, because with nothing pulling the shaft to a position the dynamics do not depend on where it is (the
 offset is exact to remove), and the response to an error of the initial velocity, tau (1 - exp(-t/tau)) with the
@@ -43,6 +44,9 @@ LEAD_IN_S = 0.2
 # replay by ~1e-10 rad; a segment it moves by more than CHAOS_TOL_RAD is chaotic (gear rattle).
 CHAOS_PROBE_REL = 1e-8
 CHAOS_TOL_RAD = 1e-6
+# Where in the gear play each segment's load starts (Replay.place_mesh): these fractions of the half-gap are tried
+# (-1 and 1: against either flank).
+MESH_START_FRACTIONS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 
 
 @dataclass(frozen=True)
@@ -136,6 +140,7 @@ class Replay:
         self.nthread = nthread
         self.n_rollouts = 0
         self.excluded: list[Segment] = []  # segments left out by screen()
+        self.mesh_start = np.zeros(len(self.segments))  # each segment's load in the play, fraction of the half-gap
 
     def screen(self, values: Mapping[str, float], probe: str = "damping") -> list[Segment]:
         """Leave out the segments whose replay is not reproducible at ``values``; return them.
@@ -155,9 +160,41 @@ class Replay:
             self.excluded.extend(dropped)
             self.segments = [s for s, k in zip(self.segments, keep, strict=True) if k]
             self._basis = [q for q, k in zip(self._basis, keep, strict=True) if k]
+            self.mesh_start = self.mesh_start[np.asarray(keep, bool)]
             self.n_step = max(s.n_step for s in self.segments)
             self.n_residuals = sum(s.theta.size for s in self.segments)
         return dropped if len(dropped) < len(keep) else []  # all chaotic: kept (the residual will say)
+
+    def place_mesh(self, values: Mapping[str, float]) -> int:
+        """Start each segment's load where in the gear play its replay follows the measurement best, at
+        ``values``; return how many segments moved.
+
+        The encoder sees the load, not where it sits in the play. A lead-in in which the load moves settles
+        that, but a load held at rest through it (by Coulomb friction and a PD hold, as in the experiment's
+        voltage steps) keeps whatever place it had: measured, 20 s PRBS of seed 2 replayed at the true values
+        at 0.1 ms, three step-phase segments came to 6.7, 6.3 and 5.6e-4 rad RMS with the load centred and to
+        4.1-4.5e-4 rad (the encoder's floor, q / sqrt(12) = 4.4e-4) from one flank; at the truth's own
+        physics step too, so it is the state, not the numerics. That place is a nuisance of the segment's start
+        like the offset, chosen from MESH_START_FRACTIONS and held while the fit steps (chosen inside the
+        objective it would jump between fractions); the fit places it again when it has settled.
+        """
+        model = self.build_model(values)
+        mesh = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
+        if mesh < 0 or not model.jnt_limited[mesh] or len(self.segments) == 0:
+            return 0
+        current = self.mesh_start.copy()
+        costs = []
+        for f in MESH_START_FRACTIONS:
+            self.mesh_start = np.full(len(self.segments), f)
+            costs.append([float(r @ r) for r in self.residual_by_segment(values)])
+        costs = np.asarray(costs)  # (fraction, segment)
+        now = np.array([costs[MESH_START_FRACTIONS.index(f), j] for j, f in enumerate(current)])
+        best = np.argmin(costs, axis=0)
+        sizes = np.array([s.theta.size for s in self.segments])
+        gain = np.sqrt(now / sizes) - np.sqrt(costs[best, np.arange(len(self.segments))] / sizes)
+        better = gain > CHAOS_TOL_RAD  # RMS: replays closer than this are the same
+        self.mesh_start = np.where(better, np.asarray(MESH_START_FRACTIONS)[best], current)
+        return int(np.count_nonzero(better))
 
     def close(self) -> None:
         self._pool.close()
@@ -245,8 +282,11 @@ class Replay:
             mujoco.mj_resetData(model, data)
             data.qpos[shaft.qposadr[0]] = s.theta0
             data.qvel[shaft.dofadr[0]] = s.omega0
-            if mesh >= 0:  # the mesh centred and moving with the shaft
-                data.qpos[model.jnt_qposadr[mesh]] = 0.0
+            if mesh >= 0:  # the load at its place in the play (place_mesh; centred by default), moving with the shaft
+                half_gap = float(model.jnt_range[mesh][1]) if model.jnt_limited[mesh] else 0.0
+                offset = float(self.mesh_start[j]) * half_gap
+                data.qpos[model.jnt_qposadr[mesh]] = offset
+                data.qpos[shaft.qposadr[0]] = s.theta0 - offset  # the load's angle (shaft + mesh) is measured
                 data.qvel[model.jnt_dofadr[mesh]] = 0.0
             data.time = 0.0
             mujoco.mj_getState(model, data, states[j], mujoco.mjtState.mjSTATE_FULLPHYSICS)
