@@ -11,7 +11,7 @@ numerics' part (how far the value moved at half the physics step).
 
 One row per draw is appended to the CSV as soon as the draw is done, so an interrupted run keeps what it
 computed and a rerun skips the seeds already there. The summary (a markdown table) is written from the CSV.
-About 9 minutes per draw on 2 idle cores.
+About 12-16 minutes per draw on 2 cores (fits of 689-943 s, measured 2026-12-18).
 
     python bench/calibration_play_coverage.py [--draws 6] [--csv bench/results/play_coverage.csv]
                                               [--out bench/results/play_coverage.md]

@@ -456,3 +456,39 @@ def test_place_mesh_starts_a_resting_load_where_it_sits_in_the_play(tmp_path):
     assert moved >= 1 and again == 0
     assert np.all(placed <= centred * (1 + 1e-9))
     assert np.max(placed) < 1e-3 * count
+
+
+def test_valley_point_finds_the_floor_along_the_least_determined_direction():
+    # A linear least-squares problem r = A x - b with one direction much less determined than the other. Started
+    # off its minimum along exactly that direction (between two grid points of the scan), the cost along the line
+    # is a parabola, so the scan's three-point parabola lands on the minimum exactly (closed form: the least
+    # squares, numpy's lstsq); started at the minimum, no point gains a 95 % interval's worth: None.
+    from rcbf.calibration.calibrate import _valley_point
+
+    rng = np.random.default_rng(5)
+    m = 400
+    q, _ = np.linalg.qr(rng.normal(size=(m, 2)))
+    rot = np.array([[np.cos(0.4), -np.sin(0.4)], [np.sin(0.4), np.cos(0.4)]])
+    a = q @ np.diag([1.0, 0.02]) @ rot.T  # singular values 1 and 0.02; the weak one along rot[:, 1]
+    x_true = np.array([0.8, 0.006])
+    scale = np.array([1.0, 0.01])
+    b = a @ (x_true / scale) + 1e-3 * rng.normal(size=m)
+    x_min = np.linalg.lstsq(a, b, rcond=None)[0] * scale
+
+    class Linear:  # the part of a Replay that _valley_point uses
+        def residuals(self, sets):
+            return np.stack([a @ (np.array([s["k"], s["d"]]) / scale) - b for s in sets], axis=1)
+
+    def value_sets(x):
+        x = np.asarray(x, float).reshape(2, -1)
+        return [{"k": x[0, c], "d": x[1, c]} for c in range(x.shape[1])]
+
+    def jacobian(x, r):
+        return a / scale[None, :]
+
+    lo, hi = np.array([0.0, 0.0]), np.array([2.0, 0.02])
+    weak = rot[:, 1] * scale
+    start = x_min + 0.13 * weak / np.max(np.abs(weak) / np.maximum(np.abs(x_min), scale))
+    found = _valley_point(Linear(), ["k", "d"], start, value_sets, jacobian, scale, lo, hi, lambda text: None)
+    np.testing.assert_allclose(found, x_min, rtol=1e-9, atol=1e-12)
+    assert _valley_point(Linear(), ["k", "d"], x_min, value_sets, jacobian, scale, lo, hi, lambda t: None) is None

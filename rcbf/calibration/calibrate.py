@@ -95,12 +95,14 @@ HALF_STEP_MAX_ITERS = 8  # the refit at half the physics step (gear play) starts
 JACKKNIFE_MAX_GROUPS = 12
 JACKKNIFE_MIN_SEGMENTS = 5
 MAX_RESCREENS = 2  # with gear play: fit resumed at most this often after leaving out newly chaotic segments
-# With gear play the optimiser can stop in the damping-gain valley short of its floor: measured, 20 s PRBS of seed 2,
-# it stopped at damping -23 % (RMS 6.14e-4 rad at 0.1 ms) where the truth replays at 5.69e-4, and the cost fell
-# monotonically along the least-determined direction for 12 % more of damping. So when it stops, the cost is
-# scanned along the VALLEY_DIRECTIONS least-determined directions of the scaled J'J (VALLEY_POINTS each, until the
-# largest relative component moves +-VALLEY_SPAN), and the fit resumed from the best point if it gains more than
-# moving one parameter by its 95 % interval costs (chi2_1(0.95) S / N); at most VALLEY_ROUNDS times.
+# With gear play the optimiser stops where the cost still falls along its least-determined directions (damping
+# against the gain, mostly): the rough objective rejects its steps there. Measured on the coverage's 20 s draws, in
+# the fit's own objective: stage 2 stopped at 5.323e-4 rad RMS and the scan below found 5.297e-4 (multisine);
+# after the segments were placed in the play, 4.424e-4 -> 4.378e-4; PRBS of seed 2, 5.904e-4 -> 5.701e-4. So
+# when the fit stops, the cost is scanned along the VALLEY_DIRECTIONS least-determined directions of the scaled
+# J'J (VALLEY_POINTS each, until the largest relative component moves +-VALLEY_SPAN), and the fit resumed from
+# the best point if it gains more than moving one parameter by its 95 % interval costs (chi2_1(0.95) S / N); at
+# most VALLEY_ROUNDS times.
 VALLEY_DIRECTIONS = 2
 VALLEY_POINTS = 16
 VALLEY_SPAN = 0.4
@@ -212,10 +214,10 @@ class FitResult:
             out.append("with gear play the intervals cannot be fully trusted: the impacts make the objective rough "
                        "and the model differs with the physics step, so each interval adds a jackknife over the "
                        "segments, the step the optimiser left and the move at half the step, and is still "
-                       "approximate; damping is not identified (over six synthetic 20 s experiments it came up to "
-                       "24 % off, its interval holding the truth in 2; K_scale, which trades with it, in 4), the "
-                       "delay, the play and Coulomb friction are (docs/calibration.md, 'Gear play'); set damping "
-                       "if you know it (--set damping=...)")
+                       "approximate: on synthetic 20 s experiments it often missed the truth, by a few intervals "
+                       "for damping (several % off) and K_scale, the delay and the play (about 1-2 %), while "
+                       "Coulomb friction held (docs/calibration.md, 'Gear play'); set damping if you know it "
+                       "(--set damping=...)")
         if "backlash" in self.names and self.structured:
             out.append("backlash is not identified: with it the residual stays structured; the objective is rough "
                        "in the play and the delay together, and the fit can stop in a wrong basin of the two. Set "

@@ -171,12 +171,14 @@ class Replay:
 
         The encoder sees the load, not where it sits in the play. A lead-in in which the load moves settles
         that, but a load held at rest through it (by Coulomb friction and a PD hold, as in the experiment's
-        voltage steps) keeps whatever place it had: measured, 20 s PRBS of seed 2 replayed at the true values
-        at 0.1 ms, three step-phase segments came to 6.7, 6.3 and 5.6e-4 rad RMS with the load centred and to
-        4.1-4.5e-4 rad (the encoder's floor, q / sqrt(12) = 4.4e-4) from one flank; at the truth's own
-        physics step too, so it is the state, not the numerics. That place is a nuisance of the segment's start
-        like the offset, chosen from MESH_START_FRACTIONS and held while the fit steps (chosen inside the
-        objective it would jump between fractions); the fit places it again when it has settled.
+        voltage steps) keeps whatever place it had: measured on 20 s (PRBS of seed 2) replayed at the true
+        values at 0.1 ms, three step-phase segments came to 6.7, 6.3 and 5.6e-4 rad RMS with the load centred
+        and to 4.1-4.5e-4 rad (the encoder's floor, q / sqrt(12) = 4.4e-4) from a flank. It is the state, not
+        the numerics: with the true angle, simulated and replayed at the same step, the same segments miss by
+        4.5-5.7e-4 rad centred and by 0 from a flank (tests/test_calibration.py). That place is a nuisance of
+        the segment's start like the offset, chosen from MESH_START_FRACTIONS and held while the fit steps
+        (chosen inside the objective it would jump between fractions); the fit places it again when it has
+        settled.
         """
         model = self.build_model(values)
         mesh = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
