@@ -4,12 +4,12 @@ Open loop, the servo is an integrator: a replay of a long log drifts on any mode
 Coulomb friction shifts the angle for good), so each measured run is cut into segments of ``segment_s``
 (multiple shooting). Each segment starts at the measured angle with the velocity estimated from the samples
 around its start (or the logged ``omega``), the load centred in the gear play or where :meth:`Replay.place_mesh`
-put it. Its residual is the predicted minus the
-measured angle at the measured instants, with two nuisances projected out (least squares, per segment): a
-constant, because with nothing pulling the shaft to a position the dynamics do not depend on where it is (the
-offset is exact to remove), and the response to an error of the initial velocity, tau (1 - exp(-t/tau)) with the
-start model's time constant (the velocity estimated from encoder counts is the least certain number of a
-segment's start; this makes the fit insensitive to it to first order).
+put it. Its residual is the predicted minus the measured angle at the measured instants, with two nuisances
+projected out (least squares, per segment): a constant, because with nothing pulling the shaft to a position the
+dynamics do not depend on where it is (the offset is exact to remove), and the response to an error of the
+initial velocity, tau (1 - exp(-t/tau)) with the start model's time constant (the velocity estimated from
+encoder counts is the least certain number of a segment's start; this makes the fit insensitive to it to first
+order).
 
 The input is the measured voltage held from sample to sample (zero-order hold), shifted by the candidate
 input delay, and over each physics step a voltage with the held voltage's impulse and first moment there
