@@ -13,7 +13,7 @@ One row per draw is appended to the CSV as soon as the draw is done, so an inter
 computed and a rerun skips the seeds already there. The summary (a markdown table) is written from the CSV.
 About 12-16 minutes per draw on 2 cores (fits of 689-943 s, measured 2026-12-18).
 
-    python bench/calibration_play_coverage.py [--draws 6] [--csv bench/results/play_coverage.csv]
+    python bench/calibration_play_coverage.py [--draws 6 | --seeds 3,4,5] [--csv bench/results/play_coverage.csv]
                                               [--out bench/results/play_coverage.md]
 """
 
@@ -105,20 +105,30 @@ def summary(rows: list[dict]) -> list[str]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=6)
+    ap.add_argument("--draws", type=int, default=6, help="draws 0..N-1 (default 6)")
+    ap.add_argument("--seeds", default="", help="comma-separated seeds to run instead of 0..draws-1")
     ap.add_argument("--csv", default="bench/results/play_coverage.csv")
     ap.add_argument("--out", default="bench/results/play_coverage.md")
     args = ap.parse_args()
     if args.draws < 1:
         print("calibration_play_coverage: --draws must be at least 1", file=sys.stderr)
         return 2
+    try:
+        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else list(range(args.draws))
+    except ValueError:
+        print(f"calibration_play_coverage: --seeds must be comma-separated integers, got {args.seeds!r}",
+              file=sys.stderr)
+        return 2
+    if any(x < 0 for x in seeds):
+        print("calibration_play_coverage: --seeds must be non-negative", file=sys.stderr)
+        return 2
     path = Path(args.csv)
     rows = list(csv.DictReader(path.open())) if path.exists() else []
     done = {int(r["seed"]) for r in rows}
-    for seed in range(args.draws):
+    for k, seed in enumerate(seeds):
         if seed in done:
             continue
-        _say(f"coverage: draw {seed + 1}/{args.draws} (seed {seed})")
+        _say(f"coverage: draw {k + 1}/{len(seeds)} (seed {seed})")
         with tempfile.TemporaryDirectory() as tmp:
             new = draw(seed, Path(tmp))
         fresh = not path.exists()
