@@ -6,7 +6,7 @@ plan: the first with its default multisine (the results file's case; its Schroed
 one draw), the others with a PRBS broadband phase of seed 1, 2, ... (`--excitation prbs --seed N`: the voltage,
 the impacts and the encoder's readings all differ). Each fits K_scale, damping, coulomb, delay and backlash with
 J_load set, and records each value with its half-widths: the reported one, its statistical part (the widest of
-the local ones and the jackknife), the optimiser's part (the Gauss-Newton step left at the fit's end) and the
+the local ones and the jackknife), the optimiser's part (the minimum of the cost's trend, or the Gauss-Newton step left at the fit's end) and the
 numerics' part (how far the value moved at half the physics step).
 
 One row per draw is appended to the CSV as soon as the draw is done, so an interrupted run keeps what it

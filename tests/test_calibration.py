@@ -492,3 +492,55 @@ def test_valley_point_finds_the_floor_along_the_least_determined_direction():
     found = _valley_point(Linear(), ["k", "d"], start, value_sets, jacobian, scale, lo, hi, lambda text: None)
     np.testing.assert_allclose(found, x_min, rtol=1e-9, atol=1e-12)
     assert _valley_point(Linear(), ["k", "d"], x_min, value_sets, jacobian, scale, lo, hi, lambda t: None) is None
+
+
+def test_trend_minimum_finds_the_least_squares_through_impact_jumps():
+    # Three "segments" of a linear least-squares problem r_j = A_j x - b_j (so each segment's cost is exactly a
+    # quadratic of x, and the sum's minimum is numpy's lstsq over all of them: the closed form). The third one
+    # jumps, as an impact moved by a physics step does: wherever a fixed hash of x falls in the top 10 %, its
+    # residual gets an extra 0.5 (its cost rises by ~15x). Started 1.5 intervals away, the trend minimum lands on
+    # the closed form to the precision of the trimmed fit (the jumps all left out: exact), with a half-width that
+    # holds it; with no jumps it is found as well; and a cost that curves down (a saddle) gives None.
+    from rcbf.calibration.calibrate import _trend_minimum
+
+    rng = np.random.default_rng(11)
+    sizes = (60, 50, 40)
+    mats = [rng.normal(size=(m, 2)) for m in sizes]
+    x_true = np.array([0.8, 0.3])
+    vecs = [a @ x_true + 0.05 * rng.normal(size=a.shape[0]) for a in mats]
+    x_min = np.linalg.lstsq(np.vstack(mats), np.concatenate(vecs), rcond=None)[0]
+
+    class Segments:  # the part of a Replay that _trend_minimum uses
+        def __init__(self, jumps: bool, saddle: bool = False):
+            self.segments = [type("S", (), {"theta": np.zeros(m)})() for m in sizes]
+            self.jumps, self.saddle = jumps, saddle
+
+        def residuals(self, sets):
+            cols = []
+            for s in sets:
+                x = np.array([s["k"], s["d"]])
+                parts = [a @ x - b for a, b in zip(mats, vecs, strict=True)]
+                # a saddle: one more residual whose square, 20 - 1e4 (d - 0.3)^2, curves down more steeply in d
+                # than the rest curves up (A'A's entries are ~150)
+                parts[0] = np.append(parts[0][:-1], np.sqrt(20 - 1e4 * (x[1] - 0.3) ** 2)) if self.saddle \
+                    else parts[0]
+                if self.jumps and (np.sin(1e4 * x[0]) * np.cos(7e3 * x[1])) % 1.0 > 0.9:
+                    parts[2] = parts[2] + 0.5
+                cols.append(np.concatenate(parts))
+            return np.stack(cols, axis=1)
+
+    def value_sets(x):
+        x = np.asarray(x, float).reshape(2, -1)
+        return [{"k": x[0, c], "d": x[1, c]} for c in range(x.shape[1])]
+
+    half = np.array([0.02, 0.02])
+    start = x_min + 1.5 * half * np.array([1.0, -0.6])
+    lo, hi = np.array([0.0, 0.0]), np.array([2.0, 2.0])
+    for jumps in (True, False):
+        found = _trend_minimum(Segments(jumps), ["k", "d"], start, half, value_sets, lo, hi, lambda t: None)
+        assert found is not None
+        assert np.all(np.abs(found.x - x_min) <= np.maximum(found.half_width, 1e-9))
+        np.testing.assert_allclose(found.x, x_min, atol=1e-9)
+        assert (found.n_trimmed > 0) == jumps
+    assert _trend_minimum(Segments(False, saddle=True), ["k", "d"], x_min, half, value_sets, lo, hi,
+                          lambda t: None) is None

@@ -107,6 +107,18 @@ VALLEY_DIRECTIONS = 2
 VALLEY_POINTS = 16
 VALLEY_SPAN = 0.4
 VALLEY_ROUNDS = 3
+# With gear play the fit's end is then moved to the minimum of the cost's smooth trend (_trend_minimum): each
+# segment's cost at SURFACE_POINTS points (a scrambled Sobol design, seed SURFACE_SEED, at least three per
+# coefficient) in a box of +-SURFACE_BOX current half-widths around the fit is fitted by a quadratic, leaving out
+# the points further than SURFACE_TRIM_SIGMA robust standard deviations from it (an impact event that jumps that
+# segment's cost: measured, PRBS of seed 1, two of its 13 segments carried all the jumps of up to 12 % of the
+# total cost along the line from the fit to the truth), and the segments' quadratics summed. Value sets are
+# replayed SURFACE_BATCH at a time.
+SURFACE_POINTS = 64
+SURFACE_SEED = 0
+SURFACE_BOX = 2.0
+SURFACE_TRIM_SIGMA = 3.0
+SURFACE_BATCH = 16
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
 
 
@@ -183,11 +195,16 @@ class FitResult:
     n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
     n_mesh_placed: int = 0  # segments whose load starts off-centre in the play (Replay.place_mesh)
     # With gear play (empty without): the jackknife's half-widths (the statistical part is the widest of it and
-    # the local ones), the Gauss-Newton step left at the fit's end (the optimiser's error) and how far each value
-    # moved when refitted at half the physics step (the impacts' numerics); the last two are added to it.
+    # the local ones), the optimiser's error (where the minimum of the cost's trend lies, see _trend_minimum, or
+    # the Gauss-Newton step left at the fit's end when it was not moved there) and how far each value moved when
+    # refitted at half the physics step (the impacts' numerics); the last two are added to it.
     half_width_jackknife: dict[str, float] = field(default_factory=dict)
     half_width_optimizer: dict[str, float] = field(default_factory=dict)
     half_width_numerics: dict[str, float] = field(default_factory=dict)
+    # With gear play, when the fit was moved to the minimum of the cost's trend (_trend_minimum): its sampled
+    # points, the segment costs left out as impact events, and the cost there over the cost where the optimiser
+    # stopped. None when it was not moved.
+    trend: dict | None = None
 
     @property
     def has_play(self) -> bool:
@@ -260,6 +277,7 @@ class FitResult:
             "half_width_95_numerics": self.half_width_numerics,
             "half_width_95_jackknife": self.half_width_jackknife,
             "half_width_95_optimizer": self.half_width_optimizer,
+            "trend_minimum": self.trend,
         }
 
 
@@ -860,32 +878,54 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         x, n_iter = descend(lower)
         iterations += n_iter
         converged = converged and n_iter < settings.max_iters
+    def statistics(x: np.ndarray) -> dict:
+        """The fit's residual at ``x`` and its intervals (the widest of the local ones; with play the jackknife's,
+        and the Gauss-Newton step left at ``x`` added: how far the fit stopped from the trend the secants see)."""
+        values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
+        pred = replay.predict([values])[0]
+        by_seg = [replay._project(j, p - sg.theta) for j, (sg, p) in
+                  enumerate(zip(replay.segments, pred, strict=True))]
+        res = np.concatenate(by_seg)
+        jac = jacobian(x, res)
+        _, white = sysid.calculate_intervals([res], jac)
+        cov, _lag = _hac_covariance(jac, res, [e.size for e in by_seg])
+        half = np.maximum(np.asarray(white, float), Z95 * np.sqrt(np.maximum(np.diag(cov), 0)))
+        ens = _encoder_ensemble(replay, pred, jac, settings.noise_rad)
+        if ens is not None:
+            half = np.maximum(half, ens)
+        jk = gn = None
+        if play:
+            jk = _linear_jackknife(jac, res, [e.size for e in by_seg])
+            if jk is not None:
+                half = np.maximum(half, jk)
+            gn = np.abs(np.linalg.lstsq(jac.T @ jac, jac.T @ res, rcond=None)[0])
+        return {"values": values, "by_seg": by_seg, "res": res, "white": white, "cov": cov, "half": half,
+                "jackknife": jk, "gn": gn}
+
     fit_time = time.perf_counter() - t_start
-    values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
-    pred = replay.predict([values])[0]
-    by_seg = [replay._project(j, p - sg.theta) for j, (sg, p) in enumerate(zip(replay.segments, pred, strict=True))]
-    res = np.concatenate(by_seg)
-    jac = jacobian(x, res)
-    _, white = sysid.calculate_intervals([res], jac)
-    cov, _lag = _hac_covariance(jac, res, [e.size for e in by_seg])
-    hac = Z95 * np.sqrt(np.maximum(np.diag(cov), 0))
-    half = np.maximum(np.asarray(white, float), hac)
-    ens = _encoder_ensemble(replay, pred, jac, settings.noise_rad)
-    if ens is not None:
-        half = np.maximum(half, ens)
+    st = statistics(x)
+    trend = None
+    if valley and play:
+        # The roughness: move to the minimum of the cost's smooth trend around the fit (a box of twice the
+        # interval so far), and take where that minimum lies, not the Gauss-Newton step, as the optimiser's part.
+        t_trend = time.perf_counter()
+        trend = _trend_minimum(replay, names, x, st["half"] + st["gn"], value_sets, lo, hi, say)
+        fit_time += time.perf_counter() - t_trend
+        if trend is not None:
+            x = trend.x
+            st = statistics(x)
+    values, by_seg, res, white, cov, half = (st[k] for k in ("values", "by_seg", "res", "white", "cov", "half"))
     jackknife, optimizer = {}, {}
     if play:
         # With play the impacts make the objective rough: an interval from its local slope is too narrow, and the
-        # fit stops where no step lowers it, not at the least squares of the smooth trend that the secants see.
-        # The jackknife takes in how unevenly the segments pull; the Gauss-Newton step left at the end,
-        # -(J'J)^-1 J'r, is how far the fit stopped from that trend's minimum: added, as a bias.
-        jk = _linear_jackknife(jac, res, [e.size for e in by_seg])
-        if jk is not None:
-            half = np.maximum(half, jk)
-            jackknife = {n: float(jk[i]) for i, n in enumerate(names)}
-        gn = np.abs(np.linalg.lstsq(jac.T @ jac, jac.T @ res, rcond=None)[0])
-        half = half + gn
-        optimizer = {n: float(gn[i]) for i, n in enumerate(names)}
+        # fit stops where no step lowers it, not at the least squares of the smooth trend. The jackknife takes in
+        # how unevenly the segments pull; the optimiser's part is added, as a bias: where the trend's minimum
+        # lies (when the fit was moved there), else the Gauss-Newton step left at the end, -(J'J)^-1 J'r.
+        if st["jackknife"] is not None:
+            jackknife = {n: float(st["jackknife"][i]) for i, n in enumerate(names)}
+        part = trend.half_width if trend is not None else st["gn"]
+        half = half + part
+        optimizer = {n: float(part[i]) for i, n in enumerate(names)}
     sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     corr = cov / np.outer(sd, sd)
     rms = float(np.sqrt(np.mean(res**2)))
@@ -914,6 +954,8 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         objective_trace=objective_trace, candidate_trace=candidate_trace, n_chaotic=len(replay.excluded),
         half_width_jackknife=jackknife, half_width_optimizer=optimizer,
         n_mesh_placed=int(np.count_nonzero(replay.mesh_start)),
+        trend=None if trend is None else {"points": trend.n_points, "segment_costs_left_out": trend.n_trimmed,
+                                          "cost_over_fit": trend.cost_ratio},
     )
 
 
@@ -959,6 +1001,121 @@ def _valley_point(replay: Replay, names, x: np.ndarray, value_sets, jacobian, sc
         f"{math.sqrt(cost0 / r0.size):.4g} -> {math.sqrt(best_cost / r0.size):.4g} rad): "
         + ", ".join(f"{n} {v:.4g}" for n, v in zip(names, best_x, strict=True)))
     return best_x
+
+
+@dataclass
+class TrendMinimum:
+    """The minimum of the cost's smooth trend around a fit (:func:`_trend_minimum`)."""
+
+    x: np.ndarray  # where it is
+    half_width: np.ndarray  # 95 % half-width of where it is, from the scatter of the segments' costs about the trend
+    cost_ratio: float  # the cost there over the cost at the fit (both replayed)
+    n_points: int
+    n_trimmed: int  # segment costs left out as impact events (of n_points x segments)
+
+
+def _quadratic_features(u: np.ndarray) -> np.ndarray:
+    """Columns 1, u_i, and u_i u_j (i < j) or u_i^2 / 2 (i = j): a quadratic a + g'u + u'Hu / 2."""
+    p = u.shape[1]
+    iu = np.triu_indices(p)
+    quad = np.stack([u[:, i] * u[:, j] * (0.5 if i == j else 1.0) for i, j in zip(*iu, strict=True)], axis=1)
+    return np.hstack([np.ones((u.shape[0], 1)), u, quad])
+
+
+def _unpack_quadratic(coef: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """(g, H) of a quadratic's coefficients in the order of :func:`_quadratic_features`."""
+    g, hess = coef[1:1 + p], np.zeros((p, p))
+    for m, (i, j) in enumerate(zip(*np.triu_indices(p), strict=True)):
+        hess[i, j] = hess[j, i] = coef[1 + p + m]
+    return g, hess
+
+
+def _trimmed_quadratic(feats: np.ndarray, cost: np.ndarray, n_sigma: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Least-squares quadratic through ``cost`` without the points further than ``n_sigma`` robust standard
+    deviations (1.4826 x the median absolute deviation) from it, iterated; its coefficients, their covariance
+    and how many points were left out. All points are kept if trimming would leave fewer than twice the
+    coefficients."""
+    k = feats.shape[1]
+    keep = np.ones(cost.size, bool)
+    for _ in range(10):
+        coef = np.linalg.lstsq(feats[keep], cost[keep], rcond=None)[0]
+        dev = cost - feats @ coef
+        sigma = 1.4826 * float(np.median(np.abs(dev[keep] - np.median(dev[keep]))))
+        if not sigma > 1e-12 * float(np.max(np.abs(cost))):  # the quadratic is exact (to rounding): no jumps
+            break
+        new = np.abs(dev) <= n_sigma * sigma
+        if np.count_nonzero(new) < 2 * k or (new == keep).all():
+            break
+        keep = new
+    coef = np.linalg.lstsq(feats[keep], cost[keep], rcond=None)[0]
+    dev = cost[keep] - feats[keep] @ coef
+    var = float(dev @ dev) / max(int(keep.sum()) - k, 1)
+    return coef, var * np.linalg.pinv(feats[keep].T @ feats[keep]), int(cost.size - keep.sum())
+
+
+def _trend_minimum(replay: Replay, names, x: np.ndarray, half: np.ndarray, value_sets, lo: np.ndarray,
+                   hi: np.ndarray, say) -> TrendMinimum | None:
+    """With gear play: the minimum of the smooth trend of the cost around the fit ``x``, or None.
+
+    The impacts make the objective rough: a segment's cost jumps when a parameter moves an impact a physics step
+    earlier or later (measured: up to 12 % of the whole cost for a 0.7 % change of damping), so the optimiser
+    stops in a dip of the roughness, not at the minimum of the trend that the data define (measured, PRBS of seed
+    1: the true values replayed 3 % below the fit, along a smooth basin the fit never entered; the secant
+    Jacobian's linear model put them 67 % above). Each segment's cost is sampled in the box x +- SURFACE_BOX
+    ``half`` (inside the bounds) and fitted by a quadratic without its jumps (:func:`_trimmed_quadratic`); the
+    sum is the trend. Its minimum is returned if the trend curves up in every direction and the minimum lies in
+    the box (else None: the trend says nothing the fit can use), with the 95 % half-width of where it lies from
+    the quadratics' covariance (delta method): how well the roughness lets the sampled costs place it.
+    """
+    p = len(names)
+    box_lo = np.maximum(lo, x - SURFACE_BOX * half)
+    box_hi = np.minimum(hi, x + SURFACE_BOX * half)
+    centre, radius = (box_lo + box_hi) / 2, (box_hi - box_lo) / 2
+    if not np.all(radius > 0):
+        return None
+    n_coef = 1 + p + p * (p + 1) // 2
+    n = max(SURFACE_POINTS, 2 ** int(math.ceil(math.log2(3 * n_coef))))
+    design = scipy.stats.qmc.Sobol(p, scramble=True, seed=SURFACE_SEED).random(n) * 2 - 1
+    u = np.vstack([(x - centre) / radius, design])
+    pts = centre[:, None] + radius[:, None] * u.T
+    edges = np.concatenate([[0], np.cumsum([s.theta.size for s in replay.segments])])
+    costs = []
+    for b in range(0, pts.shape[1], SURFACE_BATCH):
+        res = replay.residuals(value_sets(pts[:, b:b + SURFACE_BATCH]))
+        costs.append(np.stack([np.sum(res[edges[j]:edges[j + 1]] ** 2, axis=0)
+                               for j in range(len(replay.segments))], axis=1))
+    costs = np.vstack(costs)  # (point, segment)
+    cost0 = float(costs[0].sum())
+    feats = _quadratic_features(u)
+    coef, cov, trimmed = np.zeros(feats.shape[1]), np.zeros((feats.shape[1],) * 2), 0
+    for j in range(costs.shape[1]):
+        cj, vj, tj = _trimmed_quadratic(feats, costs[:, j] / cost0, SURFACE_TRIM_SIGMA)
+        coef, cov, trimmed = coef + cj, cov + vj, trimmed + tj
+    g, hess = _unpack_quadratic(coef, p)
+    if not np.all(np.linalg.eigvalsh(hess) > 0):
+        say("calibrate: the cost's trend around the fit does not curve up in every direction: the fit kept")
+        return None
+    h_inv = np.linalg.inv(hess)
+    z = -h_inv @ g
+    if np.max(np.abs(z)) > 1:
+        say("calibrate: the minimum of the cost's trend lies outside the sampled box: the fit kept")
+        return None
+    # Delta method: dz = -H^-1 (dg + dH z), column by column of the coefficients.
+    dz = np.zeros((p, coef.size))
+    dz[:, 1:1 + p] = -h_inv
+    for m, (i, j) in enumerate(zip(*np.triu_indices(p), strict=True)):
+        d_hess = np.zeros((p, p))
+        d_hess[i, j] = d_hess[j, i] = 1.0
+        dz[:, 1 + p + m] = -h_inv @ d_hess @ z
+    z_cov = dz @ cov @ dz.T
+    x_new = centre + radius * z
+    r = replay.residuals(value_sets(x_new))[:, 0]
+    ratio = float(r @ r) / cost0
+    say(f"calibrate: moved to the minimum of the cost's trend ({n + 1} points, {trimmed} segment costs left out "
+        f"as impact events; cost there {ratio:.4f} of the fit's): "
+        + ", ".join(f"{nm} {v:.4g}" for nm, v in zip(names, x_new, strict=True)))
+    return TrendMinimum(x=x_new, half_width=Z95 * radius * np.sqrt(np.maximum(np.diag(z_cov), 0)),
+                        cost_ratio=ratio, n_points=n + 1, n_trimmed=trimmed)
 
 
 def replay_rms(runs: Sequence[MeasuredRun], model_path: str, physics_dt_s: float | None = None,
