@@ -1079,6 +1079,7 @@ def _trend_minimum(replay: Replay, names, x: np.ndarray, half: np.ndarray, value
     u = np.vstack([(x - centre) / radius, design])
     pts = centre[:, None] + radius[:, None] * u.T
     edges = np.concatenate([[0], np.cumsum([s.theta.size for s in replay.segments])])
+    say(f"calibrate: the cost's trend around the fit: {n + 1} points in a box of +-{SURFACE_BOX:g} intervals")
     costs = []
     for b in range(0, pts.shape[1], SURFACE_BATCH):
         res = replay.residuals(value_sets(pts[:, b:b + SURFACE_BATCH]))
