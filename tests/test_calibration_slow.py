@@ -77,12 +77,13 @@ def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
 
 def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
-    # damping, friction, delay and backlash fitted on 20 s (10-16 minutes), the segments whose replay is chaotic
-    # left out and the others' load placed in the play. What docs/calibration.md claims with play: the residual
-    # at the encoder's floor (not structured), Coulomb friction inside its interval, the gain, the delay and the
-    # play within the 3 % / 0.25 ms tolerance; each interval at least the jackknife's half-width plus the
-    # optimiser's and the numerics' parts; and the report saying its intervals are approximate. Not claimed, so
-    # not tested: the other four inside their intervals (on this data the play came +2.0 % against +-1.8 %).
+    # damping, friction, delay and backlash fitted on 20 s (12-15 minutes), the segments whose replay is chaotic
+    # left out, the others' load placed in the play, and the fit moved to the minimum of the cost's trend. What
+    # docs/calibration.md claims with play: the residual at the encoder's floor (not structured), every value
+    # inside its interval, the gain, friction, the delay and the play within the 3 % / 0.25 ms tolerance; each
+    # interval at least the jackknife's half-width plus the optimiser's and the numerics' parts; and the report
+    # saying its intervals are approximate. Not claimed, so not tested: damping within 3 % (its interval is
+    # several % wide).
     truth = write_truth(tmp_path, backlash=True)
     run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=PLAY_FIT, fixed={"J_load": truth.values["J_load"]}))
@@ -90,13 +91,15 @@ def test_fit_recovers_gear_play(tmp_path):
     for n in PLAY_FIT:
         parts = res.half_width_jackknife[n] + res.half_width_optimizer[n] + res.half_width_numerics[n]
         assert res.half_width[n] >= parts > 0
-    assert abs(res.values["coulomb"] - truth.values["coulomb"]) <= res.half_width["coulomb"]
-    for n in ("K_scale", "delay", "backlash"):
+    for n in PLAY_FIT:
+        assert abs(res.values[n] - truth.values[n]) <= res.half_width[n], (n, res.values[n], truth.values[n])
+    for n in ("K_scale", "coulomb", "delay", "backlash"):
         tol = DELAY_TOLERANCE_S if n == "delay" else TOLERANCE_REL * truth.values[n]
         assert abs(res.values[n] - truth.values[n]) <= tol, (n, res.values[n], truth.values[n])
     assert not res.structured and res.rms_rad <= 1.5 * res.noise_floor_rad
     assert res.converged and not res.at_bound
     assert not res.to_dict()["intervals_trusted"]
+    assert res.to_dict()["trend_minimum"]["points"] == 65  # the final refit moved to the trend's minimum
     assert any("cannot be fully trusted" in w for w in res.warnings())
 
 

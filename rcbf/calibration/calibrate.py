@@ -229,12 +229,11 @@ class FitResult:
                        "closer (--start NAME=VALUE)")
         if self.has_play:
             out.append("with gear play the intervals cannot be fully trusted: the impacts make the objective rough "
-                       "and the model differs with the physics step, so each interval adds a jackknife over the "
-                       "segments, the step the optimiser left and the move at half the step, and is still "
-                       "approximate: on synthetic 20 s experiments it often missed the truth, by a few intervals "
-                       "for damping (several % off) and K_scale, the delay and the play (about 1-2 %), while "
-                       "Coulomb friction held (docs/calibration.md, 'Gear play'); set damping if you know it "
-                       "(--set damping=...)")
+                       "and the model differs with the physics step, so the fit is moved to the minimum of the "
+                       "cost's smooth trend and each interval adds a jackknife over the segments, where that "
+                       "minimum lies and the move at half the step; they held the truth on synthetic experiments "
+                       "but rest on few of them, and are widest for damping (docs/calibration.md, 'Gear play'); "
+                       "set damping if you know it (--set damping=...)")
         if "backlash" in self.names and self.structured:
             out.append("backlash is not identified: with it the residual stays structured; the objective is rough "
                        "in the play and the delay together, and the fit can stop in a wrong basin of the two. Set "
