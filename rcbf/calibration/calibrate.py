@@ -877,9 +877,10 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         x, n_iter = descend(lower)
         iterations += n_iter
         converged = converged and n_iter < settings.max_iters
+
     def statistics(x: np.ndarray) -> dict:
-        """The fit's residual at ``x`` and its intervals (the widest of the local ones; with play the jackknife's,
-        and the Gauss-Newton step left at ``x`` added: how far the fit stopped from the trend the secants see)."""
+        """The residual at ``x`` and its statistical half-widths (the widest of the white-noise, HAC and encoder
+        ones, and with play the jackknife's), with play also the Gauss-Newton step left at ``x``."""
         values = {**fixed, **{n: float(x[i]) for i, n in enumerate(names)}}
         pred = replay.predict([values])[0]
         by_seg = [replay._project(j, p - sg.theta) for j, (sg, p) in
@@ -1032,8 +1033,8 @@ def _unpack_quadratic(coef: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]
 def _trimmed_quadratic(feats: np.ndarray, cost: np.ndarray, n_sigma: float) -> tuple[np.ndarray, np.ndarray, int]:
     """Least-squares quadratic through ``cost`` without the points further than ``n_sigma`` robust standard
     deviations (1.4826 x the median absolute deviation) from it, iterated; its coefficients, their covariance
-    and how many points were left out. All points are kept if trimming would leave fewer than twice the
-    coefficients."""
+    and how many points were left out. Trimming stops before it would leave fewer points than twice the
+    coefficients, and when the quadratic fits the costs to rounding (nothing jumps)."""
     k = feats.shape[1]
     keep = np.ones(cost.size, bool)
     for _ in range(10):
