@@ -428,11 +428,11 @@ def test_a_written_twin_holds_its_values_to_full_precision(tmp_path, values):
             assert written[name] == pytest.approx(v, rel=1e-14), name
 
 
-def test_place_mesh_starts_a_resting_load_where_it_sits_in_the_play(tmp_path):
+def test_place_start_starts_a_resting_load_where_it_sits_in_the_play(tmp_path):
     # A load held at rest through a segment's lead-in (the experiment's voltage steps: Coulomb friction and the
     # PD hold) keeps its place in the gear play, which the encoder cannot see. Replayed at the truth's own values
     # and physics step, a segment started at that place follows the true angle exactly (to the solver's
-    # rounding); started centred, a resting one does not. place_mesh must find the place for each. (20 s PRBS of
+    # rounding); started centred, a resting one does not. place_start must find the place for each. (20 s PRBS of
     # seed 2: three of its step-phase segments rest through their lead-in and are not chaotic.)
     from rcbf.calibration.experiment import ExperimentSettings, design_experiment, run_plan
     from rcbf.calibration.measured import MeasuredRun
@@ -448,14 +448,41 @@ def test_place_mesh_starts_a_resting_load_where_it_sits_in_the_play(tmp_path):
     with Replay([run], MODEL_PATH, start, 1e-4, 1.0, lead_s=LEAD_IN_S) as rp:
         rp.screen(values)
         centred = np.array([np.sqrt(np.mean(r**2)) for r in rp.residual_by_segment(values)])
-        moved = rp.place_mesh(values)
+        moved = rp.place_start(values)
         placed = np.array([np.sqrt(np.mean(r**2)) for r in rp.residual_by_segment(values)])
-        again = rp.place_mesh(values)
+        again = rp.place_start(values)
     count = 2 * math.pi / 4096
     assert np.max(centred) > 0.1 * count  # some segment starts off-centre and its centred replay misses
     assert moved >= 1 and again == 0
     assert np.all(placed <= centred * (1 + 1e-9))
     assert np.max(placed) < 1e-3 * count
+
+
+def test_unseen_speed_is_the_slowest_motion_the_encoder_can_hide():
+    # A load creeping at constant speed w through an encoder of q rad per count, sampled at 1 kHz: where the
+    # reading holds one count over t_i +- VELOCITY_WINDOW_S the encoder cannot tell w from 0, and any speed below
+    # q / (2 window) could cross no count edge in that window; where an edge falls inside it, the quadratic fit
+    # sees the motion. Logged omega or angles without counts (quantum 0) hide nothing.
+    from rcbf.calibration.measured import MeasuredRun
+    from rcbf.calibration.replay import VELOCITY_WINDOW_S, unseen_speed
+
+    q = 2 * math.pi / 4096
+    t = np.arange(0.0, 1.0, 1e-3)
+    w = 0.25 * q / (2 * VELOCITY_WINDOW_S)  # one count every 80 ms
+    theta = q * np.floor(w * (t - 0.0005) / q + 0.5)  # edges half-way between samples
+    run = MeasuredRun(t, np.zeros_like(t), theta, None, "x", q)
+    edges = (np.arange(1, 13) - 0.5) * q / w + 0.0005  # the instants the reading steps up a count
+    checked = [0, 0]
+    for i in range(10, t.size - 10):
+        gap = np.min(np.abs(edges - t[i]))
+        if abs(gap - VELOCITY_WINDOW_S) < 1e-3:  # an edge by the window's end: which side is rounding
+            continue
+        hides = bool(gap > VELOCITY_WINDOW_S)
+        checked[hides] += 1
+        assert unseen_speed(run, i) == (pytest.approx(q / (2 * VELOCITY_WINDOW_S), rel=1e-12) if hides else 0.0)
+    assert min(checked) > 100
+    assert unseen_speed(MeasuredRun(t, 0 * t, theta, np.full_like(t, w), "x", q), 500) == 0.0
+    assert unseen_speed(MeasuredRun(t, 0 * t, w * t, None, "x", 0.0), 500) == 0.0
 
 
 def test_valley_point_finds_the_floor_along_the_least_determined_direction():

@@ -106,6 +106,41 @@ def test_fit_recovers_gear_play(tmp_path):
 PLAY_FIT = ("K_scale", "damping", "coulomb", "delay", "backlash")
 
 
+def test_place_start_finds_the_speed_a_resting_encoder_hides(tmp_path):
+    # 20 s PRBS of seed 4 on the servo with play, read through the 4096-count encoder: three step-phase segments
+    # start with the load creeping (0.047, -0.008 and 0.044 rad/s) while the count holds, so their velocity
+    # estimate is 0. With play that speed decides where the load meets a tooth. Replayed at the truth's own
+    # values and physics step, placed in the play only, such a segment misses by more than the encoder's floor
+    # (q / sqrt(12): rounding is all that is left at the true values); with its unseen speed placed too, none
+    # does. (Only the step phase is replayed: the run cut from 16 s.)
+    from dataclasses import replace
+
+    from rcbf.calibration.params import load_spec, read_start
+    from rcbf.calibration.replay import LEAD_IN_S, Replay
+
+    truth = write_truth(tmp_path, backlash=True)
+    plan = design_experiment(lumped_plant(MODEL_PATH), ExperimentSettings(duration_s=20, excitation="prbs", seed=4))
+    traj = run_plan(plan, "mujoco", truth.model_path, {**truth.effects, **ENC}, physics_dt_s=PLAY_TRUTH_DT_S)
+    write_measured(tmp_path / "exp.csv", **truth.columns(traj, 4096))
+    run = read_measured(tmp_path / "exp.csv")
+    keep = run.t >= 16.0 - 1e-9  # on the full run's 1 s segment grid
+    run = replace(run, t=run.t[keep], u=run.u[keep], theta=run.theta[keep])
+    start = read_start(load_spec(str(MODEL_PATH)))
+    values = {**{k: v for k, v in start.items() if k != "am_per_volt"}, **truth.values}
+    floor = run.quantum_rad / math.sqrt(12)
+    rms = {}
+    for label, hide in (("place only", False), ("place and speed", True)):
+        with Replay([run], MODEL_PATH, start, PLAY_TRUTH_DT_S, 1.0, lead_s=LEAD_IN_S) as rp:
+            if not hide:
+                rp.segments = [replace(sg, unseen_speed=0.0) for sg in rp.segments]
+            unseen = [sg.unseen_speed > 0 for sg in rp.segments]
+            rp.place_start(values)
+            rms[label] = np.array([math.sqrt(np.mean(r**2)) for r in rp.residual_by_segment(values)])
+    assert sum(unseen) >= 2
+    assert np.max(rms["place only"]) > 1.1 * floor
+    assert np.max(rms["place and speed"]) < floor
+
+
 def test_out_of_family_servo_leaves_a_structured_residual(tmp_path):
     # Cogging torque (position-periodic, 4 cycles per motor turn) at 5x rcbf's estimate: no --fit parameter
     # can express it, so the residual must be flagged as structured, not noise.

@@ -193,7 +193,8 @@ class FitResult:
     objective_trace: list[float]
     candidate_trace: list[list[float]]
     n_chaotic: int = 0  # segments left out as chaotic (Replay.screen)
-    n_mesh_placed: int = 0  # segments whose load starts off-centre in the play (Replay.place_mesh)
+    n_mesh_placed: int = 0  # segments whose load starts off-centre in the play (Replay.place_start)
+    n_speed_placed: int = 0  # segments started at a speed the encoder could not see (Replay.place_start)
     # With gear play (empty without): the jackknife's half-widths (the statistical part is the widest of it and
     # the local ones), the optimiser's error (where the minimum of the cost's trend lies, see _trend_minimum, or
     # the Gauss-Newton step left at the fit's end when it was not moved there) and how far each value moved when
@@ -272,7 +273,8 @@ class FitResult:
             "warnings": self.warnings(), "intervals_trusted": not self.has_play,
             "fit_time_s": self.fit_time_s, "n_residuals": self.n_residuals,
             "n_segments": self.n_segments, "n_segments_chaotic": self.n_chaotic,
-            "n_segments_mesh_placed": self.n_mesh_placed, "physics_dt_s": self.physics_dt_s,
+            "n_segments_mesh_placed": self.n_mesh_placed, "n_segments_speed_placed": self.n_speed_placed,
+            "physics_dt_s": self.physics_dt_s,
             "half_width_95_numerics": self.half_width_numerics,
             "half_width_95_jackknife": self.half_width_jackknife,
             "half_width_95_optimizer": self.half_width_optimizer,
@@ -519,7 +521,7 @@ def calibrate(runs: Sequence[MeasuredRun], model_path: str, settings: FitSetting
             n_all = len(replay.segments)
             at_start = {**{k: v for k, v in start.items() if k != "am_per_volt"},
                         **{k: float(v) for k, v in settings.fixed.items()}, **initial}
-            replay.place_mesh(at_start)
+            replay.place_start(at_start)
             dropped = replay.screen(at_start)
             if dropped:
                 say(f"calibrate: {len(dropped)} of {n_all} segments left out: their replay is chaotic (the load "
@@ -563,7 +565,7 @@ def _refit_at_half_step(sysid, runs, model_path, replay: Replay, result: FitResu
         "the values depend on it")
     finer = Replay(runs, model_path, start, replay.dt / 2, settings.segment_s, settings.nthread, lead_s=lead)
     try:
-        finer.place_mesh(result.values)
+        finer.place_start(result.values)
         finer.screen(result.values)
         fine = _fit(sysid, finer, names, start, {n: result.values[n] for n in names}, bounds, scales,
                     replace(settings, max_iters=min(settings.max_iters, HALF_STEP_MAX_ITERS)), say, valley=True)
@@ -778,13 +780,13 @@ def _staged_fit(sysid, replay: Replay, names, start, initial, bounds, scales, se
         current = {n: result.values[n] for n in names}
         if not has_play(settings, start):
             break
-        moved = replay.place_mesh(result.values)
+        moved = replay.place_start(result.values)
         dropped = replay.screen(result.values)
         if (not dropped and not moved) or len(replay.segments) == 0:
             break
         if moved:
             say(f"calibrate: {moved} segments start better with the load elsewhere in the play (at rest through "
-                "their lead-in): placed, fit resumed")
+                "their lead-in, or creeping unseen by the encoder): placed, fit resumed")
         if dropped:
             say(f"calibrate: {len(dropped)} more segments chaotic at the fitted values: left out, fit resumed")
     result.initial = dict(initial)
@@ -954,6 +956,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         objective_trace=objective_trace, candidate_trace=candidate_trace, n_chaotic=len(replay.excluded),
         half_width_jackknife=jackknife, half_width_optimizer=optimizer,
         n_mesh_placed=int(np.count_nonzero(replay.mesh_start)),
+        n_speed_placed=int(np.count_nonzero(replay.speed_shift)),
         trend=None if trend is None else {"points": trend.n_points, "segment_costs_left_out": trend.n_trimmed,
                                           "cost_over_fit": trend.cost_ratio},
     )
@@ -1130,7 +1133,7 @@ def replay_rms(runs: Sequence[MeasuredRun], model_path: str, physics_dt_s: float
     dt = physics_dt_s or (FIT_DT_MESH_S if mesh else FIT_DT_RIGID_S)
     replay = Replay(runs, model_path, start, dt, segment_s, lead_s=LEAD_IN_S if mesh else 0.0)
     values = {k: v for k, v in start.items() if k != "am_per_volt"}
-    replay.place_mesh(values)  # where the load starts in any play: a nuisance of each segment (Replay.place_mesh)
+    replay.place_start(values)  # where the load starts in any play: a nuisance of each segment (Replay.place_start)
     res = np.concatenate(replay.residual_by_segment(values))
     return float(np.sqrt(np.mean(res**2))), replay
 

@@ -3,13 +3,13 @@
 Open loop, the servo is an integrator: a replay of a long log drifts on any model error (a stick-slip event of
 Coulomb friction shifts the angle for good), so each measured run is cut into segments of ``segment_s``
 (multiple shooting). Each segment starts at the measured angle with the velocity estimated from the samples
-around its start (or the logged ``omega``), the load centred in the gear play or where :meth:`Replay.place_mesh`
-put it. Its residual is the predicted minus the measured angle at the measured instants, with two nuisances
-projected out (least squares, per segment): a constant, because with nothing pulling the shaft to a position the
-dynamics do not depend on where it is (the offset is exact to remove), and the response to an error of the
-initial velocity, tau (1 - exp(-t/tau)) with the start model's time constant (the velocity estimated from
-encoder counts is the least certain number of a segment's start; this makes the fit insensitive to it to first
-order).
+around its start (or the logged ``omega``), the load centred in the gear play, or where in the play and how fast
+:meth:`Replay.place_start` put it. Its residual is the predicted minus the measured angle at the measured
+instants, with two nuisances projected out (least squares, per segment): a constant, because with nothing pulling
+the shaft to a position the dynamics do not depend on where it is (the offset is exact to remove), and the
+response to an error of the initial velocity, tau (1 - exp(-t/tau)) with the start model's time constant (the
+velocity estimated from encoder counts is the least certain number of a segment's start; this makes the fit
+insensitive to it to first order).
 
 The input is the measured voltage held from sample to sample (zero-order hold), shifted by the candidate
 input delay, and over each physics step a voltage with the held voltage's impulse and first moment there
@@ -44,9 +44,16 @@ LEAD_IN_S = 0.2
 # replay by ~1e-10 rad; a segment it moves by more than CHAOS_TOL_RAD is chaotic (gear rattle).
 CHAOS_PROBE_REL = 1e-8
 CHAOS_TOL_RAD = 1e-6
-# Where in the gear play each segment's load starts (Replay.place_mesh): these fractions of the half-gap are tried
+# Where in the gear play each segment's load starts (Replay.place_start): these fractions of the half-gap are tried
 # (-1 and 1: against either flank).
 MESH_START_FRACTIONS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+# A segment that starts with the encoder's count constant over the velocity window (t0 +- VELOCITY_WINDOW_S) has
+# its initial speed estimated as 0, but the load may creep at up to q / (2 VELOCITY_WINDOW_S) unseen (q: one
+# count). With play that speed decides where the load meets a tooth, which the linear nuisance cannot take out:
+# Replay.place_start tries this many speeds evenly over that range (odd: 0 is one of them).
+UNSEEN_SPEEDS = 5
+# Starts are rolled out in batches of at most this many segments (the rollout keeps every step's state).
+ROLLOUT_BATCH = 80
 
 
 @dataclass(frozen=True)
@@ -62,6 +69,7 @@ class Segment:
     omega0: float
     t_rel: np.ndarray  # times of samples i0+1..i1 from t0, s
     theta: np.ndarray  # measured angle at those samples, rad
+    unseen_speed: float = 0.0  # rad/s the load may move at t0 unseen by the encoder (count constant around t0)
 
 
 def estimate_velocity(run: MeasuredRun, i: int, window_s: float = VELOCITY_WINDOW_S) -> float:
@@ -107,8 +115,22 @@ def make_segments(runs: Sequence[MeasuredRun], segment_s: float, physics_dt_s: f
                 continue
             n_step = int(math.ceil((t[i1] - t_sim) / physics_dt_s - 1e-9))
             segs.append(Segment(r, i_sim, i1, t_sim, n_step, float(run.theta[i_sim]), estimate_velocity(run, i_sim),
-                                t[first: i1 + 1] - t_sim, run.theta[first: i1 + 1].copy()))
+                                t[first: i1 + 1] - t_sim, run.theta[first: i1 + 1].copy(),
+                                unseen_speed(run, i_sim)))
     return segs
+
+
+def unseen_speed(run: MeasuredRun, i: int, window_s: float = VELOCITY_WINDOW_S) -> float:
+    """The speed at sample ``i`` that the encoder cannot see, rad/s: q / (2 window) when its reading is the same
+    count over t_i +- window (q: one count; a slower load crosses no count edge there), else 0 (the count moves,
+    the velocity fit sees the motion; or no encoder: ``quantum_rad`` 0, or a logged omega)."""
+    if run.omega is not None or run.quantum_rad <= 0:
+        return 0.0
+    t = run.t
+    lo = int(np.searchsorted(t, t[i] - window_s, "left"))
+    hi = int(np.searchsorted(t, t[i] + window_s, "right"))
+    held = np.ptp(run.theta[lo:hi]) < 0.5 * run.quantum_rad
+    return run.quantum_rad / (2 * window_s) if held else 0.0
 
 
 class Replay:
@@ -141,6 +163,7 @@ class Replay:
         self.n_rollouts = 0
         self.excluded: list[Segment] = []  # segments left out by screen()
         self.mesh_start = np.zeros(len(self.segments))  # each segment's load in the play, fraction of the half-gap
+        self.speed_shift = np.zeros(len(self.segments))  # added to each segment's initial velocity (place_start)
 
     def screen(self, values: Mapping[str, float], probe: str = "damping") -> list[Segment]:
         """Leave out the segments whose replay is not reproducible at ``values``; return them.
@@ -161,13 +184,14 @@ class Replay:
             self.segments = [s for s, k in zip(self.segments, keep, strict=True) if k]
             self._basis = [q for q, k in zip(self._basis, keep, strict=True) if k]
             self.mesh_start = self.mesh_start[np.asarray(keep, bool)]
+            self.speed_shift = self.speed_shift[np.asarray(keep, bool)]
             self.n_step = max(s.n_step for s in self.segments)
             self.n_residuals = sum(s.theta.size for s in self.segments)
         return dropped if len(dropped) < len(keep) else []  # all chaotic: kept (the residual will say)
 
-    def place_mesh(self, values: Mapping[str, float]) -> int:
-        """Start each segment's load where in the gear play its replay follows the measurement best, at
-        ``values``; return how many segments moved.
+    def place_start(self, values: Mapping[str, float]) -> int:
+        """Start each segment's load where in the gear play, and (where the encoder saw no motion) how fast, its
+        replay follows the measurement best at ``values``; return how many segments changed.
 
         The encoder sees the load, not where it sits in the play. A lead-in in which the load moves settles
         that, but a load held at rest through it (by Coulomb friction and a PD hold, as in the experiment's
@@ -175,28 +199,63 @@ class Replay:
         values at 0.1 ms, three step-phase segments came to 6.7, 6.3 and 5.6e-4 rad RMS with the load centred
         and to 4.1-4.5e-4 rad (the encoder's floor, q / sqrt(12) = 4.4e-4) from a flank. It is the state, not
         the numerics: with the true angle, simulated and replayed at the same step, the same segments miss by
-        4.5-5.7e-4 rad centred and by 0 from a flank (tests/test_calibration.py). That place is a nuisance of
-        the segment's start like the offset, chosen from MESH_START_FRACTIONS and held while the fit steps
-        (chosen inside the objective it would jump between fractions); the fit places it again when it has
-        settled.
+        4.5-5.7e-4 rad centred and by 0 from a flank (tests/test_calibration.py).
+
+        Nor does the encoder see a load creeping slower than one count per velocity window: its velocity
+        estimate is 0 there. Measured on 20 s (PRBS of seed 4) replayed at the true values at 0.05 ms, three
+        step-phase segments start at 0.047, -0.008 and 0.044 rad/s; started at 0 they came to 5.1, 8.0 and
+        4.5e-4 rad at their best place, started at the true speed to 4.2, 3.9 and 4.2e-4. Such a segment
+        (``Segment.unseen_speed`` > 0) is also tried at UNSEEN_SPEEDS speeds over the range the encoder cannot
+        see, the best one refined by a parabola.
+
+        Both are nuisances of the segment's start like the offset, chosen here and held while the fit steps
+        (chosen inside the objective they would jump between candidates); the fit places them again when it
+        has settled.
         """
         model = self.build_model(values)
         mesh = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
         if mesh < 0 or not model.jnt_limited[mesh] or len(self.segments) == 0:
             return 0
-        current = self.mesh_start.copy()
-        costs = []
-        for f in MESH_START_FRACTIONS:
-            self.mesh_start = np.full(len(self.segments), f)
-            costs.append([float(r @ r) for r in self.residual_by_segment(values)])
-        costs = np.asarray(costs)  # (fraction, segment)
-        now = np.array([costs[MESH_START_FRACTIONS.index(f), j] for j, f in enumerate(current)])
-        best = np.argmin(costs, axis=0)
+        ctrl = self.controls(float(values.get("delay", self.start["delay"])))
+        levels = np.linspace(-1.0, 1.0, UNSEEN_SPEEDS)
+        n = len(self.segments)
+        current = [(j, float(self.mesh_start[j]), float(self.speed_shift[j])) for j in range(n)]
+        grid = [(j, f, float(w)) for j, s in enumerate(self.segments) for f in MESH_START_FRACTIONS
+                for w in (levels * s.unseen_speed if s.unseen_speed > 0 else [0.0])]
+        now = self._start_costs(model, ctrl, current)
+        costs = self._start_costs(model, ctrl, grid)
+        best = [min(((c, f, w) for (jj, f, w), c in zip(grid, costs, strict=True) if jj == j)) for j in range(n)]
+        refine = []
+        for j, s in enumerate(self.segments):  # the best speed refined by the parabola through its two neighbours
+            if s.unseen_speed <= 0:
+                continue
+            c0, f0, w0 = best[j]
+            h = s.unseen_speed * (levels[1] - levels[0])
+            k0 = int(np.argmin(np.abs(levels * s.unseen_speed - w0)))
+            if not 0 < k0 < UNSEEN_SPEEDS - 1:
+                continue
+            row = [c for (jj, f, _w), c in zip(grid, costs, strict=True) if jj == j and f == f0]  # by speed
+            below, above = row[k0 - 1], row[k0 + 1]
+            curv = below - 2 * c0 + above
+            if curv > 0:
+                refine.append((j, f0, w0 + h * (below - above) / (2 * curv)))
+        for (j, f, w), c in zip(refine, self._start_costs(model, ctrl, refine), strict=True):
+            if c < best[j][0]:
+                best[j] = (c, f, w)
         sizes = np.array([s.theta.size for s in self.segments])
-        gain = np.sqrt(now / sizes) - np.sqrt(costs[best, np.arange(len(self.segments))] / sizes)
+        gain = np.sqrt(now / sizes) - np.sqrt(np.array([c for c, _f, _w in best]) / sizes)
         better = gain > CHAOS_TOL_RAD  # RMS: replays closer than this are the same
-        self.mesh_start = np.where(better, np.asarray(MESH_START_FRACTIONS)[best], current)
+        self.mesh_start = np.where(better, [f for _c, f, _w in best], self.mesh_start)
+        self.speed_shift = np.where(better, [w for _c, _f, w in best], self.speed_shift)
         return int(np.count_nonzero(better))
+
+    def _start_costs(self, model: mujoco.MjModel, ctrl: np.ndarray, cands) -> np.ndarray:
+        """Each candidate start's cost (its segment's residual squared) at ``model``: cands (segment, place in the
+        play, added speed)."""
+        paths = self._rollout([(model, j, f, w, ctrl[j]) for j, f, w in cands])
+        return np.array([float(r @ r) for r in
+                         (self._project(j, p - self.segments[j].theta) for (j, _f, _w), p in
+                          zip(cands, paths, strict=True))])
 
     def close(self) -> None:
         self._pool.close()
@@ -274,54 +333,64 @@ class Replay:
         model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
         return model
 
-    def _initial_states(self, model: mujoco.MjModel) -> np.ndarray:
-        data = mujoco.MjData(model)
+    def _start_state(self, model: mujoco.MjModel, data: mujoco.MjData, j: int, fraction: float,
+                     shift: float) -> np.ndarray:
+        """Segment ``j``'s initial state: the measured angle and velocity (+ ``shift``), the load at ``fraction``
+        of the half-gap in the play (the load's angle, shaft + mesh, is the measured one), moving with the shaft."""
+        s = self.segments[j]
         shaft = model.joint("load_shaft")
         mesh = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
-        size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        states = np.empty((len(self.segments), size))
-        for j, s in enumerate(self.segments):
-            mujoco.mj_resetData(model, data)
-            data.qpos[shaft.qposadr[0]] = s.theta0
-            data.qvel[shaft.dofadr[0]] = s.omega0
-            if mesh >= 0:  # the load at its place in the play (place_mesh; centred by default), moving with the shaft
-                half_gap = float(model.jnt_range[mesh][1]) if model.jnt_limited[mesh] else 0.0
-                offset = float(self.mesh_start[j]) * half_gap
-                data.qpos[model.jnt_qposadr[mesh]] = offset
-                data.qpos[shaft.qposadr[0]] = s.theta0 - offset  # the load's angle (shaft + mesh) is measured
-                data.qvel[model.jnt_dofadr[mesh]] = 0.0
-            data.time = 0.0
-            mujoco.mj_getState(model, data, states[j], mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        return states
+        mujoco.mj_resetData(model, data)
+        data.qpos[shaft.qposadr[0]] = s.theta0
+        data.qvel[shaft.dofadr[0]] = s.omega0 + shift
+        if mesh >= 0:
+            half_gap = float(model.jnt_range[mesh][1]) if model.jnt_limited[mesh] else 0.0
+            offset = fraction * half_gap
+            data.qpos[model.jnt_qposadr[mesh]] = offset
+            data.qpos[shaft.qposadr[0]] = s.theta0 - offset
+            data.qvel[model.jnt_dofadr[mesh]] = 0.0
+        data.time = 0.0
+        state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+        mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        return state
+
+    def _rollout(self, jobs) -> list[np.ndarray]:
+        """Roll out jobs (model, segment, place in the play, added speed, controls (n_step, 1)) in batches of
+        ROLLOUT_BATCH; each job's predicted angle at its segment's measured instants."""
+        out: list[np.ndarray] = []
+        grid = np.arange(self.n_step + 1) * self.dt
+        for b in range(0, len(jobs), ROLLOUT_BATCH):
+            batch = jobs[b: b + ROLLOUT_BATCH]
+            model0 = batch[0][0]
+            if len(self._datas) < self.nthread:
+                self._datas = [mujoco.MjData(model0) for _ in range(self.nthread)]
+            scratch = mujoco.MjData(model0)
+            states = np.stack([self._start_state(m, scratch, j, f, w) for m, j, f, w, _c in batch])
+            ctrl = np.stack([c for *_, c in batch])
+            state, _ = self._pool.rollout([m for m, *_ in batch], self._datas, states, ctrl)
+            shaft = model0.joint("load_shaft")
+            mesh = mujoco.mj_name2id(model0, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
+            theta = state[:, :, 1 + int(shaft.qposadr[0])]
+            if mesh >= 0:
+                theta = theta + state[:, :, 1 + int(model0.jnt_qposadr[mesh])]
+            for k, (_m, j, *_rest) in enumerate(batch):
+                s = self.segments[j]
+                path = np.concatenate([[s.theta0], theta[k, : s.n_step]])
+                out.append(np.interp(s.t_rel, grid[: s.n_step + 1], path))
+        return out
 
     def predict(self, value_sets: Sequence[Mapping[str, float]]) -> list[list[np.ndarray]]:
         """Predicted angle at each segment's measured instants, for each value set: [set][segment] -> (m,)."""
-        models, states, ctrls = [], [], []
+        jobs = []
         for values in value_sets:
             model = self.build_model(values)
-            models.extend([model] * len(self.segments))
-            states.append(self._initial_states(model))
-            ctrls.append(self.controls(float(values.get("delay", self.start["delay"]))))
-        model0 = models[0]
-        if len(self._datas) < self.nthread:
-            self._datas = [mujoco.MjData(model0) for _ in range(self.nthread)]
-        shaft = model0.joint("load_shaft")
-        mesh = mujoco.mj_name2id(model0, mujoco.mjtObj.mjOBJ_JOINT, MESH_JOINT)
-        state, _ = self._pool.rollout(models, self._datas, np.concatenate(states), np.concatenate(ctrls))
+            ctrl = self.controls(float(values.get("delay", self.start["delay"])))
+            jobs += [(model, j, float(self.mesh_start[j]), float(self.speed_shift[j]), ctrl[j])
+                     for j in range(len(self.segments))]
+        flat = self._rollout(jobs)
         self.n_rollouts += len(value_sets)
-        theta = state[:, :, 1 + int(shaft.qposadr[0])]
-        if mesh >= 0:
-            theta = theta + state[:, :, 1 + int(model0.jnt_qposadr[mesh])]
-        out: list[list[np.ndarray]] = []
-        grid = np.arange(self.n_step + 1) * self.dt
-        for v in range(len(value_sets)):
-            per = []
-            for j, s in enumerate(self.segments):
-                row = theta[v * len(self.segments) + j]
-                path = np.concatenate([[s.theta0], row[: s.n_step]])
-                per.append(np.interp(s.t_rel, grid[: s.n_step + 1], path))
-            out.append(per)
-        return out
+        n = len(self.segments)
+        return [flat[v * n: (v + 1) * n] for v in range(len(value_sets))]
 
     def residuals(self, value_sets: Sequence[Mapping[str, float]]) -> np.ndarray:
         """Residuals (predicted - measured, nuisances projected out), shape (m, len(value_sets))."""
