@@ -521,14 +521,14 @@ def test_valley_point_finds_the_floor_along_the_least_determined_direction():
     assert _valley_point(Linear(), ["k", "d"], x_min, value_sets, jacobian, scale, lo, hi, lambda t: None) is None
 
 
-def test_trend_minimum_finds_the_least_squares_through_impact_jumps():
+def test_trend_minimum_finds_the_least_squares_through_impact_jumps(monkeypatch):
     # Three "segments" of a linear least-squares problem r_j = A_j x - b_j (so each segment's cost is exactly a
     # quadratic of x, and the sum's minimum is numpy's lstsq over all of them: the closed form). The third one
     # jumps, as an impact moved by a physics step does: wherever a fixed hash of x falls in the top 10 %, its
     # residual gets an extra 0.5 (its cost rises by ~15x). Started 1.5 intervals away, the trend minimum lands on
     # the closed form to the precision of the trimmed fit (the jumps all left out: exact), with a half-width that
     # holds it; with no jumps it is found as well; and a cost that curves down (a saddle) gives None.
-    from rcbf.calibration.calibrate import _trend_minimum
+    from rcbf.calibration.calibrate import SURFACE_BOXES, _trend_minimum
 
     rng = np.random.default_rng(11)
     sizes = (60, 50, 40)
@@ -547,10 +547,10 @@ def test_trend_minimum_finds_the_least_squares_through_impact_jumps():
             for s in sets:
                 x = np.array([s["k"], s["d"]])
                 parts = [a @ x - b for a, b in zip(mats, vecs, strict=True)]
-                # a saddle: one more residual whose square, 20 - 1e4 (d - 0.3)^2, curves down more steeply in d
-                # than the rest curves up (A'A's entries are ~150)
-                parts[0] = np.append(parts[0][:-1], np.sqrt(20 - 1e4 * (x[1] - 0.3) ** 2)) if self.saddle \
-                    else parts[0]
+                # a saddle: one more residual whose square, 20 (1 + cos((d - 0.3) / 0.05)), curves down more
+                # steeply in d (-8e3 at 0.3) than the rest curves up (A'A's entries are ~150), in either box
+                parts[0] = np.append(parts[0][:-1], np.sqrt(20 * (1 + np.cos((x[1] - 0.3) / 0.05)))) \
+                    if self.saddle else parts[0]
                 if self.jumps and (np.sin(1e4 * x[0]) * np.cos(7e3 * x[1])) % 1.0 > 0.9:
                     parts[2] = parts[2] + 0.5
                 cols.append(np.concatenate(parts))
@@ -571,3 +571,11 @@ def test_trend_minimum_finds_the_least_squares_through_impact_jumps():
         assert (found.n_trimmed > 0) == jumps
     assert _trend_minimum(Segments(False, saddle=True), ["k", "d"], x_min, half, value_sets, lo, hi,
                           lambda t: None) is None
+    # Started 3 intervals away the minimum lies outside the first box (+-2) and inside the second (+-4): found
+    # there, on the closed form, and only there.
+    far = x_min + 3 * half * np.array([1.0, -0.6])
+    found = _trend_minimum(Segments(False), ["k", "d"], far, half, value_sets, lo, hi, lambda t: None)
+    assert found is not None and found.box == SURFACE_BOXES[1] == 2 * SURFACE_BOXES[0]
+    np.testing.assert_allclose(found.x, x_min, atol=1e-9)
+    monkeypatch.setattr("rcbf.calibration.calibrate.SURFACE_BOXES", SURFACE_BOXES[:1])
+    assert _trend_minimum(Segments(False), ["k", "d"], far, half, value_sets, lo, hi, lambda t: None) is None

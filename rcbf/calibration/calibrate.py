@@ -109,14 +109,18 @@ VALLEY_SPAN = 0.4
 VALLEY_ROUNDS = 3
 # With gear play the fit's end is then moved to the minimum of the cost's smooth trend (_trend_minimum): each
 # segment's cost at SURFACE_POINTS points (a scrambled Sobol design, seed SURFACE_SEED, at least three per
-# coefficient) in a box of +-SURFACE_BOX current half-widths around the fit is fitted by a quadratic, leaving out
+# coefficient) in a box of +-SURFACE_BOXES[0] current half-widths around the fit is fitted by a quadratic, leaving out
 # the points further than SURFACE_TRIM_SIGMA robust standard deviations from it (an impact event that jumps that
 # segment's cost: measured, PRBS of seed 1, two of its 13 segments carried all the jumps of up to 12 % of the
 # total cost along the line from the fit to the truth), and the segments' quadratics summed. Value sets are
-# replayed SURFACE_BATCH at a time.
+# replayed SURFACE_BATCH at a time. When that trend does not curve up in every direction or its minimum lies
+# outside the box, the next of SURFACE_BOXES is sampled: measured on the PRBS of seed 4 at the fit's end (0.1 ms),
+# in +-2 half-widths the trend curved down along the delay (whose cost jumps most there), and in +-4 it curved
+# up everywhere, its minimum inside, replaying at 0.945 of the fit's cost with every error smaller (damping
+# +4.9 -> -1.1 %, the play -2.3 -> -1.2 %, the others within 0.3 %).
 SURFACE_POINTS = 64
 SURFACE_SEED = 0
-SURFACE_BOX = 2.0
+SURFACE_BOXES = (2.0, 4.0)
 SURFACE_TRIM_SIGMA = 3.0
 SURFACE_BATCH = 16
 SG_HALF_WINDOW_S = 0.01  # Savitzky-Golay half-window of the delay's start regression: several samples, < tau
@@ -958,7 +962,7 @@ def _fit(sysid, replay: Replay, names, start, initial, bounds, scales, settings:
         n_mesh_placed=int(np.count_nonzero(replay.mesh_start)),
         n_speed_placed=int(np.count_nonzero(replay.speed_shift)),
         trend=None if trend is None else {"points": trend.n_points, "segment_costs_left_out": trend.n_trimmed,
-                                          "cost_over_fit": trend.cost_ratio},
+                                          "cost_over_fit": trend.cost_ratio, "box_half_widths": trend.box},
     )
 
 
@@ -1015,6 +1019,7 @@ class TrendMinimum:
     cost_ratio: float  # the cost there over the cost at the fit (both replayed)
     n_points: int
     n_trimmed: int  # segment costs left out as impact events (of n_points x segments)
+    box: float  # the box it was found in, +- this many half-widths (SURFACE_BOXES)
 
 
 def _quadratic_features(u: np.ndarray) -> np.ndarray:
@@ -1064,46 +1069,24 @@ def _trend_minimum(replay: Replay, names, x: np.ndarray, half: np.ndarray, value
     earlier or later (measured: up to 12 % of the whole cost for a 0.7 % change of damping), so the optimiser
     stops in a dip of the roughness, not at the minimum of the trend that the data define (measured, PRBS of seed
     1: the true values replayed 3 % below the fit, along a smooth basin the fit never entered; the secant
-    Jacobian's linear model put them 67 % above). Each segment's cost is sampled in the box x +- SURFACE_BOX
+    Jacobian's linear model put them 67 % above). Each segment's cost is sampled in the box x +- SURFACE_BOXES[0]
     ``half`` (inside the bounds) and fitted by a quadratic without its jumps (:func:`_trimmed_quadratic`); the
     sum is the trend. Its minimum is returned if the trend curves up in every direction and the minimum lies in
-    the box (else None: the trend says nothing the fit can use), with the 95 % half-width of where it lies from
-    the quadratics' covariance (delta method): how well the roughness lets the sampled costs place it.
+    the box, else the next box is tried (None after the last: the trend says nothing the fit can use), with the
+    95 % half-width of where it lies from the quadratics' covariance (delta method): how well the roughness lets
+    the sampled costs place it.
     """
     p = len(names)
-    box_lo = np.maximum(lo, x - SURFACE_BOX * half)
-    box_hi = np.minimum(hi, x + SURFACE_BOX * half)
-    centre, radius = (box_lo + box_hi) / 2, (box_hi - box_lo) / 2
-    if not np.all(radius > 0):
+    for k, box in enumerate(SURFACE_BOXES):
+        found = _trend_in_box(replay, names, x, half, value_sets, lo, hi, box, say)
+        if isinstance(found, tuple):
+            break
+        last = k == len(SURFACE_BOXES) - 1
+        say(f"calibrate: {found}: " + ("the fit kept" if last else
+                                       f"sampled again in a box of +-{SURFACE_BOXES[k + 1]:g} intervals"))
+    else:
         return None
-    n_coef = 1 + p + p * (p + 1) // 2
-    n = max(SURFACE_POINTS, 2 ** int(math.ceil(math.log2(3 * n_coef))))
-    design = scipy.stats.qmc.Sobol(p, scramble=True, seed=SURFACE_SEED).random(n) * 2 - 1
-    u = np.vstack([(x - centre) / radius, design])
-    pts = centre[:, None] + radius[:, None] * u.T
-    edges = np.concatenate([[0], np.cumsum([s.theta.size for s in replay.segments])])
-    say(f"calibrate: the cost's trend around the fit: {n + 1} points in a box of +-{SURFACE_BOX:g} intervals")
-    costs = []
-    for b in range(0, pts.shape[1], SURFACE_BATCH):
-        res = replay.residuals(value_sets(pts[:, b:b + SURFACE_BATCH]))
-        costs.append(np.stack([np.sum(res[edges[j]:edges[j + 1]] ** 2, axis=0)
-                               for j in range(len(replay.segments))], axis=1))
-    costs = np.vstack(costs)  # (point, segment)
-    cost0 = float(costs[0].sum())
-    feats = _quadratic_features(u)
-    coef, cov, trimmed = np.zeros(feats.shape[1]), np.zeros((feats.shape[1],) * 2), 0
-    for j in range(costs.shape[1]):
-        cj, vj, tj = _trimmed_quadratic(feats, costs[:, j] / cost0, SURFACE_TRIM_SIGMA)
-        coef, cov, trimmed = coef + cj, cov + vj, trimmed + tj
-    g, hess = _unpack_quadratic(coef, p)
-    if not np.all(np.linalg.eigvalsh(hess) > 0):
-        say("calibrate: the cost's trend around the fit does not curve up in every direction: the fit kept")
-        return None
-    h_inv = np.linalg.inv(hess)
-    z = -h_inv @ g
-    if np.max(np.abs(z)) > 1:
-        say("calibrate: the minimum of the cost's trend lies outside the sampled box: the fit kept")
-        return None
+    z, h_inv, coef, cov, centre, radius, cost0, n, trimmed = found
     # Delta method: dz = -H^-1 (dg + dH z), column by column of the coefficients.
     dz = np.zeros((p, coef.size))
     dz[:, 1:1 + p] = -h_inv
@@ -1119,7 +1102,46 @@ def _trend_minimum(replay: Replay, names, x: np.ndarray, half: np.ndarray, value
         f"as impact events; cost there {ratio:.4f} of the fit's): "
         + ", ".join(f"{nm} {v:.4g}" for nm, v in zip(names, x_new, strict=True)))
     return TrendMinimum(x=x_new, half_width=Z95 * radius * np.sqrt(np.maximum(np.diag(z_cov), 0)),
-                        cost_ratio=ratio, n_points=n + 1, n_trimmed=trimmed)
+                        cost_ratio=ratio, n_points=n + 1, n_trimmed=trimmed, box=box)
+
+
+def _trend_in_box(replay: Replay, names, x: np.ndarray, half: np.ndarray, value_sets, lo: np.ndarray,
+                  hi: np.ndarray, box: float, say):
+    """The cost's trend sampled in x +- ``box`` ``half`` (:func:`_trend_minimum`): (z, H^-1, coefficients and
+    their covariance, the box's centre and radius, the cost at x, points, costs trimmed), or why not (a str)."""
+    p = len(names)
+    box_lo = np.maximum(lo, x - box * half)
+    box_hi = np.minimum(hi, x + box * half)
+    centre, radius = (box_lo + box_hi) / 2, (box_hi - box_lo) / 2
+    if not np.all(radius > 0):
+        return "a parameter has no room inside its bounds"
+    n_coef = 1 + p + p * (p + 1) // 2
+    n = max(SURFACE_POINTS, 2 ** int(math.ceil(math.log2(3 * n_coef))))
+    design = scipy.stats.qmc.Sobol(p, scramble=True, seed=SURFACE_SEED).random(n) * 2 - 1
+    u = np.vstack([(x - centre) / radius, design])
+    pts = centre[:, None] + radius[:, None] * u.T
+    edges = np.concatenate([[0], np.cumsum([s.theta.size for s in replay.segments])])
+    say(f"calibrate: the cost's trend around the fit: {n + 1} points in a box of +-{box:g} intervals")
+    costs = []
+    for b in range(0, pts.shape[1], SURFACE_BATCH):
+        res = replay.residuals(value_sets(pts[:, b:b + SURFACE_BATCH]))
+        costs.append(np.stack([np.sum(res[edges[j]:edges[j + 1]] ** 2, axis=0)
+                               for j in range(len(replay.segments))], axis=1))
+    costs = np.vstack(costs)  # (point, segment)
+    cost0 = float(costs[0].sum())
+    feats = _quadratic_features(u)
+    coef, cov, trimmed = np.zeros(feats.shape[1]), np.zeros((feats.shape[1],) * 2), 0
+    for j in range(costs.shape[1]):
+        cj, vj, tj = _trimmed_quadratic(feats, costs[:, j] / cost0, SURFACE_TRIM_SIGMA)
+        coef, cov, trimmed = coef + cj, cov + vj, trimmed + tj
+    g, hess = _unpack_quadratic(coef, p)
+    if not np.all(np.linalg.eigvalsh(hess) > 0):
+        return "the cost's trend around the fit does not curve up in every direction"
+    h_inv = np.linalg.inv(hess)
+    z = -h_inv @ g
+    if np.max(np.abs(z)) > 1:
+        return "the minimum of the cost's trend lies outside the sampled box"
+    return z, h_inv, coef, cov, centre, radius, cost0, n, trimmed
 
 
 def replay_rms(runs: Sequence[MeasuredRun], model_path: str, physics_dt_s: float | None = None,
