@@ -78,12 +78,13 @@ def test_fit_recovers_a_compliant_gear(tmp_path, stiffness):
 def test_fit_recovers_gear_play(tmp_path):
     # The perturbed servo with 0.35 deg of gear play (40 % above rcbf's default, where the fit starts): gain,
     # damping, friction, delay and backlash fitted on 20 s (12-15 minutes), the segments whose replay is chaotic
-    # left out, the others' load placed in the play, and the fit moved to the minimum of the cost's trend. What
-    # docs/calibration.md claims with play: the residual at the encoder's floor (not structured), every value
-    # inside its interval (on this draw; 4 of 6 draws there), the gain, friction and the delay within the 3 % /
-    # 0.25 ms tolerance; each interval at least the jackknife's half-width plus the optimiser's and the numerics'
-    # parts; and the report saying its intervals are approximate. Not claimed, so not tested: damping and the
-    # play within 3 % (4.3 and 4.6 % off on other draws).
+    # left out, the others' load placed in the play (and in speed where the encoder saw no motion), and the fit
+    # moved to the minimum of the cost's trend. What docs/calibration.md claims with play: the residual at the
+    # encoder's floor (not structured), every value inside its interval (on this draw; all 3 draws measured on
+    # this code there), the gain, friction and the delay within the 3 % / 0.25 ms tolerance; each interval at
+    # least the jackknife's half-width plus the optimiser's and the numerics' parts; and the report saying its
+    # intervals are approximate. Not claimed, so not tested: damping and the play within 3 % (earlier code: 4.3
+    # and 4.6 % off on other draws).
     truth = write_truth(tmp_path, backlash=True)
     run = _experiment(tmp_path, truth, 20, truth_dt_s=PLAY_TRUTH_DT_S)
     res, rp = calibrate([run], str(MODEL_PATH), FitSettings(fit=PLAY_FIT, fixed={"J_load": truth.values["J_load"]}))
