@@ -72,13 +72,17 @@ class Segment:
     unseen_speed: float = 0.0  # rad/s the load may move at t0 unseen by the encoder (count constant around t0)
 
 
+def _window(t: np.ndarray, i: int, window_s: float) -> tuple[int, int]:
+    """The slice lo:hi of the samples within t[i] +- window_s."""
+    return int(np.searchsorted(t, t[i] - window_s, "left")), int(np.searchsorted(t, t[i] + window_s, "right"))
+
+
 def estimate_velocity(run: MeasuredRun, i: int, window_s: float = VELOCITY_WINDOW_S) -> float:
     """The velocity at sample ``i`` in rad/s: the logged omega, else the slope of a local quadratic fit."""
     if run.omega is not None:
         return float(run.omega[i])
     t = run.t
-    lo = int(np.searchsorted(t, t[i] - window_s, "left"))
-    hi = int(np.searchsorted(t, t[i] + window_s, "right"))
+    lo, hi = _window(t, i, window_s)
     if hi - lo < 3:
         lo, hi = max(0, i - 1), min(len(t), i + 2)
     x = t[lo:hi] - t[i]
@@ -126,9 +130,7 @@ def unseen_speed(run: MeasuredRun, i: int, window_s: float = VELOCITY_WINDOW_S) 
     the velocity fit sees the motion; or no encoder: ``quantum_rad`` 0, or a logged omega)."""
     if run.omega is not None or run.quantum_rad <= 0:
         return 0.0
-    t = run.t
-    lo = int(np.searchsorted(t, t[i] - window_s, "left"))
-    hi = int(np.searchsorted(t, t[i] + window_s, "right"))
+    lo, hi = _window(run.t, i, window_s)
     held = np.ptp(run.theta[lo:hi]) < 0.5 * run.quantum_rad
     return run.quantum_rad / (2 * window_s) if held else 0.0
 
